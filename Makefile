@@ -1,0 +1,29 @@
+# jaxlift: `make demo` runs the main job, `make test` the tests. Both build .venv from nothing.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+
+.PHONY: demo test lint bench figures clean
+
+$(BIN)/activate:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+
+$(VENV)/.installed: pyproject.toml $(BIN)/activate
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $@
+
+demo: $(VENV)/.installed
+	$(BIN)/jaxlift models --out figures
+
+test: $(VENV)/.installed
+	$(BIN)/python -m pytest
+
+lint: $(VENV)/.installed
+	$(BIN)/ruff check jaxlift tests experiments tools
+
+bench: $(VENV)/.installed
+	$(BIN)/python experiments/bench_dynamics.py
+
+clean:
+	rm -rf $(VENV) figures .pytest_cache

@@ -1,0 +1,155 @@
+"""Recursive Lagrangian inverse dynamics with 4x4 matrices (Hollerbach 1980; DESIGN §3).
+
+World convention: z up, gravity ``GRAVITY = (0, 0, -9.81)`` m/s² (any vector may be passed).
+
+Forward recursion over links ``j = 1..n`` (one ``lax.scan``)::
+
+    A_j = A_{j-1} T_j                         world frame of link j
+    B_j = dA_j/dt = B_{j-1} T_j + A_{j-1} Q_j T_j q̇_j
+    C_j = d²A_j/dt² = C_{j-1} T_j + 2 B_{j-1} Q_j T_j q̇_j + A_{j-1} (Q_j² q̇_j² + Q_j q̈_j) T_j
+
+with ``Q_j`` the generator of joint ``j`` (rotation about / translation along the local z axis),
+so that ``∂A_j/∂q_j = A_{j-1} Q_j T_j``.  Backward recursion ``i = n..1`` (a reversed scan)::
+
+    D_i = I_i C_iᵀ + T_{i+1} D_{i+1}          (I_i the 4x4 pseudo-inertia of link i)
+    E_i = m_i r_i + T_{i+1} E_{i+1}           (r_i the homogeneous CoM in frame i)
+    τ_i = tr(∂A_i/∂q_i D_i) − gᵀ ∂A_i/∂q_i E_i − (J_pᵀ f + J_ωᵀ m)_i
+
+The last term is the external wrench acting on the last link: force ``f`` at a point ``p`` and a
+couple ``m``; ``J_p``, ``J_ω`` are the point's linear and the link's angular Jacobians, i.e. the
+``F_i`` and ``G_i`` terms of the 4x4 formulation written as geometric Jacobian columns.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxlift.kinematics import geometric_jacobian, joint_transforms
+from jaxlift.models.chain import Chain
+
+GRAVITY = (0.0, 0.0, -9.81)
+"""Default gravity vector in the world frame (z up), m/s²."""
+
+
+class Wrench(NamedTuple):
+    """A wrench acting **on** a chain's last link.
+
+    force: (3,) or (k, 3) world-frame force(s), N.
+    moment: (3,) or (k, 3) world-frame couple(s), N·m (independent of the point).
+    point: (3,) or (k, 3) where each force acts, in the last link's frame, m.
+    With a leading ``k`` axis the ``k`` wrenches add up (e.g. two grasps on a box).
+    """
+
+    force: jax.Array
+    moment: jax.Array
+    point: jax.Array
+
+
+def pseudo_inertia(mass, com, inertia):
+    """4x4 pseudo-inertia ``∫ r̄ r̄ᵀ dm`` of bodies (batched over leading axes).
+
+    ``mass`` (...,), ``com`` (..., 3) and ``inertia`` (..., 3, 3) about the CoM, all in the
+    body's frame.  With ``I_o`` the inertia about the frame origin,
+    ``J = [[½ tr(I_o) 1 − I_o, m c], [m cᵀ, m]]``.
+    """
+    mass = jnp.asarray(mass)
+    m = mass[..., None, None]
+    c = jnp.asarray(com)
+    eye = jnp.eye(3)
+    cc = jnp.einsum("...i,...j->...ij", c, c)
+    inertia_origin = inertia + m * (jnp.einsum("...i,...i->...", c, c)[..., None, None] * eye - cc)
+    trace = jnp.trace(inertia_origin, axis1=-2, axis2=-1)[..., None, None]
+    top_left = 0.5 * trace * eye - inertia_origin
+    mc = mass[..., None] * c
+    top = jnp.concatenate([top_left, mc[..., :, None]], axis=-1)
+    bottom = jnp.concatenate([mc[..., None, :], m], axis=-1)
+    return jnp.concatenate([top, bottom], axis=-2)
+
+
+def _apply_generator(prismatic, M):
+    """``Q M`` for the joint generator ``Q`` (revolute: about z; prismatic: along z)."""
+    zero = jnp.zeros_like(M[0])
+    revolute_rows = jnp.stack([-M[1], M[0], zero, zero])
+    prismatic_rows = jnp.stack([zero, zero, M[3], zero])
+    return jnp.where(prismatic, prismatic_rows, revolute_rows)
+
+
+def inverse_dynamics(chain: Chain, q, qd, qdd, *, gravity=GRAVITY, wrench: Wrench | None = None):
+    """Generalized forces (n,) that produce ``qdd`` at state ``(q, qd)``.
+
+    Args:
+        chain: the model.
+        q, qd, qdd: (n,) joint positions, velocities, accelerations (rad or m, per second).
+        gravity: (3,) world gravity, m/s² (default :data:`GRAVITY`).
+        wrench: optional :class:`Wrench` acting on the last link (e.g. the box pushing on the
+            hand); ``None`` for none.
+
+    Returns:
+        (n,) joint torques (N·m) / forces (N) the joints must exert.  For an unactuated chain
+        (the floating box) these are the residuals of its Newton-Euler equations.
+
+    One state; use ``jax.vmap`` over time points and tasks.
+    """
+    dtype = jnp.result_type(q, qd, qdd, float)
+    q, qd, qdd = (jnp.asarray(x, dtype) for x in (q, qd, qdd))
+    n = chain.n
+    prismatic = jnp.asarray(chain.is_prismatic)
+    transforms = joint_transforms(chain, q)
+    base = jnp.asarray(chain.base, dtype)
+    zero4 = jnp.zeros((4, 4), dtype)
+
+    def forward(carry, x):
+        A, B, C = carry
+        T, is_p, v, acc = x
+        QT = _apply_generator(is_p, T)
+        QQT = _apply_generator(is_p, QT)
+        dA = A @ QT
+        A_next = A @ T
+        B_next = B @ T + dA * v
+        C_next = C @ T + 2.0 * v * (B @ QT) + A @ (QQT * v * v + QT * acc)
+        return (A_next, B_next, C_next), (A_next, dA, C_next)
+
+    _, (frames, dA, C) = jax.lax.scan(forward, (base, zero4, zero4), (transforms, prismatic, qd, qdd))
+
+    J = pseudo_inertia(chain.mass, chain.com, chain.inertia)
+    mr = jnp.concatenate([chain.mass[:, None] * chain.com, chain.mass[:, None]], axis=1)
+    T_next = jnp.concatenate([transforms[1:], jnp.eye(4, dtype=dtype)[None]], axis=0)
+
+    def backward(carry, x):
+        D, E = carry
+        J_i, C_i, mr_i, T_n = x
+        D = J_i @ C_i.T + T_n @ D
+        E = mr_i + T_n @ E
+        return (D, E), (D, E)
+
+    _, (D, E) = jax.lax.scan(
+        backward, (zero4, jnp.zeros(4, dtype)), (J, C, mr, T_next), reverse=True
+    )
+    g4 = jnp.concatenate([jnp.asarray(gravity, dtype), jnp.zeros(1, dtype)])
+    tau = jnp.einsum("nij,nji->n", dA, D) - jnp.einsum("i,nij,nj->n", g4, dA, E)
+
+    if wrench is not None:
+        tau = tau - generalized_wrench(chain, jnp.concatenate([base[None], frames]), wrench)
+    del n
+    return tau
+
+
+def generalized_wrench(chain: Chain, frames, wrench: Wrench):
+    """(n,) generalized force ``J_pᵀ f + J_ωᵀ m`` of ``wrench`` on the last link.
+
+    ``frames`` are the (n+1, 4, 4) world frames of :func:`~jaxlift.kinematics.forward_kinematics`.
+    """
+    force = jnp.atleast_2d(wrench.force)
+    moment = jnp.atleast_2d(wrench.moment)
+    point = jnp.atleast_2d(wrench.point)
+    last = frames[-1]
+    points_world = point @ last[:3, :3].T + last[:3, 3]
+
+    def one(f, m, p):
+        Jp, Jw = geometric_jacobian(chain, frames, p, -1)
+        return Jp.T @ f + Jw.T @ m
+
+    return jax.vmap(one)(force, moment, points_world).sum(0)
