@@ -1,0 +1,31 @@
+import os
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import jaxlift  # noqa: F401  (turns on float64)
+from jaxlift import models
+
+CACHE = Path(os.environ.get("JAXLIFT_TEST_CACHE", Path(__file__).resolve().parents[1] / ".jax_cache"))
+jax.config.update("jax_compilation_cache_dir", str(CACHE))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+
+
+@pytest.fixture(scope="session")
+def chains():
+    """The three default chains, keyed by name."""
+    return {"human_arm": models.human_arm(), "sawyer": models.sawyer(), "box": models.box()}
+
+
+def random_state(chain, rng):
+    """q uniformly within the limits (±1 where a limit is infinite), q̇, q̈ ~ N(0, 1)."""
+    lo = np.where(np.isfinite(chain.q_lower), chain.q_lower, -1.0)
+    hi = np.where(np.isfinite(chain.q_upper), chain.q_upper, 1.0)
+    return rng.uniform(lo, hi), rng.normal(size=chain.n), rng.normal(size=chain.n)
+
+
+def random_wrench(rng):
+    """A force ~50 N, a couple ~5 N·m and a point within ~0.1 m of the last frame."""
+    return 50 * rng.normal(size=3), 5 * rng.normal(size=3), 0.1 * rng.normal(size=3)
