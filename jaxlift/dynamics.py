@@ -95,7 +95,6 @@ def inverse_dynamics(chain: Chain, q, qd, qdd, *, gravity=GRAVITY, wrench: Wrenc
     """
     dtype = jnp.result_type(q, qd, qdd, float)
     q, qd, qdd = (jnp.asarray(x, dtype) for x in (q, qd, qdd))
-    n = chain.n
     prismatic = jnp.asarray(chain.is_prismatic)
     transforms = joint_transforms(chain, q)
     base = jnp.asarray(chain.base, dtype)
@@ -133,7 +132,6 @@ def inverse_dynamics(chain: Chain, q, qd, qdd, *, gravity=GRAVITY, wrench: Wrenc
 
     if wrench is not None:
         tau = tau - generalized_wrench(chain, jnp.concatenate([base[None], frames]), wrench)
-    del n
     return tau
 
 

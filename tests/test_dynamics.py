@@ -139,7 +139,7 @@ def test_vmap_over_states_equals_one_by_one(chains, name):
     chain = chains[name]
     rng = np.random.default_rng(11)
     states = [random_state(chain, rng) for _ in range(5)]
-    q, qd, qdd = (np.stack(x) for x in zip(*states))
+    q, qd, qdd = (np.stack(x) for x in zip(*states, strict=True))
     batched = jax.jit(jax.vmap(lambda a, b, c: inverse_dynamics(chain, a, b, c)))(q, qd, qdd)
     single = np.stack([np.asarray(inverse_dynamics(chain, *s)) for s in states])
     assert np.abs(np.asarray(batched) - single).max() <= 1e-10

@@ -32,7 +32,7 @@ def box(mass: float = 10.0, size=DEFAULT_SIZE) -> Chain:
     size = np.asarray(size, dtype=float)
     if size.shape != (3,) or not (np.isfinite(size).all() and (size > 0).all()):
         raise JaxliftError(f"box size must be three positive lengths (m), got {size.tolist()}")
-    skeleton = chain_from_dict(read_json("box.json"), source="box.json")
+    skeleton = chain_from_dict(read_json("box.json"), source="box.json").replace(base=PAPER_TO_WORLD)
     width, depth, height = size
     extent_world = np.array([depth, width, height])  # along world x, y, z
     inertia_world = mass / 12.0 * np.diag([
@@ -48,5 +48,5 @@ def box(mass: float = 10.0, size=DEFAULT_SIZE) -> Chain:
     masses[-1] = mass
     inertia = np.zeros((n, 3, 3))
     inertia[-1] = R.T @ inertia_world @ R
-    return skeleton.replace(mass=masses, com=np.zeros((n, 3)), inertia=inertia, base=PAPER_TO_WORLD)
+    return skeleton.replace(mass=masses, com=np.zeros((n, 3)), inertia=inertia)
 

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import jax
 import numpy as np
@@ -90,7 +91,7 @@ class Chain:
                 f"chain {self.name!r} has no joint {joint_name!r}; joints: {', '.join(self.joint_names)}"
             ) from None
 
-    def replace(self, **changes) -> "Chain":
+    def replace(self, **changes) -> Chain:
         """A copy with some fields changed, validated again (numbers must be concrete)."""
         fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         fields.update(changes)
@@ -144,7 +145,7 @@ def make_chain(
         raise JaxliftError(f"chain {name!r} has duplicate joint names")
     if len(joint_types) != n:
         raise JaxliftError(f"chain {name!r}: {len(joint_types)} joint types for {n} joints")
-    for jn, jt in zip(joint_names, joint_types):
+    for jn, jt in zip(joint_names, joint_types, strict=True):
         if jt not in JOINT_TYPES:
             raise JaxliftError(f"joint {jn!r} has type {jt!r}; expected one of {JOINT_TYPES}")
     vec = {k: _array(k, v, (n,)) for k, v in dict(theta0=theta0, d=d, a=a, alpha=alpha).items()}
@@ -299,7 +300,7 @@ def combine_inertials(masses, coms, inertias):
     m = masses.sum()
     c = (masses[:, None] * coms).sum(0) / m
     inertia = np.zeros((3, 3))
-    for mi, ci, Ii in zip(masses, coms, inertias):
+    for mi, ci, Ii in zip(masses, coms, inertias, strict=True):
         r = ci - c
         inertia += Ii + mi * (r @ r * np.eye(3) - np.outer(r, r))
     return m, c, inertia

@@ -155,7 +155,7 @@ def _segment_inertials(skeleton: Chain, lengths, height, mass, sex, table) -> di
     n = skeleton.n
     out = dict(mass=np.zeros(n), com=np.zeros((n, 3)), inertia=np.zeros((n, 3, 3)))
     for frame_index, parts in per_link.items():
-        m, com, inertia = combine_inertials(*zip(*parts))
+        m, com, inertia = combine_inertials(*zip(*parts, strict=True))
         R, o = frames[frame_index, :3, :3], frames[frame_index, :3, 3]
         k = frame_index - 1
         out["mass"][k] = m

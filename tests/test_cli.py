@@ -1,0 +1,34 @@
+"""The command line: --help, --version, the models command and its errors."""
+
+import subprocess
+import sys
+
+import jaxlift
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "jaxlift.cli", *args], capture_output=True, text=True)
+
+
+def test_version_and_help():
+    out = run("--version")
+    assert out.returncode == 0 and out.stdout.strip() == f"jaxlift {jaxlift.__version__}"
+    out = run("--help")
+    assert out.returncode == 0 and "models" in out.stdout
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path):
+    out = run("models", "--out", str(tmp_path / "figs"), "--mass", "-5")
+    assert out.returncode == 2
+    assert out.stderr.strip().count("\n") == 0 and "human mass" in out.stderr
+    assert "Traceback" not in out.stderr
+    assert not (tmp_path / "figs").exists()
+
+
+def test_models_draws_every_model(tmp_path):
+    out = run("models", "--out", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    for name in ("human_arm", "human_joint_directions", "sawyer", "box", "scene"):
+        for suffix in (".png", ".pdf"):
+            assert (tmp_path / f"{name}{suffix}").stat().st_size > 5000
+    assert "right_j6" in out.stdout and "shoulder_flexion" in out.stdout
