@@ -33,6 +33,10 @@ from jaxlift.models.chain import Chain
 GRAVITY = (0.0, 0.0, -9.81)
 """Default gravity vector in the world frame (z up), m/s²."""
 
+SCAN_UNROLL = 2
+"""Links per step of the two ``lax.scan`` loops (measured: 2 is ~10 % faster than 1 and compiles
+as fast; full unrolling gains nothing more; ``experiments/bench_dynamics.py``)."""
+
 
 class Wrench(NamedTuple):
     """A wrench acting **on** a chain's last link.
@@ -69,12 +73,13 @@ def pseudo_inertia(mass, com, inertia):
     return jnp.concatenate([top, bottom], axis=-2)
 
 
-def _apply_generator(prismatic, M):
-    """``Q M`` for the joint generator ``Q`` (revolute: about z; prismatic: along z)."""
-    zero = jnp.zeros_like(M[0])
-    revolute_rows = jnp.stack([-M[1], M[0], zero, zero])
-    prismatic_rows = jnp.stack([zero, zero, M[3], zero])
-    return jnp.where(prismatic, prismatic_rows, revolute_rows)
+def _times_generator(prismatic, M):
+    """``M Q`` for rows ``M`` (..., 4) and the joint generator ``Q`` (revolute: rotation about z,
+    prismatic: translation along z): column operations, no product."""
+    zero = jnp.zeros_like(M[..., 0])
+    revolute = jnp.stack([M[..., 1], -M[..., 0], zero, zero], axis=-1)
+    prismatic_cols = jnp.stack([zero, zero, zero, M[..., 2]], axis=-1)
+    return jnp.where(prismatic, prismatic_cols, revolute)
 
 
 def inverse_dynamics(chain: Chain, q, qd, qdd, *, gravity=GRAVITY, wrench: Wrench | None = None):
@@ -91,48 +96,71 @@ def inverse_dynamics(chain: Chain, q, qd, qdd, *, gravity=GRAVITY, wrench: Wrenc
         (n,) joint torques (N·m) / forces (N) the joints must exert.  For an unactuated chain
         (the floating box) these are the residuals of its Newton-Euler equations.
 
-    One state; use ``jax.vmap`` over time points and tasks.
+    One state; ``jax.vmap`` it over time points and tasks, or use :func:`inverse_dynamics_batch`
+    for large batches.  Only the top three rows of ``A``, ``B``, ``C`` are kept (the last row of
+    ``A`` is ``[0 0 0 1]``, of its derivatives zero), and every product with ``Q_j`` is written as
+    a column operation, so that each link costs four 3x4·4x4 products forward and two backward.
     """
     dtype = jnp.result_type(q, qd, qdd, float)
     q, qd, qdd = (jnp.asarray(x, dtype) for x in (q, qd, qdd))
     prismatic = jnp.asarray(chain.is_prismatic)
     transforms = joint_transforms(chain, q)
     base = jnp.asarray(chain.base, dtype)
-    zero4 = jnp.zeros((4, 4), dtype)
+    zero34 = jnp.zeros((3, 4), dtype)
 
     def forward(carry, x):
-        A, B, C = carry
+        A, B, C = carry  # top 3x4 blocks of A_{j-1}, B_{j-1}, C_{j-1}
         T, is_p, v, acc = x
-        QT = _apply_generator(is_p, T)
-        QQT = _apply_generator(is_p, QT)
-        dA = A @ QT
-        A_next = A @ T
-        B_next = B @ T + dA * v
-        C_next = C @ T + 2.0 * v * (B @ QT) + A @ (QQT * v * v + QT * acc)
+        AQ = _times_generator(is_p, A)
+        AQQ = _times_generator(is_p, AQ)
+        BQ = _times_generator(is_p, B)
+        stacked = jnp.stack([A, AQ, B + AQ * v, C + 2.0 * v * BQ + AQQ * (v * v) + AQ * acc]) @ T
+        A_next, dA, B_next, C_next = stacked
         return (A_next, B_next, C_next), (A_next, dA, C_next)
 
-    _, (frames, dA, C) = jax.lax.scan(forward, (base, zero4, zero4), (transforms, prismatic, qd, qdd))
+    _, (frames, dA, C) = jax.lax.scan(
+        forward, (base[:3], zero34, zero34), (transforms, prismatic, qd, qdd), unroll=SCAN_UNROLL
+    )
 
     J = pseudo_inertia(chain.mass, chain.com, chain.inertia)
     mr = jnp.concatenate([chain.mass[:, None] * chain.com, chain.mass[:, None]], axis=1)
     T_next = jnp.concatenate([transforms[1:], jnp.eye(4, dtype=dtype)[None]], axis=0)
 
     def backward(carry, x):
-        D, E = carry
+        D, E = carry  # D_{i+1} (4x3: C's last row is zero, so D's last column is), E_{i+1}
         J_i, C_i, mr_i, T_n = x
         D = J_i @ C_i.T + T_n @ D
         E = mr_i + T_n @ E
         return (D, E), (D, E)
 
     _, (D, E) = jax.lax.scan(
-        backward, (zero4, jnp.zeros(4, dtype)), (J, C, mr, T_next), reverse=True
+        backward, (jnp.zeros((4, 3), dtype), jnp.zeros(4, dtype)), (J, C, mr, T_next), reverse=True,
+        unroll=SCAN_UNROLL,
     )
-    g4 = jnp.concatenate([jnp.asarray(gravity, dtype), jnp.zeros(1, dtype)])
-    tau = jnp.einsum("nij,nji->n", dA, D) - jnp.einsum("i,nij,nj->n", g4, dA, E)
+    g = jnp.asarray(gravity, dtype)
+    tau = jnp.einsum("nij,nji->n", dA, D) - jnp.einsum("i,nij,nj->n", g, dA, E)
 
     if wrench is not None:
-        tau = tau - generalized_wrench(chain, jnp.concatenate([base[None], frames]), wrench)
+        bottom = jnp.broadcast_to(jnp.array([0.0, 0.0, 0.0, 1.0], dtype), (chain.n, 1, 4))
+        all_frames = jnp.concatenate([base[None], jnp.concatenate([frames, bottom], axis=1)])
+        tau = tau - generalized_wrench(chain, all_frames, wrench)
     return tau
+
+
+def inverse_dynamics_batch(chain: Chain, q, qd, qdd, *, gravity=GRAVITY, wrench: Wrench | None = None,
+                           chunk_size: int = 64):
+    """:func:`inverse_dynamics` over a leading batch axis: ``q``, ``qd``, ``qdd`` (N, n) → (N, n).
+
+    ``wrench`` fields, if given, carry the same leading axis.  The batch is evaluated in chunks of
+    ``chunk_size`` states (``lax.map``), each chunk vectorised: a plain ``vmap`` over tens of
+    thousands of states streams every intermediate 4x4 array through memory and runs 3-5x slower
+    (``experiments/bench_dynamics.py``).
+    """
+    def one(args):
+        q_i, qd_i, qdd_i, w_i = args
+        return inverse_dynamics(chain, q_i, qd_i, qdd_i, gravity=gravity, wrench=w_i)
+
+    return jax.lax.map(one, (q, qd, qdd, wrench), batch_size=chunk_size)
 
 
 def generalized_wrench(chain: Chain, frames, wrench: Wrench):

@@ -174,3 +174,17 @@ def test_wrench_is_linear_and_acts_on_the_chain(chains):
     # pushing up on the flange helps carry the arm: the vertical global joint needs 49.05 N less
     assert lifted[2] == pytest.approx(free[2] - 49.05)
     assert free[2] == pytest.approx(float(np.sum(chain.mass)) * 9.81)
+
+
+def test_chunked_batch_equals_vmap(chains):
+    from jaxlift.dynamics import inverse_dynamics_batch
+
+    chain = chains["sawyer"]
+    rng = np.random.default_rng(12)
+    states = [random_state(chain, rng) for _ in range(37)]  # not a multiple of the chunk size
+    q, qd, qdd = (np.stack(x) for x in zip(*states, strict=True))
+    wrench = Wrench(rng.normal(size=(37, 3)), rng.normal(size=(37, 3)), rng.normal(size=(37, 3)))
+    chunked = inverse_dynamics_batch(chain, q, qd, qdd, wrench=wrench, chunk_size=8)
+    vmapped = jax.vmap(lambda a, b, c, w: inverse_dynamics(chain, a, b, c, wrench=w))(q, qd, qdd, wrench)
+    assert np.abs(np.asarray(chunked) - np.asarray(vmapped)).max() <= 1e-10
+    assert chunked.shape == (37, chain.n)
