@@ -1,0 +1,392 @@
+"""The lifting NLP of the seed paper (§3), for one task; batch it with ``vmap``.
+
+**Design variables** ``x`` (scaled, flat), per task:
+
+* human: the free profile parameters (:func:`jaxlift.bspline.static_map`) of ``global_z`` (the hip
+  may sink, a squat, within its bounds) and the 10 physical joints; ``global_x`` / ``global_y``
+  are fixed at 0 — the feet stay where the task puts them (constraint iii);
+* robot: the 7 arm joints (the pedestal is fixed, constraint iii);
+* box: the interior profile parameters of its 6 DOFs — its first and last control points are the
+  task's start and goal poses, level (constraint viii);
+* the human's grasp wrench on the box at every time point: force (scaled by 100 N) and couple
+  (scaled by 10 N·m), world frame.
+
+**Interpretations the paper leaves open** (written down once, here):
+
+* Grasps: the hand (DH frame 13) holds the middle of the box's near bottom edge, the flange (frame
+  10) the middle of the far bottom edge (:attr:`LiftTask.human_grasp`).  Each grasp transmits a
+  force and a bounded couple (two point forces cannot balance a moment about the line that
+  joins them); the equal and opposite wrench acts on the hand / flange.
+* Box EOM (vii): the box's 6 generalized forces are linear in the grasp wrenches and, away from
+  gimbal lock, the robot's wrench determines them one to one, so the robot's wrench is *solved*
+  from the box's Newton-Euler equations at every time point: they hold exactly, not as a penalty.
+* Static start and end (ix): ``q̇ = q̈ = 0`` at both ends for every DOF (built into the profiles);
+  so the box is in equilibrium at t = 0 and T and the vertical grasp forces carry its weight.
+* Box "forward" (iv) and range of motion (v): the box centre never moves backwards along the
+  start→goal direction; its near face stays ``toe_clearance`` in front of the human's feet; its
+  roll, pitch and yaw stay within ``box_tilt`` (bounds on its control points).
+* Joint limits (i): bounds on the control points (the convex-hull property makes them hold at
+  every instant).  Torque limits (ii): ``tau_min ≤ τ ≤ tau_max`` for the human's 10 physical
+  joints and the robot's 7 at every time point.
+* Objective (eq. 1): ``∫ Σ τ_i² dt`` over the human's 10 physical joints (not the global DOFs: the
+  legs are not modelled), trapezoidal rule; optionally each τ divided by its torque limit, and the
+  robot's torques added with a weight.
+
+All constraint functions are scaled: positions in m, torques divided by their limit, couples by
+their bound, the box's speed along its path by ``|goal − start| / T``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxlift import models
+from jaxlift.bspline import basis, static_map
+from jaxlift.dynamics import GRAVITY, Wrench, inverse_dynamics
+from jaxlift.kinematics import forward_kinematics, geometric_jacobian
+from jaxlift.models.chain import Chain
+from jaxlift.task import LiftTask
+
+FORCE_SCALE = 100.0
+MOMENT_SCALE = 10.0
+HUMAN_PHYSICAL = slice(3, 13)
+ROBOT_ARM = slice(3, 10)
+PAPER_COUNTS = {"n_variables": 224, "n_constraints": 894}
+
+
+@dataclasses.dataclass(frozen=True)
+class ProblemConfig:
+    """Static settings of the NLP (one compiled solver per distinct config).
+
+    n_ctrl: B-spline control points per DOF (default 8, as the paper).
+    n_time: time points for dynamics, constraints and the trapezoidal rule.  Default 21
+        (h = T/20): ``experiments/README.md`` shows the objective of the paper's lift changes by
+        < 1 % from 21 to 41 points.
+    normalize_torques: divide each τ by its torque limit in the objective (default False: the
+        paper's raw N·m).
+    robot_weight: weight of the robot's summed squared torques in the objective (default 0).
+    human_couple_limit, robot_couple_limit: bound on each component of a grasp couple, N·m.
+    box_tilt: bound on the box's roll, pitch and yaw, rad (default 10°).
+    toe_clearance: how far the box's near face stays in front of the feet, m.
+    """
+
+    n_ctrl: int = 8
+    n_time: int = 21
+    normalize_torques: bool = False
+    robot_weight: float = 0.0
+    human_couple_limit: float = 5.0
+    robot_couple_limit: float = 10.0
+    box_tilt: float = float(np.deg2rad(10.0))
+    toe_clearance: float = 0.05
+
+
+class LiftParams(NamedTuple):
+    """The numbers of one task, as arrays (a pytree: stack them to batch tasks)."""
+
+    human: Chain
+    robot: Chain
+    box: Chain
+    box_start: jax.Array  # (3,) m
+    box_goal: jax.Array  # (3,) m
+    duration: jax.Array  # () s
+    human_grasp: jax.Array  # (3,) in the box's last DH frame
+    robot_grasp: jax.Array  # (3,)
+    feet: jax.Array  # (3,) human floor position
+    box_depth: jax.Array  # () m
+
+
+class Profiles(NamedTuple):
+    """Sampled trajectories at the ``n_time`` points: q, q̇, q̈ (n_time, n) per chain."""
+
+    human: tuple
+    robot: tuple
+    box: tuple
+    time: jax.Array
+
+
+class Evaluation(NamedTuple):
+    """Everything the objective and constraints are made of, at one ``x``."""
+
+    objective: jax.Array  # () scaled: sum(residuals²)
+    residuals: jax.Array  # (n_time·k,) objective = sum of their squares
+    objective_physical: jax.Array  # () N²·m²·s (or normalised units)
+    eq: jax.Array  # (m_eq,)
+    ineq: jax.Array  # (m_in,)  feasible when <= 0
+    profiles: Profiles
+    human_tau: jax.Array  # (n_time, 13)
+    robot_tau: jax.Array  # (n_time, 10)
+    box_residual: jax.Array  # (n_time, 6)
+    human_wrench: jax.Array  # (n_time, 6) force, couple the hand applies on the box (world)
+    robot_wrench: jax.Array  # (n_time, 6)
+
+
+def make_params(task: LiftTask) -> LiftParams:
+    """The arrays of ``task``: its three chains, poses and grasp points."""
+    human = models.human_arm(
+        task.human_height, task.human_mass, task.human_sex, position=task.human_position, yaw=0.0
+    )
+    robot = models.sawyer(position=task.robot_position, yaw=np.pi, pedestal_height=task.robot_base_height)
+    box = models.box(task.box_mass, task.box_size)
+    # grasp points in the box's last DH frame: at zero rotation that frame is turned w.r.t. the world
+    R0 = np.asarray(forward_kinematics(box, np.zeros(box.n)))[-1, :3, :3]
+    return LiftParams(
+        human=human,
+        robot=robot,
+        box=box,
+        box_start=np.asarray(task.box_start),
+        box_goal=np.asarray(task.box_goal),
+        duration=np.asarray(task.duration),
+        human_grasp=R0.T @ task.human_grasp,
+        robot_grasp=R0.T @ task.robot_grasp,
+        feet=np.asarray(task.human_position),
+        box_depth=np.asarray(task.box_size[1]),
+    )
+
+
+def stack_params(params: list[LiftParams]) -> LiftParams:
+    """Stack per-task params along a new leading axis (tasks must share chain structures)."""
+    return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *params)
+
+
+class LiftProblem:
+    """The NLP for a :class:`ProblemConfig`: pure functions of ``(x, params)``.
+
+    Layout of ``x``: ``[human (11·n_free), robot (7·n_free), box (6·(n_free−2)), wrench (n_time·6)]``.
+    """
+
+    def __init__(self, config: ProblemConfig = ProblemConfig()):
+        self.config = config
+        b = basis(config.n_ctrl, config.n_time)
+        S = static_map(config.n_ctrl)
+        self.n_free = S.shape[1]
+        self.B0, self.B1, self.B2 = (jnp.asarray(m @ S) for m in (b.B0, b.B1, b.B2))
+        self.weights = jnp.asarray(b.weights)
+        self.s = b.s
+        nf = self.n_free
+        self.sizes = {"human": 11 * nf, "robot": 7 * nf, "box": 6 * (nf - 2), "wrench": config.n_time * 6}
+        self.n_variables = sum(self.sizes.values())
+        offsets = np.cumsum([0] + list(self.sizes.values()))
+        self.slices = {k: slice(int(offsets[i]), int(offsets[i + 1])) for i, k in enumerate(self.sizes)}
+        nt = config.n_time
+        self.n_eq = 6 * nt
+        self.n_ineq_per_time = 20 + 14 + 6 + 2
+        self.n_ineq = self.n_ineq_per_time * nt
+
+    # ---------------------------------------------------------------- variables <-> profiles
+    def unpack(self, x, params: LiftParams):
+        """Free profile parameters (n_dof, n_free) of each chain and the human wrench (n_time, 6)."""
+        nf = self.n_free
+        zh = x[self.slices["human"]].reshape(11, nf)
+        zr = x[self.slices["robot"]].reshape(7, nf)
+        zb_inner = x[self.slices["box"]].reshape(6, nf - 2)
+        w = x[self.slices["wrench"]].reshape(self.config.n_time, 6)
+        start = jnp.concatenate([params.box_start, jnp.zeros(3)])
+        goal = jnp.concatenate([params.box_goal, jnp.zeros(3)])
+        zb = jnp.concatenate([start[:, None], zb_inner, goal[:, None]], axis=1)
+        zh_full = jnp.concatenate([jnp.zeros((2, nf)), zh], axis=0)
+        zr_full = jnp.concatenate([jnp.zeros((3, nf)), zr], axis=0)
+        wrench = jnp.concatenate([w[:, :3] * FORCE_SCALE, w[:, 3:] * MOMENT_SCALE], axis=1)
+        return zh_full, zr_full, zb, wrench
+
+    def pack(self, zh_full, zr_full, zb, wrench):
+        """Inverse of :meth:`unpack` (the box's end columns are dropped)."""
+        w = jnp.concatenate([wrench[:, :3] / FORCE_SCALE, wrench[:, 3:] / MOMENT_SCALE], axis=1)
+        return jnp.concatenate([zh_full[2:].ravel(), zr_full[3:].ravel(), zb[:, 1:-1].ravel(), w.ravel()])
+
+    def profile(self, z, duration):
+        """(q, q̇, q̈), each (n_time, n_dof), from free parameters ``z`` (n_dof, n_free)."""
+        return (self.B0 @ z.T, self.B1 @ z.T / duration, self.B2 @ z.T / duration**2)
+
+    def bounds(self, params: LiftParams):
+        """Lower and upper bounds (n_variables,) on ``x`` (joint limits, box tilt, couples)."""
+        nf, cfg = self.n_free, self.config
+        inf = 1e20
+        h_lo = np.repeat(np.asarray(params.human.q_lower)[2:], nf)
+        h_hi = np.repeat(np.asarray(params.human.q_upper)[2:], nf)
+        r_lo = np.repeat(np.asarray(params.robot.q_lower)[3:], nf)
+        r_hi = np.repeat(np.asarray(params.robot.q_upper)[3:], nf)
+        b_lim = np.array([inf, inf, inf, cfg.box_tilt, cfg.box_tilt, cfg.box_tilt])
+        b_lo = np.repeat(-b_lim, nf - 2)
+        b_hi = np.repeat(b_lim, nf - 2)
+        w_lim = np.array([10.0] * 3 + [cfg.human_couple_limit / MOMENT_SCALE] * 3)
+        w_lo = np.tile(-w_lim, cfg.n_time)
+        w_hi = np.tile(w_lim, cfg.n_time)
+        return np.concatenate([h_lo, r_lo, b_lo, w_lo]), np.concatenate([h_hi, r_hi, b_hi, w_hi])
+
+    # ---------------------------------------------------------------- physics
+    def evaluate(self, x, params: LiftParams) -> Evaluation:
+        """Objective, constraints and the physics behind them at ``x`` for one task."""
+        cfg = self.config
+        zh, zr, zb, w_h = self.unpack(x, params)
+        T = params.duration
+        qh, qhd, qhdd = self.profile(zh, T)
+        qr, qrd, qrdd = self.profile(zr, T)
+        qb, qbd, qbdd = self.profile(zb, T)
+        box = params.box
+        grasps = jnp.stack([params.human_grasp, params.robot_grasp])
+
+        def box_step(q, qd, qdd, w):
+            frames = forward_kinematics(box, q)
+            last = frames[-1]
+            points = grasps @ last[:3, :3].T + last[:3, 3]
+            tau_free = inverse_dynamics(box, q, qd, qdd)
+
+            def grasp_map(p):
+                Jp, Jw = geometric_jacobian(box, frames, p, -1)
+                return jnp.concatenate([Jp.T, Jw.T], axis=1)  # (6, 6): wrench -> generalized force
+
+            G_h, G_r = grasp_map(points[0]), grasp_map(points[1])
+            w_r = jnp.linalg.solve(G_r, tau_free - G_h @ w)
+            residual = tau_free - G_h @ w - G_r @ w_r
+            return w_r, residual, points
+
+        w_r, box_residual, grasp_world = jax.vmap(box_step)(qb, qbd, qbdd, w_h)
+
+        def agent_step(chain, q, qd, qdd, w):
+            on_agent = Wrench(-w[:3], -w[3:], jnp.zeros(3))
+            tau = inverse_dynamics(chain, q, qd, qdd, gravity=GRAVITY, wrench=on_agent)
+            tip = forward_kinematics(chain, q)[-1, :3, 3]
+            return tau, tip
+
+        tau_h, hand = jax.vmap(lambda *a: agent_step(params.human, *a))(qh, qhd, qhdd, w_h)
+        tau_r, flange = jax.vmap(lambda *a: agent_step(params.robot, *a))(qr, qrd, qrdd, w_r)
+
+        # objective
+        human = params.human
+        robot = params.robot
+        h_limit = jnp.maximum(jnp.abs(human.tau_min), jnp.abs(human.tau_max))[HUMAN_PHYSICAL]
+        r_limit = robot.tau_max[ROBOT_ARM]
+        h_scale = h_limit if cfg.normalize_torques else jnp.ones_like(h_limit)
+        r_scale = r_limit if cfg.normalize_torques else jnp.ones_like(r_limit)
+        th = tau_h[:, HUMAN_PHYSICAL] / h_scale
+        tr = tau_r[:, ROBOT_ARM] / r_scale
+        reference = T * (
+            jnp.sum((0.5 * h_limit / h_scale) ** 2)
+            + cfg.robot_weight * jnp.sum((0.5 * r_limit / r_scale) ** 2)
+        )
+        root_w = jnp.sqrt(T * self.weights)[:, None]
+        residuals = jnp.concatenate(
+            [(root_w * th).ravel(), (jnp.sqrt(cfg.robot_weight) * root_w * tr).ravel()]
+        )
+        objective = jnp.sum(residuals**2)
+
+        # equalities: hand and flange on their grasp points
+        eq = jnp.concatenate([(hand - grasp_world[:, 0]).ravel(), (flange - grasp_world[:, 1]).ravel()])
+
+        # inequalities (<= 0)
+        tau_hp = tau_h[:, HUMAN_PHYSICAL]
+        tau_rp = tau_r[:, ROBOT_ARM]
+        h_upper = human.tau_max[HUMAN_PHYSICAL]
+        h_lower = human.tau_min[HUMAN_PHYSICAL]
+        ineq_h = jnp.concatenate(
+            [(tau_hp - h_upper) / jnp.abs(h_upper), (h_lower - tau_hp) / jnp.abs(h_lower)], axis=1
+        )
+        ineq_r = jnp.concatenate([(tau_rp - r_limit) / r_limit, (-r_limit - tau_rp) / r_limit], axis=1)
+        couple = w_r[:, 3:] / cfg.robot_couple_limit
+        ineq_c = jnp.concatenate([couple - 1.0, -couple - 1.0], axis=1)
+        path = params.box_goal - params.box_start
+        length = jnp.linalg.norm(path)
+        direction = path / jnp.maximum(length, 1e-9)
+        speed_scale = jnp.maximum(length, 1e-3) / T
+        progress = -(qbd[:, :3] @ direction) / speed_scale
+        forward = jnp.array([1.0, 0.0, 0.0])
+        front = (params.feet + cfg.toe_clearance) @ forward - (qb[:, :3] @ forward - 0.5 * params.box_depth)
+        ineq = jnp.concatenate([ineq_h, ineq_r, ineq_c, progress[:, None], front[:, None]], axis=1).ravel()
+
+        return Evaluation(
+            objective=objective / reference,
+            residuals=residuals / jnp.sqrt(reference),
+            objective_physical=objective,
+            eq=eq,
+            ineq=ineq,
+            profiles=Profiles((qh, qhd, qhdd), (qr, qrd, qrdd), (qb, qbd, qbdd), T * jnp.asarray(self.s)),
+            human_tau=tau_h,
+            robot_tau=tau_r,
+            box_residual=box_residual,
+            human_wrench=w_h,
+            robot_wrench=w_r,
+        )
+
+    # ---------------------------------------------------------------- what solvers call
+    def functions(self, params: LiftParams):
+        """``(f, c_eq, c_in)`` of ``x`` alone for a solver; the variable bounds are separate
+        (:meth:`bounds`)."""
+
+        def f(x):
+            return self.evaluate(x, params).objective
+
+        def c_eq(x):
+            return self.evaluate(x, params).eq
+
+        def c_in(x):
+            return self.evaluate(x, params).ineq
+
+        return f, c_eq, c_in
+
+    def initial_guess(self, params: LiftParams, *, ik_iterations: int = 100):
+        """A default starting point: inverse kinematics of hand and flange onto the box's start
+        and goal grasp points (damped least-squares steps clipped to the joint limits, from a
+        lifting posture / the Sawyer's neutral pose), interpolated linearly in between; the box
+        on the straight line from start to goal; the human carrying half the box's weight."""
+        nf = self.n_free
+        box = params.box
+        R0 = forward_kinematics(box, jnp.zeros(box.n))[-1, :3, :3]
+
+        def grasp_point(centre, local):
+            return centre + R0 @ local
+
+        human, robot = params.human, params.robot
+        h_nominal = (
+            jnp.zeros(human.n).at[jnp.array([4, 7, 9])].set(jnp.deg2rad(jnp.array([20.0, 30.0, 30.0])))
+        )
+        r_nominal = jnp.concatenate([jnp.zeros(3), jnp.array([0.0, -1.18, 0.0, 2.18, 0.0, 0.57, 3.3161])])
+        h_free = jnp.arange(human.n) >= 2
+        r_free = jnp.arange(robot.n) >= 3
+
+        def solve_ik(chain, nominal, free, target):
+            lo = jnp.where(free, chain.q_lower, 0.0)
+            hi = jnp.where(free, chain.q_upper, 0.0)
+
+            def step(_, q):
+                frames = forward_kinematics(chain, q)
+                tip = frames[-1, :3, 3]
+                J = geometric_jacobian(chain, frames, tip, -1)[0] * free
+                dq = J.T @ jnp.linalg.solve(J @ J.T + 1e-4 * jnp.eye(3), target - tip)
+                return jnp.clip(q + dq, lo, hi)
+
+            return jax.lax.fori_loop(0, ik_iterations, step, jnp.clip(nominal, lo, hi))
+
+        ends = []
+        for centre in (params.box_start, params.box_goal):
+            qh = solve_ik(human, h_nominal, h_free, grasp_point(centre, params.human_grasp))
+            qr = solve_ik(robot, r_nominal, r_free, grasp_point(centre, params.robot_grasp))
+            ends.append((qh, qr))
+        frac = jnp.linspace(0.0, 1.0, nf)
+
+        def interpolate(a, b):
+            return a[:, None] * (1 - frac) + b[:, None] * frac
+
+        zh = interpolate(ends[0][0], ends[1][0])
+        zr = interpolate(ends[0][1], ends[1][1])
+        start = jnp.concatenate([params.box_start, jnp.zeros(3)])
+        goal = jnp.concatenate([params.box_goal, jnp.zeros(3)])
+        zb = interpolate(start, goal)
+        weight = box.mass[-1] * -GRAVITY[2]
+        wrench = jnp.tile(jnp.array([0.0, 0.0, weight / 2, 0.0, 0.0, 0.0]), (self.config.n_time, 1))
+        return self.pack(zh, zr, zb, wrench)
+
+    def counts(self) -> dict:
+        """Our counts of design variables and nonlinear constraints beside the paper's."""
+        return {
+            "n_variables": self.n_variables,
+            "n_constraints": self.n_eq + self.n_ineq,
+            "n_equality": self.n_eq,
+            "n_inequality": self.n_ineq,
+            "paper_n_variables": PAPER_COUNTS["n_variables"],
+            "paper_n_constraints": PAPER_COUNTS["n_constraints"],
+        }

@@ -1,0 +1,65 @@
+"""The augmented-Lagrangian solver on small NLPs with known solutions."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxlift.solvers import alm
+
+
+def hs071():
+    """Hock-Schittkowski 71: f* = 17.0140173 at (1, 4.7429994, 3.8211503, 1.3794082)."""
+    return alm.Functions(
+        objective=lambda x, p: x[0] * x[3] * (x[0] + x[1] + x[2]) + x[2],
+        eq=lambda x, p: jnp.array([(x @ x - 40.0) / 10.0]),
+        ineq=lambda x, p: jnp.array([(25.0 - jnp.prod(x)) / 10.0]),
+    )
+
+
+def circle():
+    """Nearest point to (2, p) on the unit circle with x <= 0.8: a least-squares objective."""
+    return alm.Functions(
+        objective=lambda x, p: jnp.sum((x - jnp.array([2.0, p])) ** 2),
+        eq=lambda x, p: jnp.array([x @ x - 1.0]),
+        ineq=lambda x, p: jnp.array([x[0] - 0.8]),
+        residuals=lambda x, p: x - jnp.array([2.0, p]),
+    )
+
+
+def test_hs071_with_lbfgs_inner_solver():
+    settings = alm.ALMSettings(inner_solver="lbfgs", tol_stationarity=1e-7, max_inner=500)
+    state = jax.jit(lambda x0: alm.solve(hs071(), x0, None, jnp.ones(4), 5 * jnp.ones(4), settings))(
+        jnp.array([1.0, 5.0, 5.0, 1.0]))
+    assert int(state.status) == alm.CONVERGED
+    assert float(state.objective) == pytest.approx(17.0140173, rel=1e-6)
+    assert np.asarray(state.x) == pytest.approx([1.0, 4.7429994, 3.8211503, 1.3794082], abs=1e-5)
+    assert float(state.violation) <= 1e-6
+
+
+def test_batched_least_squares_with_levenberg_marquardt_and_a_bad_instance():
+    p = jnp.array([1.0, 0.2, -0.5, 0.0])
+    x0 = jnp.array([[1.0, 1.0], [0.5, -0.2], [np.nan, 0.0], [-0.3, 0.9]])
+    lo, hi = jnp.full((4, 2), -1e20), jnp.full((4, 2), 1e20)
+    states = jax.jit(jax.vmap(lambda x, q, a, b: alm.solve(circle(), x, q, a, b)))(x0, p, lo, hi)
+    status = np.asarray(states.status)
+    assert status[2] == alm.NON_FINITE
+    for k in (0, 1, 3):
+        assert status[k] == alm.CONVERGED
+        x = np.asarray(states.x[k])
+        target = np.array([2.0, float(p[k])])
+        unconstrained = target / np.linalg.norm(target)
+        expected = unconstrained if unconstrained[0] <= 0.8 else np.array([0.8, np.sign(p[k]) * 0.6])
+        if p[k] == 0.0:
+            expected = np.array([0.8, abs(x[1])])  # either side of the axis is optimal
+        assert x == pytest.approx(expected, abs=1e-5)
+
+
+def test_sharded_batch_equals_vmapped_batch():
+    p = jnp.linspace(-1.0, 1.0, 5)
+    x0 = jnp.tile(jnp.array([0.6, 0.1]), (5, 1))
+    lo, hi = jnp.full((5, 2), -1e20), jnp.full((5, 2), 1e20)
+    sharded = alm.solve_batch(circle(), x0, p, lo, hi)
+    vmapped = jax.vmap(lambda x, q, a, b: alm.solve(circle(), x, q, a, b))(x0, p, lo, hi)
+    assert np.allclose(np.asarray(sharded.x), np.asarray(vmapped.x), atol=1e-10)
+    assert (np.asarray(sharded.status) == alm.CONVERGED).all()

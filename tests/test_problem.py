@@ -1,0 +1,70 @@
+"""The lifting NLP: layout, counts and the physics built into it."""
+
+import jax
+import numpy as np
+import pytest
+
+from jaxlift.problem import LiftProblem, ProblemConfig, make_params
+from jaxlift.task import paper_task
+
+CONFIG = ProblemConfig(n_ctrl=8, n_time=6)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    problem = LiftProblem(CONFIG)
+    params = make_params(paper_task())
+    x0 = jax.jit(problem.initial_guess)(params)
+    evaluation = jax.jit(problem.evaluate)(x0, params)
+    return problem, params, x0, evaluation
+
+
+def test_counts(setup):
+    problem, *_ = setup
+    counts = problem.counts()
+    assert counts["n_variables"] == 11 * 4 + 7 * 4 + 6 * 2 + 6 * 6
+    assert counts["n_constraints"] == 6 * 6 + 42 * 6
+    assert counts["paper_n_variables"] == 224 and counts["paper_n_constraints"] == 894
+
+
+def test_pack_unpack_round_trip(setup):
+    problem, params, x0, _ = setup
+    x = np.random.default_rng(0).normal(size=problem.n_variables)
+    assert np.allclose(problem.pack(*problem.unpack(x, params)), x)
+
+
+def test_box_equations_of_motion_hold_by_construction(setup):
+    problem, params, x0, ev = setup
+    assert np.abs(np.asarray(ev.box_residual)).max() < 1e-9
+    x = np.asarray(x0) + 0.05 * np.random.default_rng(1).normal(size=x0.shape)
+    assert np.abs(np.asarray(problem.evaluate(x, params).box_residual)).max() < 1e-9
+
+
+def test_static_start_and_end_and_box_poses(setup):
+    problem, params, _, ev = setup
+    for _q, qd, qdd in (ev.profiles.human, ev.profiles.robot, ev.profiles.box):
+        assert np.abs(np.asarray(qd)[[0, -1]]).max() < 1e-9
+        assert np.abs(np.asarray(qdd)[[0, -1]]).max() < 1e-9
+    qb = np.asarray(ev.profiles.box[0])
+    assert np.allclose(qb[0, :3], params.box_start) and np.allclose(qb[-1, :3], params.box_goal)
+    assert np.allclose(qb[[0, -1], 3:], 0.0)
+    # at rest the grasps carry the box: vertical forces add up to its weight
+    vertical = np.asarray(ev.human_wrench)[:, 2] + np.asarray(ev.robot_wrench)[:, 2]
+    assert vertical[[0, -1]] == pytest.approx([10.0 * 9.81] * 2, rel=1e-9)
+
+
+def test_initial_guess_puts_hand_and_flange_on_the_box_at_both_ends(setup):
+    problem, params, x0, ev = setup
+    eq = np.asarray(ev.eq).reshape(2, CONFIG.n_time, 3)
+    assert np.abs(eq[:, [0, -1]]).max() < 1e-6
+    lo, hi = problem.bounds(params)
+    assert np.all(np.asarray(x0) >= lo - 1e-12) and np.all(np.asarray(x0) <= hi + 1e-12)
+
+
+def test_objective_is_the_trapezoidal_integral_of_squared_human_torques(setup):
+    problem, params, _, ev = setup
+    tau = np.asarray(ev.human_tau)[:, 3:13]
+    t = np.asarray(ev.profiles.time)
+    integral = np.trapezoid(np.sum(tau**2, axis=1), t)
+    assert float(ev.objective_physical) == pytest.approx(integral, rel=1e-12)
+    assert float(np.sum(np.asarray(ev.residuals) ** 2)) == pytest.approx(float(ev.objective), rel=1e-12)
