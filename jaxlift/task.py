@@ -10,13 +10,13 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from jaxlift.errors import JaxliftError
+from jaxlift.files import read_structured
 from jaxlift.models.human import HEIGHT_RANGE, MASS_RANGE, SEXES
 
 PAPER_STANDING_DISTANCE = 1.3
@@ -183,13 +183,7 @@ def task_grid(base: LiftTask | None = None, **axes) -> list[LiftTask]:
 
 def load_task(path: str | Path) -> LiftTask:
     """A task from a TOML file whose keys are :class:`LiftTask` fields (missing = paper task)."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise JaxliftError(f"task file {path} does not exist") from None
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise JaxliftError(f"task file {path} is not valid TOML: {err}") from None
+    data = read_structured(path, "task file", "TOML")
     fields = {f.name for f in dataclasses.fields(LiftTask)}
     unknown = set(data) - fields
     if unknown:

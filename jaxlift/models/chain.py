@@ -277,14 +277,9 @@ def chain_from_dict(data: dict, *, source: str = "chain") -> Chain:
 
 def load_chain(path: str | Path) -> Chain:
     """Read a chain from a JSON file in the format of :func:`save_chain`."""
-    path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise JaxliftError(f"chain file {path} does not exist") from None
-    except (OSError, json.JSONDecodeError) as err:
-        raise JaxliftError(f"chain file {path} is not valid JSON: {err}") from None
-    return chain_from_dict(data, source=str(path))
+    from jaxlift.files import read_structured
+
+    return chain_from_dict(read_structured(path, "chain file", "JSON"), source=str(path))
 
 
 def save_chain(chain: Chain, path: str | Path) -> None:
