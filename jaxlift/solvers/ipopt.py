@@ -1,0 +1,197 @@
+"""A reference solver: the same NLP handed to IPOPT (``cyipopt``) with exact JAX derivatives.
+
+Solves ``min f(x)  s.t.  c_eq(x) = 0,  c_in(x) <= 0,  lo <= x <= hi`` for one task on the CPU,
+one instance at a time — a check on :mod:`jaxlift.solvers.alm`, not a batched solver.  The
+objective, its gradient, the constraints ``c = [c_eq, c_in]`` (m,), their dense Jacobian (m, n)
+and the Lagrangian's Hessian (lower triangle) are jitted once per :class:`ProblemConfig` with the
+task's params as arguments, so tasks of one shape share the compiled functions.
+
+Needs the optional dependency ``cyipopt`` (``pip install jaxlift[ipopt]``).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+NO_BOUND = 1e20
+STATUS = {
+    0: "converged",
+    1: "acceptable",
+    -1: "iteration_limit",
+    2: "infeasible",
+    -4: "time_limit",
+    -5: "time_limit",
+}
+_CACHE: dict = {}
+
+
+class IpoptResult(NamedTuple):
+    """What :func:`solve_ipopt` returns (all on the scaled problem).
+
+    x: (n_variables,) the last iterate.  status: ``"converged"``, ``"acceptable"``,
+    ``"iteration_limit"``, ``"infeasible"``, ``"time_limit"`` or ``"failed: <IPOPT's message>"``.
+    objective: scaled f(x).  iterations: IPOPT's iteration count.  solve_time_s,
+    compile_time_s: wall-clock seconds of the IPOPT run and of jitting and warming up the
+    derivatives (0 when they came from the cache).  max_violation: max of |c_eq|, max(c_in, 0)
+    and the bound violation at ``x``.
+    """
+
+    x: np.ndarray
+    status: str
+    objective: float
+    iterations: int
+    solve_time_s: float
+    compile_time_s: float
+    max_violation: float
+
+
+def _compiled(problem, hessian: bool):
+    """The jitted functions of ``(x, params)`` for ``problem``'s config, built once."""
+    key = (type(problem), problem.config, hessian)
+    if key in _CACHE:
+        return _CACHE[key], False
+    n = problem.n_variables
+    rows, cols = np.tril_indices(n)
+
+    def f(x, p):
+        return problem.evaluate(x, p).objective
+
+    def c(x, p):
+        ev = problem.evaluate(x, p)
+        return jnp.concatenate([ev.eq, ev.ineq])
+
+    fns = {"f": jax.jit(f), "grad": jax.jit(jax.grad(f)), "c": jax.jit(c), "jac": jax.jit(jax.jacfwd(c))}
+    if hessian:
+
+        def lagrangian(x, lam, sigma, p):
+            return sigma * f(x, p) + lam @ c(x, p)
+
+        hess = jax.hessian(lagrangian)
+        fns["hess"] = jax.jit(lambda x, lam, sigma, p: hess(x, lam, sigma, p)[rows, cols])
+        fns["hess_rows"], fns["hess_cols"] = rows, cols
+    _CACHE[key] = fns
+    return fns, True
+
+
+class _Nlp:
+    """The callbacks ``cyipopt.Problem`` calls, all returning float64 NumPy arrays."""
+
+    def __init__(self, fns, params, n, m):
+        self.fns, self.params, self.iterations = fns, params, 0
+        self.jac_rows, self.jac_cols = (a.ravel() for a in np.indices((m, n)))  # dense, row-major
+
+    def objective(self, x):
+        return float(self.fns["f"](x, self.params))
+
+    def gradient(self, x):
+        return np.asarray(self.fns["grad"](x, self.params))
+
+    def constraints(self, x):
+        return np.asarray(self.fns["c"](x, self.params))
+
+    def jacobianstructure(self):
+        return self.jac_rows, self.jac_cols
+
+    def jacobian(self, x):
+        return np.asarray(self.fns["jac"](x, self.params)).ravel()
+
+    def intermediate(self, alg_mod, iter_count, *args):
+        self.iterations = int(iter_count)
+        return True
+
+
+class _NlpExact(_Nlp):
+    """:class:`_Nlp` with the Lagrangian's Hessian (cyipopt uses L-BFGS when these are absent)."""
+
+    def hessianstructure(self):
+        return self.fns["hess_rows"], self.fns["hess_cols"]
+
+    def hessian(self, x, lam, obj_factor):
+        return np.asarray(self.fns["hess"](x, lam, obj_factor, self.params))
+
+
+def solve_ipopt(
+    problem,
+    params,
+    x0,
+    *,
+    tol: float = 1e-8,
+    constr_viol_tol: float = 1e-6,
+    max_iter: int = 3000,
+    hessian: str = "exact",
+    print_level: int = 0,
+    scaling: str = "none",
+    options: dict | None = None,
+) -> IpoptResult:
+    """Solve ``problem`` (a :class:`jaxlift.problem.LiftProblem`) for one task with IPOPT.
+
+    Args:
+        params: the task's :class:`LiftParams` (unbatched).  x0: (n_variables,) start.
+        tol, constr_viol_tol, max_iter, print_level: IPOPT's options of those names.
+        hessian: ``"exact"`` (JAX Hessian of the Lagrangian) or ``"limited-memory"`` (L-BFGS).
+        scaling: IPOPT's ``nlp_scaling_method`` (``"none"``: the problem is already scaled, or
+            ``"gradient-based"``).  options: further IPOPT options, e.g. ``{"max_wall_time": 60.0}``
+            (IPOPT's option types are strict: reals as floats).
+    """
+    import cyipopt
+
+    if hessian not in ("exact", "limited-memory"):
+        raise ValueError(f"hessian must be 'exact' or 'limited-memory', got {hessian!r}")
+    exact = hessian == "exact"
+    fns, fresh = _compiled(problem, exact)
+    n, m = problem.n_variables, problem.n_eq + problem.n_ineq
+    x0 = np.asarray(x0, dtype=np.float64)
+    t0 = time.perf_counter()
+    warm = [fns["f"](x0, params), fns["grad"](x0, params), fns["c"](x0, params), fns["jac"](x0, params)]
+    if exact:
+        warm.append(fns["hess"](x0, np.zeros(m), 1.0, params))
+    jax.block_until_ready(warm)
+    compile_time = time.perf_counter() - t0 if fresh else 0.0
+
+    lo, hi = (np.asarray(b, dtype=np.float64) for b in problem.bounds(params))
+    cl = np.concatenate([np.zeros(problem.n_eq), np.full(problem.n_ineq, -NO_BOUND)])
+    cu = np.zeros(m)
+    nlp = (_NlpExact if exact else _Nlp)(fns, params, n, m)
+    solver = cyipopt.Problem(n=n, m=m, problem_obj=nlp, lb=lo, ub=hi, cl=cl, cu=cu)
+    settings = {
+        "sb": "yes",
+        "tol": float(tol),
+        "constr_viol_tol": float(constr_viol_tol),
+        "max_iter": int(max_iter),
+        "print_level": int(print_level),
+        "mu_strategy": "adaptive",
+        "nlp_scaling_method": scaling,
+        "hessian_approximation": hessian,
+        **(options or {}),
+    }
+    for name, value in settings.items():
+        solver.add_option(name, value)
+    t0 = time.perf_counter()
+    x, info = solver.solve(np.clip(x0, lo, hi))
+    solve_time = time.perf_counter() - t0
+
+    c = np.asarray(fns["c"](x, params))
+    violation = max(
+        float(np.max(np.abs(c[: problem.n_eq]))),
+        float(np.max(c[problem.n_eq :])),
+        0.0,
+        float(np.max(np.maximum(lo - x, x - hi))),
+    )
+    code = int(info["status"])
+    message = info["status_msg"]
+    message = message.decode() if isinstance(message, bytes) else str(message)
+    status = STATUS.get(code, f"failed: {message}")
+    return IpoptResult(
+        x=np.asarray(x),
+        status=status,
+        objective=float(fns["f"](x, params)),
+        iterations=nlp.iterations,
+        solve_time_s=solve_time,
+        compile_time_s=compile_time,
+        max_violation=violation,
+    )
