@@ -380,6 +380,23 @@ class LiftProblem:
         wrench = jnp.tile(jnp.array([0.0, 0.0, weight / 2, 0.0, 0.0, 0.0]), (self.config.n_time, 1))
         return self.pack(zh, zr, zb, wrench)
 
+    def solver_functions(self):
+        """The scaled NLP for :mod:`jaxlift.solvers.alm`: one :meth:`evaluate` serves the
+        objective, its residuals and both constraint sets."""
+        from jaxlift.solvers.alm import Functions
+
+        def combined(x, params):
+            ev = self.evaluate(x, params)
+            return ev.objective, ev.eq, ev.ineq, ev.residuals
+
+        return Functions(
+            objective=lambda x, p: self.evaluate(x, p).objective,
+            eq=lambda x, p: self.evaluate(x, p).eq,
+            ineq=lambda x, p: self.evaluate(x, p).ineq,
+            residuals=lambda x, p: self.evaluate(x, p).residuals,
+            combined=combined,
+        )
+
     def counts(self) -> dict:
         """Our counts of design variables and nonlinear constraints beside the paper's."""
         return {

@@ -63,3 +63,17 @@ def test_sharded_batch_equals_vmapped_batch():
     vmapped = jax.vmap(lambda x, q, a, b: alm.solve(circle(), x, q, a, b))(x0, p, lo, hi)
     assert np.allclose(np.asarray(sharded.x), np.asarray(vmapped.x), atol=1e-10)
     assert (np.asarray(sharded.status) == alm.CONVERGED).all()
+
+
+def test_combined_evaluation_gives_the_same_solution():
+    separate = circle()
+
+    def combined(x, p):
+        return separate.objective(x, p), separate.eq(x, p), separate.ineq(x, p), separate.residuals(x, p)
+
+    together = separate._replace(combined=combined)
+    lo, hi = jnp.full(2, -1e20), jnp.full(2, 1e20)
+    a = alm.solve(separate, jnp.array([0.5, 0.1]), 0.3, lo, hi)
+    b = alm.solve(together, jnp.array([0.5, 0.1]), 0.3, lo, hi)
+    assert int(b.status) == alm.CONVERGED
+    assert np.allclose(np.asarray(a.x), np.asarray(b.x), atol=1e-12)

@@ -68,3 +68,12 @@ def test_objective_is_the_trapezoidal_integral_of_squared_human_torques(setup):
     integral = np.trapezoid(np.sum(tau**2, axis=1), t)
     assert float(ev.objective_physical) == pytest.approx(integral, rel=1e-12)
     assert float(np.sum(np.asarray(ev.residuals) ** 2)) == pytest.approx(float(ev.objective), rel=1e-12)
+
+
+def test_solver_functions_agree_with_evaluate(setup):
+    problem, params, x0, ev = setup
+    functions = problem.solver_functions()
+    f, eq, ineq, r = functions.combined(x0, params)
+    assert float(f) == pytest.approx(float(ev.objective), rel=1e-12)
+    assert np.allclose(eq, ev.eq) and np.allclose(ineq, ev.ineq) and np.allclose(r, ev.residuals)
+    assert float(functions.objective(x0, params)) == pytest.approx(float(f), rel=1e-12)

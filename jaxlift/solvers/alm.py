@@ -75,19 +75,33 @@ class Functions(NamedTuple):
 
     ``residuals`` (optional) returns ``r`` with ``objective = sum(r²)``; with it the inner solver
     may be Levenberg-Marquardt on the augmented Lagrangian written as a sum of squares.
+    ``combined`` (optional) returns ``(objective, eq, ineq, residuals or None)`` from one
+    evaluation; when given, the solver's hot loops call it instead of the separate functions.
     """
 
     objective: Callable
     eq: Callable
     ineq: Callable
     residuals: Callable | None = None
+    combined: Callable | None = None
 
 
-def _inequalities(functions, x, params, lo, hi):
-    g = functions.ineq(x, params)
+def _evaluate(functions: Functions, x, params):
+    """``(objective, eq, ineq, residuals)`` at ``x``, from one evaluation where possible."""
+    if functions.combined is not None:
+        return functions.combined(x, params)
+    r = functions.residuals(x, params) if functions.residuals is not None else None
+    return functions.objective(x, params), functions.eq(x, params), functions.ineq(x, params), r
+
+
+def _with_bounds(g, x, lo, hi):
     lower = jnp.where(lo > -NO_BOUND, lo - x, -1.0)
     upper = jnp.where(hi < NO_BOUND, x - hi, -1.0)
     return jnp.concatenate([g, lower, upper])
+
+
+def _inequalities(functions, x, params, lo, hi):
+    return _with_bounds(functions.ineq(x, params), x, lo, hi)
 
 
 def _violation(c, g):
@@ -105,9 +119,8 @@ def solve(functions: Functions, x0, params, lo, hi, settings: ALMSettings = ALMS
     )
 
     def augmented(x, lam, mu, rho_eq, rho_in):
-        f = functions.objective(x, params)
-        c = functions.eq(x, params)
-        g = _inequalities(functions, x, params, lo, hi)
+        f, c, g, _ = _evaluate(functions, x, params)
+        g = _with_bounds(g, x, lo, hi)
         shifted = jnp.maximum(0.0, mu + rho_in * g)
         return f + lam @ c + 0.5 * jnp.sum(rho_eq * c * c) + jnp.sum((shifted**2 - mu**2) / (2.0 * rho_in))
 
@@ -142,9 +155,8 @@ def solve(functions: Functions, x0, params, lo, hi, settings: ALMSettings = ALMS
         sq_eq, sq_in = jnp.sqrt(rho_eq), jnp.sqrt(rho_in)
 
         def R(y):
-            r = functions.residuals(y, params)
-            c = functions.eq(y, params)
-            g = _inequalities(functions, y, params, lo, hi)
+            _, c, g, r = _evaluate(functions, y, params)
+            g = _with_bounds(g, y, lo, hi)
             return jnp.concatenate(
                 [jnp.sqrt(2.0) * r, sq_eq * (c + lam / rho_eq), sq_in * jnp.maximum(0.0, g + mu / rho_in)]
             )
