@@ -15,6 +15,7 @@ $(VENV)/.installed: pyproject.toml $(BIN)/activate
 
 demo: $(VENV)/.installed
 	$(BIN)/jaxlift models --out figures
+	$(BIN)/jaxlift solve --paper --out db/paper.h5
 
 test: $(VENV)/.installed
 	$(BIN)/python -m pytest

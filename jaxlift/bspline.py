@@ -54,12 +54,10 @@ def basis(n_ctrl: int = 8, n_time: int = 21) -> Basis:
         for k in range(n_ctrl):
             coefficients = np.zeros(n_ctrl)
             coefficients[k] = 1.0
-            spline = BSpline(knots, coefficients, DEGREE, extrapolate=False)
+            # extrapolate=True: s = 1 is evaluated on the last interval (its left limit)
+            spline = BSpline(knots, coefficients, DEGREE, extrapolate=True)
             columns.append(spline.derivative(derivative)(s) if derivative else spline(s))
-        mats.append(np.nan_to_num(np.stack(columns, axis=1)))
-    # scipy evaluates the right end of the last interval as NaN with extrapolate=False; fix q(1)
-    mats[0][-1] = 0.0
-    mats[0][-1, -1] = 1.0
+        mats.append(np.stack(columns, axis=1))
     h = np.diff(s)
     weights = np.zeros(n_time)
     weights[:-1] += h / 2

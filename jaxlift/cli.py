@@ -19,8 +19,14 @@ CACHE_DIR = Path(os.environ.get("JAXLIFT_CACHE_DIR", Path.home() / ".cache" / "j
 """Persistent XLA compilation cache of the CLI (override with ``JAXLIFT_CACHE_DIR``)."""
 
 SAMPLE_HUMAN_POSTURE_DEG = {
-    "trunk_flexion": 25, "trunk_rotation": 10, "shoulder_abduction": 20, "shoulder_flexion": 60,
-    "shoulder_internal_rotation": 20, "elbow_flexion": 70, "forearm_pronation": 40, "wrist_flexion": 15,
+    "trunk_flexion": 25,
+    "trunk_rotation": 10,
+    "shoulder_abduction": 20,
+    "shoulder_flexion": 60,
+    "shoulder_internal_rotation": 20,
+    "elbow_flexion": 70,
+    "forearm_pronation": 40,
+    "wrist_flexion": 15,
 }
 """A lifting-like posture for pictures, degrees (joints not named stay at zero)."""
 
@@ -56,47 +62,174 @@ def cmd_models(args) -> int:
         for i, name in enumerate(chain.joint_names):
             unit = "m" if chain.joint_types[i] == "prismatic" else "deg"
             scale = 1.0 if unit == "m" else 180 / np.pi
-            print(f"  {name:28s} [{chain.q_lower[i] * scale:8.1f}, {chain.q_upper[i] * scale:8.1f}] {unit:3s}"
-                  f"  tau [{chain.tau_min[i]:7.1f}, {chain.tau_max[i]:6.1f}]  link {chain.mass[i]:6.3f} kg")
+            print(
+                f"  {name:28s} [{chain.q_lower[i] * scale:8.1f}, {chain.q_upper[i] * scale:8.1f}] {unit:3s}"
+                f"  tau [{chain.tau_min[i]:7.1f}, {chain.tau_max[i]:6.1f}]  link {chain.mass[i]:6.3f} kg"
+            )
     q_box = np.array([0.65, 0.0, 0.9, 0.2, -0.3, 0.5])
     human_q = human_sample_posture(human)
     out = Path(args.out)
     files = []
-    files += model_figure(out / "human_arm", [
-        ("human arm, zero posture (arrows: positive axes of joints 4-13)",
-         [(human, np.zeros(human.n), "C0", None)], (15, -35)),
-        ("human arm, sample posture", [(human, human_q, "C0", None)], (15, -35)),
-    ])
+    files += model_figure(
+        out / "human_arm",
+        [
+            (
+                "human arm, zero posture (arrows: positive axes of joints 4-13)",
+                [(human, np.zeros(human.n), "C0", None)],
+                (15, -35),
+            ),
+            ("human arm, sample posture", [(human, human_q, "C0", None)], (15, -35)),
+        ],
+    )
     elbow_bent = np.zeros(human.n)
     elbow_bent[human.index("elbow_flexion")] = np.pi / 2
     front, side, top = (10, -20), (5, -90), (60, -30)
-    moves = [("trunk_lateral_bending", np.zeros(human.n), (5, 0)),
-             ("trunk_flexion", np.zeros(human.n), side),
-             ("trunk_rotation", elbow_bent, top),
-             ("shoulder_abduction", np.zeros(human.n), (5, 0)),
-             ("shoulder_flexion", np.zeros(human.n), side),
-             ("shoulder_internal_rotation", elbow_bent, top),
-             ("elbow_flexion", np.zeros(human.n), side),
-             ("forearm_pronation", elbow_bent, front),
-             ("wrist_ulnar_deviation", np.zeros(human.n), side),
-             ("wrist_flexion", np.zeros(human.n), (5, 0))]
+    moves = [
+        ("trunk_lateral_bending", np.zeros(human.n), (5, 0)),
+        ("trunk_flexion", np.zeros(human.n), side),
+        ("trunk_rotation", elbow_bent, top),
+        ("shoulder_abduction", np.zeros(human.n), (5, 0)),
+        ("shoulder_flexion", np.zeros(human.n), side),
+        ("shoulder_internal_rotation", elbow_bent, top),
+        ("elbow_flexion", np.zeros(human.n), side),
+        ("forearm_pronation", elbow_bent, front),
+        ("wrist_ulnar_deviation", np.zeros(human.n), side),
+        ("wrist_flexion", np.zeros(human.n), (5, 0)),
+    ]
     files += joint_directions_figure(out / "human_joint_directions", human, moves)
-    files += model_figure(out / "sawyer", [
-        ("Sawyer, all joints at zero", [(robot, np.zeros(robot.n), "C1", None)], (20, 60)),
-        ("Sawyer, neutral pose", [(robot, neutral_configuration(), "C1", None)], (20, 60)),
-    ])
-    files += model_figure(out / "box", [
-        ("box at zero", [(box, np.zeros(box.n), "C2", DEFAULT_SIZE)], (25, -60)),
-        ("box moved and turned", [(box, q_box, "C2", DEFAULT_SIZE)], (25, -60)),
-    ])
-    files += model_figure(out / "scene", [
-        ("human, Sawyer and box in the world", [
-            (human, human_q, "C0", None), (robot, neutral_configuration(), "C1", None),
-            (box, np.array([0.65, 0.0, 0.75, 0, 0, 0]), "C2", DEFAULT_SIZE)], (20, -70)),
-    ])
+    files += model_figure(
+        out / "sawyer",
+        [
+            ("Sawyer, all joints at zero", [(robot, np.zeros(robot.n), "C1", None)], (20, 60)),
+            ("Sawyer, neutral pose", [(robot, neutral_configuration(), "C1", None)], (20, 60)),
+        ],
+    )
+    files += model_figure(
+        out / "box",
+        [
+            ("box at zero", [(box, np.zeros(box.n), "C2", DEFAULT_SIZE)], (25, -60)),
+            ("box moved and turned", [(box, q_box, "C2", DEFAULT_SIZE)], (25, -60)),
+        ],
+    )
+    files += model_figure(
+        out / "scene",
+        [
+            (
+                "human, Sawyer and box in the world",
+                [
+                    (human, human_q, "C0", None),
+                    (robot, neutral_configuration(), "C1", None),
+                    (box, np.array([0.65, 0.0, 0.75, 0, 0, 0]), "C2", DEFAULT_SIZE),
+                ],
+                (20, -70),
+            ),
+        ],
+    )
     for f in files:
         print(f"wrote {f}")
     return 0
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z in metres, got {text!r}") from None
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"expected three comma-separated numbers X,Y,Z, got {text!r}")
+    return values
+
+
+def task_from_args(args):
+    """The task of ``jaxlift solve``'s flags: the paper's task, a TOML file, and flag overrides."""
+    from jaxlift.task import load_task, paper_task
+
+    task = load_task(args.task) if args.task else paper_task()
+    changes = {}
+    for flag, field in (
+        ("mass", "box_mass"),
+        ("duration", "duration"),
+        ("start", "box_start"),
+        ("goal", "box_goal"),
+    ):
+        value = getattr(args, flag)
+        if value is not None:
+            changes[field] = value
+    return task.replace(**changes) if changes else task
+
+
+def cmd_solve(args) -> int:
+    """Solve one lift; print a summary (or one JSON object); exit 1 when it did not converge."""
+    import json
+
+    from jaxlift import models
+    from jaxlift.lift import solve_task
+    from jaxlift.problem import LiftProblem, ProblemConfig
+
+    if args.paper and (
+        args.task or any(getattr(args, f) is not None for f in ("mass", "duration", "start", "goal"))
+    ):
+        raise JaxliftError(
+            "--paper solves the paper's task as it is; drop --task / --mass / --duration / --start / --goal"
+        )
+    if args.solver == "ipopt":
+        try:
+            import cyipopt  # noqa: F401
+        except ImportError:
+            raise JaxliftError("--solver ipopt needs cyipopt: pip install 'jaxlift[ipopt]'") from None
+    task = task_from_args(args)
+    config = ProblemConfig()
+    result = solve_task(task, config, solver=args.solver)
+    problem = LiftProblem(config)
+    counts = problem.counts()
+    human = models.human_arm(task.human_height, task.human_mass, task.human_sex)
+    robot = models.sawyer()
+    peaks = result.peak_torques(np.array(human.joint_names), np.array(robot.joint_names))
+    if args.out:
+        from jaxlift.database import write_lifts
+
+        write_lifts(args.out, [result])
+    summary = {
+        "status": result.status,
+        "objective": result.objective,
+        "objective_physical": result.objective_physical,
+        "max_violation": result.max_violation,
+        "iterations": result.iterations,
+        "solve_time_s": result.solve_time_s,
+        "compile_time_s": result.compile_time_s,
+        "n_variables": counts["n_variables"],
+        "n_constraints": counts["n_constraints"],
+        "peak_torques": peaks,
+        "solver": args.solver,
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        weight = task.box_mass * 9.81
+        lift = result.human_wrench[:, 2] + result.robot_wrench[:, 2]
+        path = f"{task.box_start} -> {task.box_goal} m"
+        print(f"lift of a {task.box_mass:g} kg box in {task.duration:g} s, {path}")
+        print(
+            f"solver {args.solver}: {result.status} after {result.iterations} iterations, "
+            f"{result.solve_time_s:.2f} s (+ {result.compile_time_s:.1f} s compile)"
+        )
+        print(
+            f"objective {result.objective:.6g} (scaled), ∫Στ² dt = {result.objective_physical:.1f} N²·m²·s; "
+            f"max violation {result.max_violation:.1e}"
+        )
+        print(
+            f"{counts['n_variables']} variables, {counts['n_constraints']} constraints "
+            f"(paper: {counts['paper_n_variables']}, {counts['paper_n_constraints']})"
+        )
+        print(
+            f"vertical grasp forces at start / end: {lift[0]:.2f} / {lift[-1]:.2f} N (weight {weight:.2f} N)"
+        )
+        print("peak |torque|, N·m:")
+        for name, value in peaks.items():
+            print(f"  {name:28s} {value:8.2f}")
+        if args.out:
+            print(f"wrote {args.out}")
+    return 0 if result.converged else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -113,6 +246,26 @@ def build_parser() -> argparse.ArgumentParser:
     models.add_argument("--sex", default="male", choices=["male", "female"], help="default: male")
     models.add_argument("--box-mass", type=float, default=10.0, help="box mass, kg (default 10)")
     models.set_defaults(func=cmd_models)
+
+    solve = sub.add_parser("solve", help="solve one lift (the paper's task by default)")
+    solve.add_argument(
+        "--paper", action="store_true", help="the seed paper's Table 4 task (the default task)"
+    )
+    solve.add_argument("--task", metavar="FILE.toml", help="a task file (LiftTask fields); flags override it")
+    solve.add_argument("--mass", type=float, metavar="KG", help="box mass, kg (default 10)")
+    solve.add_argument("--duration", type=float, metavar="S", help="lift duration T, s (default 1.2)")
+    solve.add_argument(
+        "--start", type=_triple, metavar="X,Y,Z", help="box centre at t = 0, m (default 0.5,-0.23,0.2)"
+    )
+    solve.add_argument(
+        "--goal", type=_triple, metavar="X,Y,Z", help="box centre at t = T, m (default 0.425,-0.23,0.7)"
+    )
+    solve.add_argument(
+        "--solver", choices=["alm", "ipopt"], default="alm", help="default: alm (batched, JAX)"
+    )
+    solve.add_argument("--out", metavar="FILE.h5", help="write the lift as a one-row database")
+    solve.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
+    solve.set_defaults(func=cmd_solve)
     return parser
 
 

@@ -64,9 +64,16 @@ class ProblemConfig:
     """Static settings of the NLP (one compiled solver per distinct config).
 
     n_ctrl: B-spline control points per DOF (default 8, as the paper).
-    n_time: time points for dynamics, constraints and the trapezoidal rule.  Default 21
-        (h = T/20): ``experiments/README.md`` shows the objective of the paper's lift changes by
-        < 1 % from 21 to 41 points.
+    agents_static_acceleration: also q̈ = 0 at both ends for the human and the robot (the box
+        always has q̇ = q̈ = 0 there).  Default False: the agents start and end at rest (q̇ = 0)
+        with one more free control point at each end, because with q̈ = 0 too the first and last
+        samples pin the single free control point near each end and the flange equalities are
+        over-determined there (measured: the violation stalls at ~1e-4 m).
+    n_time: time points for dynamics, constraints and the trapezoidal rule.  Default 11
+        (h = T/10, a sample every 0.12 s of the paper's lift): with 8 control points the hand
+        and flange equalities (3 per agent per time point) against the agents' 6 free
+        parameters per joint leave IPOPT a feasible problem at 11 points (measured in
+        ``experiments/README.md``); more points need more control points.
     normalize_torques: divide each τ by its torque limit in the objective (default False: the
         paper's raw N·m).
     robot_weight: weight of the robot's summed squared torques in the objective (default 0).
@@ -76,7 +83,8 @@ class ProblemConfig:
     """
 
     n_ctrl: int = 8
-    n_time: int = 21
+    n_time: int = 11
+    agents_static_acceleration: bool = False
     normalize_torques: bool = False
     robot_weight: float = 0.0
     human_couple_limit: float = 5.0
@@ -107,6 +115,19 @@ class Profiles(NamedTuple):
     robot: tuple
     box: tuple
     time: jax.Array
+
+
+class Point(NamedTuple):
+    """What :meth:`LiftProblem.pointwise` returns for one time point."""
+
+    residuals: jax.Array  # (17,) scaled objective residuals (human 10, robot 7)
+    physical_residuals: jax.Array  # (17,) the same in N·m·√s (or normalised units)
+    eq: jax.Array  # (6,) hand − grasp point, flange − grasp point, m
+    ineq: jax.Array  # (42,) feasible when <= 0
+    human_tau: jax.Array  # (13,)
+    robot_tau: jax.Array  # (10,)
+    box_residual: jax.Array  # (6,)
+    robot_wrench: jax.Array  # (6,)
 
 
 class Evaluation(NamedTuple):
@@ -156,19 +177,23 @@ def stack_params(params: list[LiftParams]) -> LiftParams:
 class LiftProblem:
     """The NLP for a :class:`ProblemConfig`: pure functions of ``(x, params)``.
 
-    Layout of ``x``: ``[human (11·n_free), robot (7·n_free), box (6·(n_free−2)), wrench (n_time·6)]``.
+    Layout of ``x``: ``[human (11·n_free), robot (7·n_free), box (6·(n_free_box−2)),
+    wrench (n_time·6)]``.
     """
 
     def __init__(self, config: ProblemConfig = ProblemConfig()):
         self.config = config
         b = basis(config.n_ctrl, config.n_time)
-        S = static_map(config.n_ctrl)
+        S = static_map(config.n_ctrl, zero_acceleration=config.agents_static_acceleration)
+        S_box = static_map(config.n_ctrl)
         self.n_free = S.shape[1]
-        self.B0, self.B1, self.B2 = (jnp.asarray(m @ S) for m in (b.B0, b.B1, b.B2))
+        self.n_free_box = S_box.shape[1]
+        self.agent_basis = tuple(jnp.asarray(m @ S) for m in (b.B0, b.B1, b.B2))
+        self.box_basis = tuple(jnp.asarray(m @ S_box) for m in (b.B0, b.B1, b.B2))
         self.weights = jnp.asarray(b.weights)
         self.s = b.s
-        nf = self.n_free
-        self.sizes = {"human": 11 * nf, "robot": 7 * nf, "box": 6 * (nf - 2), "wrench": config.n_time * 6}
+        nf, nb = self.n_free, self.n_free_box
+        self.sizes = {"human": 11 * nf, "robot": 7 * nf, "box": 6 * (nb - 2), "wrench": config.n_time * 6}
         self.n_variables = sum(self.sizes.values())
         offsets = np.cumsum([0] + list(self.sizes.values()))
         self.slices = {k: slice(int(offsets[i]), int(offsets[i + 1])) for i, k in enumerate(self.sizes)}
@@ -183,7 +208,7 @@ class LiftProblem:
         nf = self.n_free
         zh = x[self.slices["human"]].reshape(11, nf)
         zr = x[self.slices["robot"]].reshape(7, nf)
-        zb_inner = x[self.slices["box"]].reshape(6, nf - 2)
+        zb_inner = x[self.slices["box"]].reshape(6, self.n_free_box - 2)
         w = x[self.slices["wrench"]].reshape(self.config.n_time, 6)
         start = jnp.concatenate([params.box_start, jnp.zeros(3)])
         goal = jnp.concatenate([params.box_goal, jnp.zeros(3)])
@@ -198,9 +223,11 @@ class LiftProblem:
         w = jnp.concatenate([wrench[:, :3] / FORCE_SCALE, wrench[:, 3:] / MOMENT_SCALE], axis=1)
         return jnp.concatenate([zh_full[2:].ravel(), zr_full[3:].ravel(), zb[:, 1:-1].ravel(), w.ravel()])
 
-    def profile(self, z, duration):
-        """(q, q̇, q̈), each (n_time, n_dof), from free parameters ``z`` (n_dof, n_free)."""
-        return (self.B0 @ z.T, self.B1 @ z.T / duration, self.B2 @ z.T / duration**2)
+    def profile(self, z, duration, box: bool = False):
+        """(q, q̇, q̈), each (n_time, n_dof), from free parameters ``z`` (n_dof, n_free) of an
+        agent (or of the box, ``box=True``)."""
+        B0, B1, B2 = self.box_basis if box else self.agent_basis
+        return (B0 @ z.T, B1 @ z.T / duration, B2 @ z.T / duration**2)
 
     def bounds(self, params: LiftParams):
         """Lower and upper bounds (n_variables,) on ``x`` (joint limits, box tilt, couples)."""
@@ -211,106 +238,173 @@ class LiftProblem:
         r_lo = np.repeat(np.asarray(params.robot.q_lower)[3:], nf)
         r_hi = np.repeat(np.asarray(params.robot.q_upper)[3:], nf)
         b_lim = np.array([inf, inf, inf, cfg.box_tilt, cfg.box_tilt, cfg.box_tilt])
-        b_lo = np.repeat(-b_lim, nf - 2)
-        b_hi = np.repeat(b_lim, nf - 2)
+        b_lo = np.repeat(-b_lim, self.n_free_box - 2)
+        b_hi = np.repeat(b_lim, self.n_free_box - 2)
         w_lim = np.array([10.0] * 3 + [cfg.human_couple_limit / MOMENT_SCALE] * 3)
         w_lo = np.tile(-w_lim, cfg.n_time)
         w_hi = np.tile(w_lim, cfg.n_time)
         return np.concatenate([h_lo, r_lo, b_lo, w_lo]), np.concatenate([h_hi, r_hi, b_hi, w_hi])
 
     # ---------------------------------------------------------------- physics
-    def evaluate(self, x, params: LiftParams) -> Evaluation:
-        """Objective, constraints and the physics behind them at ``x`` for one task."""
-        cfg = self.config
+    def lift(self, x, params: LiftParams):
+        """The per-time-point inputs ``U`` (n_time, n_point_inputs) of :meth:`pointwise`: the
+        human's, robot's and box's q, q̇, q̈ and the human wrench in physical units.  Linear in
+        ``x`` (its Jacobian is the B-spline basis, the chain rule of :meth:`linearize`)."""
         zh, zr, zb, w_h = self.unpack(x, params)
         T = params.duration
-        qh, qhd, qhdd = self.profile(zh, T)
-        qr, qrd, qrdd = self.profile(zr, T)
-        qb, qbd, qbdd = self.profile(zb, T)
-        box = params.box
+        parts = [*self.profile(zh, T), *self.profile(zr, T), *self.profile(zb, T, box=True), w_h]
+        return jnp.concatenate(parts, axis=1)
+
+    def _split_point(self, u, params: LiftParams):
+        nh, nr, nb = params.human.n, params.robot.n, params.box.n
+        sizes = [nh, nh, nh, nr, nr, nr, nb, nb, nb, 6]
+        cuts = np.cumsum(sizes)[:-1]
+        return jnp.split(u, cuts)
+
+    def pointwise(self, u, sqrt_weight, params: LiftParams) -> Point:
+        """Everything at one time point from its inputs ``u`` (:meth:`lift`); ``sqrt_weight`` is
+        √(T·w_t) of the trapezoidal rule (the objective residuals carry it)."""
+        cfg = self.config
+        qh, qhd, qhdd, qr, qrd, qrdd, qb, qbd, qbdd, w = self._split_point(u, params)
+        box, human, robot = params.box, params.human, params.robot
+        T = params.duration
+
+        # the box: grasp points, and the robot wrench that balances its Newton-Euler equations
+        frames = forward_kinematics(box, qb)
+        last = frames[-1]
         grasps = jnp.stack([params.human_grasp, params.robot_grasp])
+        points = grasps @ last[:3, :3].T + last[:3, 3]
+        tau_free = inverse_dynamics(box, qb, qbd, qbdd)
 
-        def box_step(q, qd, qdd, w):
-            frames = forward_kinematics(box, q)
-            last = frames[-1]
-            points = grasps @ last[:3, :3].T + last[:3, 3]
-            tau_free = inverse_dynamics(box, q, qd, qdd)
+        def grasp_map(p):
+            Jp, Jw = geometric_jacobian(box, frames, p, -1)
+            return jnp.concatenate([Jp.T, Jw.T], axis=1)  # (6, 6): wrench -> generalized force
 
-            def grasp_map(p):
-                Jp, Jw = geometric_jacobian(box, frames, p, -1)
-                return jnp.concatenate([Jp.T, Jw.T], axis=1)  # (6, 6): wrench -> generalized force
+        G_h, G_r = grasp_map(points[0]), grasp_map(points[1])
+        w_r = jnp.linalg.solve(G_r, tau_free - G_h @ w)
+        box_residual = tau_free - G_h @ w - G_r @ w_r
 
-            G_h, G_r = grasp_map(points[0]), grasp_map(points[1])
-            w_r = jnp.linalg.solve(G_r, tau_free - G_h @ w)
-            residual = tau_free - G_h @ w - G_r @ w_r
-            return w_r, residual, points
-
-        w_r, box_residual, grasp_world = jax.vmap(box_step)(qb, qbd, qbdd, w_h)
-
-        def agent_step(chain, q, qd, qdd, w):
-            on_agent = Wrench(-w[:3], -w[3:], jnp.zeros(3))
+        def agent(chain, q, qd, qdd, wrench):
+            on_agent = Wrench(-wrench[:3], -wrench[3:], jnp.zeros(3))
             tau = inverse_dynamics(chain, q, qd, qdd, gravity=GRAVITY, wrench=on_agent)
             tip = forward_kinematics(chain, q)[-1, :3, 3]
             return tau, tip
 
-        tau_h, hand = jax.vmap(lambda *a: agent_step(params.human, *a))(qh, qhd, qhdd, w_h)
-        tau_r, flange = jax.vmap(lambda *a: agent_step(params.robot, *a))(qr, qrd, qrdd, w_r)
+        tau_h, hand = agent(human, qh, qhd, qhdd, w)
+        tau_r, flange = agent(robot, qr, qrd, qrdd, w_r)
 
-        # objective
-        human = params.human
-        robot = params.robot
+        # objective residuals (scaled by the reference value of the module docstring)
         h_limit = jnp.maximum(jnp.abs(human.tau_min), jnp.abs(human.tau_max))[HUMAN_PHYSICAL]
         r_limit = robot.tau_max[ROBOT_ARM]
         h_scale = h_limit if cfg.normalize_torques else jnp.ones_like(h_limit)
         r_scale = r_limit if cfg.normalize_torques else jnp.ones_like(r_limit)
-        th = tau_h[:, HUMAN_PHYSICAL] / h_scale
-        tr = tau_r[:, ROBOT_ARM] / r_scale
         reference = T * (
             jnp.sum((0.5 * h_limit / h_scale) ** 2)
             + cfg.robot_weight * jnp.sum((0.5 * r_limit / r_scale) ** 2)
         )
-        root_w = jnp.sqrt(T * self.weights)[:, None]
-        residuals = jnp.concatenate(
-            [(root_w * th).ravel(), (jnp.sqrt(cfg.robot_weight) * root_w * tr).ravel()]
+        tau_hp = tau_h[HUMAN_PHYSICAL]
+        tau_rp = tau_r[ROBOT_ARM]
+        physical = sqrt_weight * jnp.concatenate(
+            [tau_hp / h_scale, jnp.sqrt(cfg.robot_weight) * tau_rp / r_scale]
         )
-        objective = jnp.sum(residuals**2)
 
-        # equalities: hand and flange on their grasp points
-        eq = jnp.concatenate([(hand - grasp_world[:, 0]).ravel(), (flange - grasp_world[:, 1]).ravel()])
+        # equalities: hand and flange on their grasp points (m)
+        eq = jnp.concatenate([hand - points[0], flange - points[1]])
 
         # inequalities (<= 0)
-        tau_hp = tau_h[:, HUMAN_PHYSICAL]
-        tau_rp = tau_r[:, ROBOT_ARM]
         h_upper = human.tau_max[HUMAN_PHYSICAL]
         h_lower = human.tau_min[HUMAN_PHYSICAL]
-        ineq_h = jnp.concatenate(
-            [(tau_hp - h_upper) / jnp.abs(h_upper), (h_lower - tau_hp) / jnp.abs(h_lower)], axis=1
-        )
-        ineq_r = jnp.concatenate([(tau_rp - r_limit) / r_limit, (-r_limit - tau_rp) / r_limit], axis=1)
-        couple = w_r[:, 3:] / cfg.robot_couple_limit
-        ineq_c = jnp.concatenate([couple - 1.0, -couple - 1.0], axis=1)
+        couple = w_r[3:] / cfg.robot_couple_limit
         path = params.box_goal - params.box_start
         length = jnp.linalg.norm(path)
         direction = path / jnp.maximum(length, 1e-9)
         speed_scale = jnp.maximum(length, 1e-3) / T
-        progress = -(qbd[:, :3] @ direction) / speed_scale
-        forward = jnp.array([1.0, 0.0, 0.0])
-        front = (params.feet + cfg.toe_clearance) @ forward - (qb[:, :3] @ forward - 0.5 * params.box_depth)
-        ineq = jnp.concatenate([ineq_h, ineq_r, ineq_c, progress[:, None], front[:, None]], axis=1).ravel()
-
-        return Evaluation(
-            objective=objective / reference,
-            residuals=residuals / jnp.sqrt(reference),
-            objective_physical=objective,
+        progress = -(qbd[:3] @ direction) / speed_scale
+        front = (params.feet[0] + cfg.toe_clearance) - (qb[0] - 0.5 * params.box_depth)
+        ineq = jnp.concatenate(
+            [
+                (tau_hp - h_upper) / jnp.abs(h_upper),
+                (h_lower - tau_hp) / jnp.abs(h_lower),
+                (tau_rp - r_limit) / r_limit,
+                (-r_limit - tau_rp) / r_limit,
+                couple - 1.0,
+                -couple - 1.0,
+                progress[None],
+                front[None],
+            ]
+        )
+        return Point(
+            residuals=physical / jnp.sqrt(reference),
+            physical_residuals=physical,
             eq=eq,
             ineq=ineq,
-            profiles=Profiles((qh, qhd, qhdd), (qr, qrd, qrdd), (qb, qbd, qbdd), T * jnp.asarray(self.s)),
             human_tau=tau_h,
             robot_tau=tau_r,
             box_residual=box_residual,
-            human_wrench=w_h,
             robot_wrench=w_r,
         )
+
+    def _sqrt_weights(self, params: LiftParams):
+        return jnp.sqrt(params.duration * self.weights)
+
+    def evaluate(self, x, params: LiftParams) -> Evaluation:
+        """Objective, constraints and the physics behind them at ``x`` for one task."""
+        U = self.lift(x, params)
+        pts = jax.vmap(lambda u, s: self.pointwise(u, s, params))(U, self._sqrt_weights(params))
+        nh, nr, nb = params.human.n, params.robot.n, params.box.n
+        cuts = np.cumsum([nh, nh, nh, nr, nr, nr, nb, nb, nb])
+        parts = jnp.split(U, cuts, axis=1)
+        residuals = pts.residuals.ravel()
+        return Evaluation(
+            objective=jnp.sum(residuals**2),
+            residuals=residuals,
+            objective_physical=jnp.sum(pts.physical_residuals**2),
+            eq=pts.eq.ravel(),
+            ineq=pts.ineq.ravel(),
+            profiles=Profiles(
+                tuple(parts[0:3]), tuple(parts[3:6]), tuple(parts[6:9]), params.duration * jnp.asarray(self.s)
+            ),
+            human_tau=pts.human_tau,
+            robot_tau=pts.robot_tau,
+            box_residual=pts.box_residual,
+            human_wrench=parts[9],
+            robot_wrench=pts.robot_wrench,
+        )
+
+    def linearize(self, x, params: LiftParams):
+        """Residuals, equalities, inequalities and their Jacobians at ``x``, by the chain rule:
+        forward-mode Jacobians of :meth:`pointwise` per time point (w.r.t. its ~90 inputs) times
+        the constant basis of :meth:`lift`.  Returns ``(r, c, g, J_r, J_c, J_g)`` in the layout of
+        :meth:`evaluate`."""
+        U = self.lift(x, params)
+        A = jax.jacfwd(self.lift)(x, params)  # (n_time, n_u, n_x), linear: exact and cheap
+
+        def outputs(u, s):
+            p = self.pointwise(u, s, params)
+            return p.residuals, p.eq, p.ineq
+
+        sw = self._sqrt_weights(params)
+        values = jax.vmap(outputs)(U, sw)
+        jacobians = jax.vmap(jax.jacfwd(outputs))(U, sw)
+        flat = tuple(v.ravel() for v in values)
+        chained = tuple(jnp.einsum("tmu,tux->tmx", J, A).reshape(-1, x.shape[0]) for J in jacobians)
+        return (*flat, *chained)
+
+    def lagrangian_hessian(self, x, sigma, lam_eq, lam_in, params: LiftParams):
+        """∇²ₓ [σ f + λ_eqᵀ c_eq + λ_inᵀ c_in] (n_x, n_x) by the same chain rule (``lift`` is
+        linear, so only the per-time-point Hessians of :meth:`pointwise` enter)."""
+        U = self.lift(x, params)
+        A = jax.jacfwd(self.lift)(x, params)
+        nt = self.config.n_time
+        le = lam_eq.reshape(nt, -1)
+        li = lam_in.reshape(nt, -1)
+
+        def scalar(u, s, a, b):
+            p = self.pointwise(u, s, params)
+            return sigma * jnp.sum(p.residuals**2) + a @ p.eq + b @ p.ineq
+
+        H = jax.vmap(jax.hessian(scalar))(U, self._sqrt_weights(params), le, li)
+        return jnp.einsum("tux,tuv,tvy->xy", A, H, A)
 
     # ---------------------------------------------------------------- what solvers call
     def functions(self, params: LiftParams):
@@ -366,23 +460,23 @@ class LiftProblem:
             qh = solve_ik(human, h_nominal, h_free, grasp_point(centre, params.human_grasp))
             qr = solve_ik(robot, r_nominal, r_free, grasp_point(centre, params.robot_grasp))
             ends.append((qh, qr))
-        frac = jnp.linspace(0.0, 1.0, nf)
 
-        def interpolate(a, b):
+        def interpolate(a, b, n=nf):
+            frac = jnp.linspace(0.0, 1.0, n)
             return a[:, None] * (1 - frac) + b[:, None] * frac
 
         zh = interpolate(ends[0][0], ends[1][0])
         zr = interpolate(ends[0][1], ends[1][1])
         start = jnp.concatenate([params.box_start, jnp.zeros(3)])
         goal = jnp.concatenate([params.box_goal, jnp.zeros(3)])
-        zb = interpolate(start, goal)
+        zb = interpolate(start, goal, self.n_free_box)
         weight = box.mass[-1] * -GRAVITY[2]
         wrench = jnp.tile(jnp.array([0.0, 0.0, weight / 2, 0.0, 0.0, 0.0]), (self.config.n_time, 1))
         return self.pack(zh, zr, zb, wrench)
 
     def solver_functions(self):
         """The scaled NLP for :mod:`jaxlift.solvers.alm`: one :meth:`evaluate` serves the
-        objective, its residuals and both constraint sets."""
+        objective, its residuals and both constraint sets; :meth:`linearize` their Jacobians."""
         from jaxlift.solvers.alm import Functions
 
         def combined(x, params):
@@ -395,6 +489,8 @@ class LiftProblem:
             ineq=lambda x, p: self.evaluate(x, p).ineq,
             residuals=lambda x, p: self.evaluate(x, p).residuals,
             combined=combined,
+            linearize=self.linearize,
+            lagrangian_hessian=self.lagrangian_hessian,
         )
 
     def counts(self) -> dict:

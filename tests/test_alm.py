@@ -27,17 +27,19 @@ def circle():
     )
 
 
-def test_hs071_with_lbfgs_inner_solver():
-    settings = alm.ALMSettings(inner_solver="lbfgs", tol_stationarity=1e-7, max_inner=500)
+def test_hs071():
+    settings = alm.Settings(tol_stationarity=1e-8)
     state = jax.jit(lambda x0: alm.solve(hs071(), x0, None, jnp.ones(4), 5 * jnp.ones(4), settings))(
-        jnp.array([1.0, 5.0, 5.0, 1.0]))
+        jnp.array([1.0, 5.0, 5.0, 1.0])
+    )
     assert int(state.status) == alm.CONVERGED
     assert float(state.objective) == pytest.approx(17.0140173, rel=1e-6)
     assert np.asarray(state.x) == pytest.approx([1.0, 4.7429994, 3.8211503, 1.3794082], abs=1e-5)
     assert float(state.violation) <= 1e-6
+    assert 0 < int(state.iterations) < 100
 
 
-def test_batched_least_squares_with_levenberg_marquardt_and_a_bad_instance():
+def test_batched_least_squares_with_a_bad_instance():
     p = jnp.array([1.0, 0.2, -0.5, 0.0])
     x0 = jnp.array([[1.0, 1.0], [0.5, -0.2], [np.nan, 0.0], [-0.3, 0.9]])
     lo, hi = jnp.full((4, 2), -1e20), jnp.full((4, 2), 1e20)
@@ -49,9 +51,9 @@ def test_batched_least_squares_with_levenberg_marquardt_and_a_bad_instance():
         x = np.asarray(states.x[k])
         target = np.array([2.0, float(p[k])])
         unconstrained = target / np.linalg.norm(target)
-        expected = unconstrained if unconstrained[0] <= 0.8 else np.array([0.8, np.sign(p[k]) * 0.6])
-        if p[k] == 0.0:
-            expected = np.array([0.8, abs(x[1])])  # either side of the axis is optimal
+        # with x <= 0.8 active, both vertices (0.8, ±0.6) are local minima: the start's side
+        side = np.sign(float(x0[k, 1]))
+        expected = unconstrained if unconstrained[0] <= 0.8 else np.array([0.8, side * 0.6])
         assert x == pytest.approx(expected, abs=1e-5)
 
 
@@ -65,7 +67,7 @@ def test_sharded_batch_equals_vmapped_batch():
     assert (np.asarray(sharded.status) == alm.CONVERGED).all()
 
 
-def test_combined_evaluation_gives_the_same_solution():
+def test_combined_evaluation_gives_the_same_solution_as_separate_functions():
     separate = circle()
 
     def combined(x, p):

@@ -22,7 +22,8 @@ def setup():
 def test_counts(setup):
     problem, *_ = setup
     counts = problem.counts()
-    assert counts["n_variables"] == 11 * 4 + 7 * 4 + 6 * 2 + 6 * 6
+    # agents: q̇ = 0 at the ends (8 − 2 free per DOF); box: q̇ = q̈ = 0 and fixed end poses
+    assert counts["n_variables"] == 11 * 6 + 7 * 6 + 6 * 2 + 6 * 6
     assert counts["n_constraints"] == 6 * 6 + 42 * 6
     assert counts["paper_n_variables"] == 224 and counts["paper_n_constraints"] == 894
 
@@ -42,9 +43,9 @@ def test_box_equations_of_motion_hold_by_construction(setup):
 
 def test_static_start_and_end_and_box_poses(setup):
     problem, params, _, ev = setup
-    for _q, qd, qdd in (ev.profiles.human, ev.profiles.robot, ev.profiles.box):
+    for _q, qd, _qdd in (ev.profiles.human, ev.profiles.robot, ev.profiles.box):
         assert np.abs(np.asarray(qd)[[0, -1]]).max() < 1e-9
-        assert np.abs(np.asarray(qdd)[[0, -1]]).max() < 1e-9
+    assert np.abs(np.asarray(ev.profiles.box[2])[[0, -1]]).max() < 1e-9
     qb = np.asarray(ev.profiles.box[0])
     assert np.allclose(qb[0, :3], params.box_start) and np.allclose(qb[-1, :3], params.box_goal)
     assert np.allclose(qb[[0, -1], 3:], 0.0)
@@ -55,8 +56,8 @@ def test_static_start_and_end_and_box_poses(setup):
 
 def test_initial_guess_puts_hand_and_flange_on_the_box_at_both_ends(setup):
     problem, params, x0, ev = setup
-    eq = np.asarray(ev.eq).reshape(2, CONFIG.n_time, 3)
-    assert np.abs(eq[:, [0, -1]]).max() < 1e-6
+    eq = np.asarray(ev.eq).reshape(CONFIG.n_time, 2, 3)
+    assert np.abs(eq[[0, -1]]).max() < 1e-6
     lo, hi = problem.bounds(params)
     assert np.all(np.asarray(x0) >= lo - 1e-12) and np.all(np.asarray(x0) <= hi + 1e-12)
 
@@ -77,3 +78,26 @@ def test_solver_functions_agree_with_evaluate(setup):
     assert float(f) == pytest.approx(float(ev.objective), rel=1e-12)
     assert np.allclose(eq, ev.eq) and np.allclose(ineq, ev.ineq) and np.allclose(r, ev.residuals)
     assert float(functions.objective(x0, params)) == pytest.approx(float(f), rel=1e-12)
+
+
+def test_chain_rule_jacobians_and_hessian_match_autodiff(setup):
+    problem, params, x0, _ = setup
+    x = np.asarray(x0) + 0.01 * np.random.default_rng(2).normal(size=x0.shape)
+    r, c, g, Jr, Jc, Jg = jax.jit(problem.linearize)(x, params)
+
+    def stacked(y):
+        ev = problem.evaluate(y, params)
+        return ev.residuals, ev.eq, ev.ineq
+
+    for ours, reference in zip((Jr, Jc, Jg), jax.jacfwd(stacked)(x), strict=True):
+        assert np.allclose(ours, reference, atol=1e-9 * (1 + np.abs(reference).max()))
+    rng = np.random.default_rng(3)
+    lam_eq, lam_in = rng.normal(size=problem.n_eq), rng.normal(size=problem.n_ineq)
+    H = jax.jit(problem.lagrangian_hessian)(x, 0.7, lam_eq, lam_in, params)
+
+    def lagrangian(y):
+        ev = problem.evaluate(y, params)
+        return 0.7 * ev.objective + lam_eq @ ev.eq + lam_in @ ev.ineq
+
+    reference = jax.hessian(lagrangian)(x)
+    assert np.allclose(H, reference, atol=1e-8 * (1 + np.abs(reference).max()))

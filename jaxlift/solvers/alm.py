@@ -1,19 +1,31 @@
-"""A batched augmented-Lagrangian solver in pure JAX (PHR multipliers, ALGENCAN-style penalties).
+"""A batched augmented-Lagrangian solver in pure JAX, with interior-point inner iterations.
 
-Solves ``min f(x)  s.t.  c_eq(x) = 0,  c_in(x) <= 0,  lo <= x <= hi`` for one instance inside
-one ``lax.while_loop``; ``vmap`` it over instances (each keeps its own status and stops changing
-once finished) and shard the batch over devices with :func:`solve_batch`.
+Solves ``min f(x)  s.t.  c(x) = 0,  g(x) <= 0,  lo <= x <= hi`` for one instance inside one
+``lax.while_loop``; ``vmap`` it over instances (each keeps its own status and stops changing once
+finished) and shard the batch over devices with :func:`solve_batch`.
 
-Outer iteration ``k``: minimise the augmented Lagrangian
+**Equalities: augmented Lagrangian.**  The inner problems minimise ``Φ = f + λᵀc + ½ρ‖c‖²``;
+once an inner problem is solved to a tolerance that follows ``‖c‖`` (an inexact ALM) ``λ ← λ +
+ρc``, and ``ρ`` grows by ``penalty_factor`` when ``‖c‖∞`` did not fall below ``shrink`` times its
+value at the previous update (ALGENCAN's rule).  ``½ρ‖c‖²`` also regularises the nearly
+degenerate grasp equalities of the lifting NLP.
 
-    L(x) = f + λᵀc + ½ Σ ρ_j c_j² + Σ (max(0, μ_j + ρ_j g_j)² − μ_j²) / (2 ρ_j)
+**Inequalities and bounds: interior point.**  ``G = [g, lo − x, x − hi] ≤ 0`` gets slacks
+``s > 0`` (``G + s = 0``) and duals ``z > 0``; each iteration is a Newton step on the inner
+problem's KKT conditions perturbed by the barrier ``μ`` (``s z = μ``) with the exact Hessian of
+the Lagrangian, made positive definite by ``δ I`` (Cholesky; δ raised ×10 until it factors), cut
+by the fraction-to-the-boundary rule and accepted by a backtracking line search with a one-entry
+filter (reduce ``θ = ‖G + s‖₁`` or ``φ = Φ − μ Σ log s``; Armijo on φ near feasibility); μ
+follows the Fiacco-McCormick rule ``μ ← max(μ_min, min(0.2 μ, μ^1.5))``.
 
-(``g`` = inequalities and bounds) with L-BFGS (optax, zoom line search) from the previous ``x``;
-then ``λ ← λ + ρ c``, ``μ ← max(0, μ + ρ g)``, and each constraint's penalty ``ρ_j`` is multiplied
-by ``penalty_factor`` only where its violation did not fall below ``shrink`` times its previous
-value.  Converged: max violation ≤ ``tol_violation`` and the inner gradient (the Lagrangian's
-gradient at the updated multipliers) ≤ ``tol_stationarity`` in the ∞-norm, both on the scaled
-problem.  Bounds are handled as inequality constraints (``±1e20`` = no bound).
+Why not the textbook PHR augmented Lagrangian on the inequalities too: on the lifting NLP its
+inner problems are only C¹ across hundreds of active torque, couple and bound constraints, and
+Levenberg-Marquardt / Newton / L-BFGS inner solves stalled at violations of ~1e-4 (measured,
+``experiments/README.md``); the barrier keeps the Newton systems smooth.
+
+Converged: ``‖c‖∞``, ``max(G, 0)`` ≤ ``tol_violation`` and the KKT error (the Lagrangian's
+gradient with equality multipliers ``λ + ρc``, complementarity ``s z``; scaled as IPOPT does) ≤
+``tol_stationarity``, on the scaled problem.
 """
 
 from __future__ import annotations
@@ -24,7 +36,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 CONVERGED, ITERATION_LIMIT, INFEASIBLE, NON_FINITE, RUNNING = 0, 1, 2, 3, -1
 STATUS_NAMES = {
@@ -35,48 +46,80 @@ STATUS_NAMES = {
     RUNNING: "running",
 }
 NO_BOUND = 1e19
+DEBUG = False
 
 
-class ALMSettings(NamedTuple):
-    """Knobs of the solver, with their defaults (tolerances are on the scaled problem)."""
+class Settings(NamedTuple):
+    """Knobs of the solver, with their defaults (tolerances are on the scaled problem).
+
+    tol_violation: max ``|c|`` and ``max(G, 0)`` at convergence.
+    tol_stationarity: KKT error (scaled ∞-norm of the Lagrangian's gradient and of ``s z``) at
+        convergence.
+    max_iterations: Newton iterations before ``iteration_limit``.
+    penalty_init, penalty_factor, penalty_max: start, growth and cap of the equality penalty ρ.
+    shrink: ``‖c‖∞`` must fall below ``shrink`` × its value at the last update, else ρ grows.
+    multiplier_max: safeguard on ``|λ|``.
+    barrier_init, barrier_min: first and smallest barrier parameter μ.
+    barrier_factor, barrier_power: μ ← max(barrier_min, min(factor·μ, μ^power)).
+    barrier_kappa: the barrier problem counts as solved when its KKT error ≤ barrier_kappa · μ.
+    boundary_fraction: the fraction-to-the-boundary parameter τ (at least; 1 − μ when larger).
+    line_search_steps: backtracking halvings tried per iteration (evaluated together).
+    """
 
     tol_violation: float = 1e-6
     tol_stationarity: float = 1e-6
-    max_outer: int = 30
-    max_inner: int = 400
+    max_iterations: int = 500
     penalty_init: float = 10.0
     penalty_factor: float = 10.0
-    penalty_max: float = 1e9
+    penalty_max: float = 1e8
     shrink: float = 0.25
-    multiplier_max: float = 1e9
-    memory: int = 20
-    linesearch_steps: int = 30
-    inner_solver: str = "lm"
+    multiplier_max: float = 1e8
+    barrier_init: float = 0.1
+    barrier_min: float = 1e-9
+    barrier_factor: float = 0.2
+    barrier_power: float = 1.5
+    barrier_kappa: float = 10.0
+    boundary_fraction: float = 0.99
+    line_search_steps: int = 10
 
 
-class ALMState(NamedTuple):
-    """Per-instance state; ``status`` uses the module's codes (``STATUS_NAMES``)."""
+class State(NamedTuple):
+    """Per-instance state; ``status`` uses the module's codes (``STATUS_NAMES``).
+
+    x: (n,) iterate.  lam: (m_eq,) equality multiplier estimates (the KKT multipliers are
+    ``lam + penalty · c``).  z: (m_in + 2n,) multipliers of ``G = [g, lo − x, x − hi]`` and s
+    their slacks.  penalty, barrier: ρ and μ.  objective: ``f(x)``.  violation: max constraint
+    violation.  kkt_error: the KKT error at μ = 0.  outer: multiplier updates.  iterations:
+    Newton iterations.  eq_violation_last: ``‖c‖∞`` at the last update.  regularization: the last
+    δ.  theta_init: the first slack infeasibility.
+    """
 
     x: jax.Array
     lam: jax.Array
-    mu: jax.Array
-    rho_eq: jax.Array
-    rho_in: jax.Array
-    violation: jax.Array
-    grad_norm: jax.Array
+    z: jax.Array
+    s: jax.Array
+    penalty: jax.Array
+    barrier: jax.Array
     objective: jax.Array
+    violation: jax.Array
+    kkt_error: jax.Array
     outer: jax.Array
-    inner: jax.Array
+    iterations: jax.Array
     status: jax.Array
+    eq_violation_last: jax.Array
+    regularization: jax.Array
+    theta_init: jax.Array
 
 
 class Functions(NamedTuple):
     """The scaled problem of one instance: each maps ``(x, params)`` to a value.
 
-    ``residuals`` (optional) returns ``r`` with ``objective = sum(r²)``; with it the inner solver
-    may be Levenberg-Marquardt on the augmented Lagrangian written as a sum of squares.
-    ``combined`` (optional) returns ``(objective, eq, ineq, residuals or None)`` from one
-    evaluation; when given, the solver's hot loops call it instead of the separate functions.
+    Required: ``objective``, ``eq`` (m_eq,), ``ineq`` (m_in,) — feasible when ≤ 0.  Optional,
+    for speed: ``combined`` returns ``(objective, eq, ineq, residuals or None)`` from one
+    evaluation; ``residuals`` returns ``r`` with ``objective = Σ r²``; ``linearize`` returns
+    ``(r, c, g, J_r, J_c, J_g)`` — the residual form's values and dense Jacobians;
+    ``lagrangian_hessian`` maps ``(x, sigma, lam_eq, lam_in, params)`` to
+    ``∇²(σ f + λ_eqᵀ c + λ_inᵀ g)``.  Missing ones are built with JAX autodiff.
     """
 
     objective: Callable
@@ -84,155 +127,180 @@ class Functions(NamedTuple):
     ineq: Callable
     residuals: Callable | None = None
     combined: Callable | None = None
+    linearize: Callable | None = None
+    lagrangian_hessian: Callable | None = None
 
 
-def _evaluate(functions: Functions, x, params):
-    """``(objective, eq, ineq, residuals)`` at ``x``, from one evaluation where possible."""
+def _values(functions: Functions, x, params):
+    """``(f, c, g)`` at ``x`` from one evaluation where possible."""
     if functions.combined is not None:
-        return functions.combined(x, params)
-    r = functions.residuals(x, params) if functions.residuals is not None else None
-    return functions.objective(x, params), functions.eq(x, params), functions.ineq(x, params), r
+        f, c, g, _ = functions.combined(x, params)
+        return f, c, g
+    return functions.objective(x, params), functions.eq(x, params), functions.ineq(x, params)
 
 
-def _with_bounds(g, x, lo, hi):
-    lower = jnp.where(lo > -NO_BOUND, lo - x, -1.0)
-    upper = jnp.where(hi < NO_BOUND, x - hi, -1.0)
-    return jnp.concatenate([g, lower, upper])
+def _first_order(functions: Functions, x, params):
+    """``(f, ∇f, c, g, J_c, J_g)`` at ``x``."""
+    if functions.linearize is not None:
+        r, c, g, Jr, Jc, Jg = functions.linearize(x, params)
+        return r @ r, 2.0 * Jr.T @ r, c, g, Jc, Jg
+    f, grad = jax.value_and_grad(functions.objective)(x, params)
+    c, Jc = functions.eq(x, params), jax.jacfwd(functions.eq)(x, params)
+    g, Jg = functions.ineq(x, params), jax.jacfwd(functions.ineq)(x, params)
+    return f, grad, c, g, Jc, Jg
 
 
-def _inequalities(functions, x, params, lo, hi):
-    return _with_bounds(functions.ineq(x, params), x, lo, hi)
+def _hessian(functions: Functions, x, lam_eq, lam_in, params):
+    """∇²(f + λ_eqᵀ c + λ_inᵀ g) at ``x``."""
+    if functions.lagrangian_hessian is not None:
+        return functions.lagrangian_hessian(x, 1.0, lam_eq, lam_in, params)
+
+    def lagrangian(y):
+        f, c, g = _values(functions, y, params)
+        return f + lam_eq @ c + lam_in @ g
+
+    return jax.hessian(lagrangian)(x)
 
 
-def _violation(c, g):
-    return jnp.maximum(jnp.max(jnp.abs(c), initial=0.0), jnp.max(jnp.maximum(g, 0.0), initial=0.0))
+def _violation(c, G):
+    return jnp.maximum(jnp.max(jnp.abs(c), initial=0.0), jnp.max(jnp.maximum(G, 0.0), initial=0.0))
 
 
-def solve(functions: Functions, x0, params, lo, hi, settings: ALMSettings = ALMSettings()) -> ALMState:
-    """Solve one instance from ``x0`` (warm start: any point); returns the final :class:`ALMState`."""
+def solve(functions: Functions, x0, params, lo, hi, settings: Settings = Settings()) -> State:
+    """Solve one instance from ``x0`` (warm start: any point); returns the final :class:`State`."""
     x0 = jnp.asarray(x0)
-    c0 = functions.eq(x0, params)
-    g0 = _inequalities(functions, x0, params, lo, hi)
-    optimizer = optax.lbfgs(
-        memory_size=settings.memory,
-        linesearch=optax.scale_by_zoom_linesearch(max_linesearch_steps=settings.linesearch_steps),
-    )
+    n = x0.shape[0]
+    lo = jnp.asarray(lo, x0.dtype)
+    hi = jnp.asarray(hi, x0.dtype)
+    has_lo = lo > -NO_BOUND
+    has_hi = hi < NO_BOUND
+    eye = jnp.eye(n, dtype=x0.dtype)
+    J_bounds = jnp.concatenate([-eye * has_lo[:, None], eye * has_hi[:, None]])
 
-    def augmented(x, lam, mu, rho_eq, rho_in):
-        f, c, g, _ = _evaluate(functions, x, params)
-        g = _with_bounds(g, x, lo, hi)
-        shifted = jnp.maximum(0.0, mu + rho_in * g)
-        return f + lam @ c + 0.5 * jnp.sum(rho_eq * c * c) + jnp.sum((shifted**2 - mu**2) / (2.0 * rho_in))
+    def bounds(x):
+        return jnp.concatenate([jnp.where(has_lo, lo - x, -1.0), jnp.where(has_hi, x - hi, -1.0)])
 
-    def inner_solve(x, lam, mu, rho_eq, rho_in):
-        def fun(y):
-            return augmented(y, lam, mu, rho_eq, rho_in)
+    def first_order(x):
+        f, grad, c, g, Jc, Jg = _first_order(functions, x, params)
+        return f, grad, c, jnp.concatenate([g, bounds(x)]), Jc, jnp.concatenate([Jg, J_bounds])
 
-        value_and_grad = optax.value_and_grad_from_state(fun)
-        opt_state = optimizer.init(x)
-        value, grad = jax.value_and_grad(fun)(x)
-
-        def cond(carry):
-            _, _, k, gnorm, value = carry
-            return (k < settings.max_inner) & (gnorm > settings.tol_stationarity) & jnp.isfinite(value)
-
-        def body(carry):
-            y, state, k, _, _ = carry
-            value, grad = value_and_grad(y, state=state)
-            updates, state = optimizer.update(grad, state, y, value=value, grad=grad, value_fn=fun)
-            y = optax.apply_updates(y, updates)
-            new_grad = optax.tree_utils.tree_get(state, "grad")
-            new_value = optax.tree_utils.tree_get(state, "value")
-            return y, state, k + 1, jnp.max(jnp.abs(new_grad)), new_value
-
-        y, _, k, gnorm, value = jax.lax.while_loop(
-            cond, body, (x, opt_state, jnp.asarray(0), jnp.max(jnp.abs(grad)), value)
+    def kkt(grad, c, G, Jc, JG, lam, rho, z, s, mu):
+        """The inner problem's KKT error at μ (dual and complementarity scaled as IPOPT does)."""
+        dual = grad + Jc.T @ (lam + rho * c) + JG.T @ z
+        scale = jnp.maximum(100.0, jnp.mean(jnp.abs(z))) / 100.0
+        primal = jnp.max(jnp.abs(G + s))
+        return jnp.maximum(
+            jnp.max(jnp.abs(dual)) / scale, jnp.maximum(primal, jnp.max(jnp.abs(s * z - mu)) / scale)
         )
-        return y, k, gnorm, value
 
-    def lm_solve(x, lam, mu, rho_eq, rho_in):
-        """Levenberg-Marquardt on L = ½‖R‖² + const, R = (√2 r, √ρ (c + λ/ρ), √ρ max(0, g + μ/ρ))."""
-        sq_eq, sq_in = jnp.sqrt(rho_eq), jnp.sqrt(rho_in)
+    def step(carry):
+        state, first = carry
+        f, grad, c, G, Jc, JG = first
+        x, s, z, lam = state.x, state.s, state.z, state.lam
+        rho, mu = state.penalty, state.barrier
+        m_g = G.shape[0] - 2 * n
+        lam_shift = lam + rho * c
+        H = _hessian(functions, x, lam_shift, z[:m_g], params) + rho * Jc.T @ Jc
+        sigma = z / s
+        W = H + (JG.T * sigma) @ JG
+        r_d = grad + Jc.T @ lam_shift + JG.T @ z
+        r_g = G + s
+        r_s = s * z - mu
+        rhs = -r_d - JG.T @ ((z * r_g - r_s) / s)
 
-        def R(y):
-            _, c, g, r = _evaluate(functions, y, params)
-            g = _with_bounds(g, y, lo, hi)
-            return jnp.concatenate(
-                [jnp.sqrt(2.0) * r, sq_eq * (c + lam / rho_eq), sq_in * jnp.maximum(0.0, g + mu / rho_in)]
-            )
+        # the smallest δ (from the last one / 4, then ×10) that makes W + δ I positive definite
+        def not_definite(carry):
+            _, L, k = carry
+            return ~jnp.all(jnp.isfinite(L)) & (k < 16)
 
-        def cost(r):
-            return 0.5 * r @ r
+        def grow(carry):
+            delta, _, k = carry
+            delta = jnp.where(k == 0, delta, jnp.maximum(1e-8, 10.0 * delta))
+            return delta, jnp.linalg.cholesky(W + delta * eye), k + 1
 
-        def cond(carry):
-            _, _, _, k, gnorm, _ = carry
-            return (k < settings.max_inner) & (gnorm > settings.tol_stationarity)
+        delta0 = jnp.where(state.regularization / 4.0 < 1e-8, 0.0, state.regularization / 4.0)
+        delta, L, _ = jax.lax.while_loop(not_definite, grow, (delta0, jnp.full_like(W, jnp.nan), 0))
+        dx = jax.scipy.linalg.cho_solve((L, True), rhs)
+        ds = -r_g - JG @ dx
+        dz = sigma * (JG @ dx) + (z * r_g - r_s) / s
 
-        def body(carry):
-            y, r, J, k, _, nu = carry
-            JtJ = J.T @ J
-            grad = J.T @ r
-            scale = jnp.diag(JtJ) + 1e-12
-            step = -jnp.linalg.solve(JtJ + nu * jnp.diag(scale), grad)
-            y_new = y + step
-            r_new = R(y_new)
-            predicted = -(grad @ step + 0.5 * step @ (JtJ @ step))
-            actual = cost(r) - cost(r_new)
-            ratio = actual / jnp.maximum(predicted, 1e-300)
-            accept = jnp.isfinite(actual) & (ratio > 1e-4)
-            nu = jnp.where(accept, nu * jnp.maximum(1.0 / 3.0, 1 - (2 * ratio - 1) ** 3), nu * 4.0)
-            nu = jnp.clip(nu, 1e-12, 1e12)
-            y = jnp.where(accept, y_new, y)
-            r = jnp.where(accept, r_new, r)
-            J = jnp.where(accept, jax.jacfwd(R)(y), J)
-            gnorm = jnp.where(nu >= 1e12, 0.0, jnp.max(jnp.abs(J.T @ r)))
-            return y, r, J, k + 1, gnorm, nu
+        tau = jnp.maximum(settings.boundary_fraction, 1.0 - mu)
 
-        r0 = R(x)
-        J0 = jax.jacfwd(R)(x)
-        y, r, J, k, gnorm, _ = jax.lax.while_loop(
-            cond, body, (x, r0, J0, jnp.asarray(0), jnp.max(jnp.abs(J0.T @ r0)), jnp.asarray(1e-3))
+        def max_step(v, dv):
+            ratio = jnp.where(dv < 0.0, -tau * v / jnp.where(dv < 0.0, dv, -1.0), jnp.inf)
+            return jnp.minimum(1.0, jnp.min(ratio))
+
+        alpha_p = max_step(s, ds)
+        alpha_d = max_step(z, dz)
+
+        # line search, all halvings evaluated at once: accept a step that reduces the slack
+        # infeasibility θ or the barrier function φ (a filter holding only the current iterate);
+        # near feasibility φ must satisfy Armijo
+        def barrier_function(f, c, s):
+            return f + lam @ c + 0.5 * rho * (c @ c) - mu * jnp.sum(jnp.log(s))
+
+        theta0 = jnp.sum(jnp.abs(r_g))
+        phi0 = barrier_function(f, c, s)
+        slope = (grad + Jc.T @ lam_shift) @ dx - mu * jnp.sum(ds / s)
+        alphas = alpha_p * 0.5 ** jnp.arange(settings.line_search_steps, dtype=x.dtype)
+
+        def trial(alpha):
+            xt = x + alpha * dx
+            ft, ct, gt = _values(functions, xt, params)
+            Gt = jnp.concatenate([gt, bounds(xt)])
+            st = s + alpha * ds
+            return jnp.sum(jnp.abs(Gt + st)), barrier_function(ft, ct, st)
+
+        theta, phi = jax.vmap(trial)(alphas)
+        small = theta0 <= 1e-6 * jnp.maximum(1.0, state.theta_init)
+        armijo = phi <= phi0 + 1e-4 * alphas * slope
+        filter_ok = (theta <= (1.0 - 1e-5) * theta0) | (phi <= phi0 - 1e-5 * theta0)
+        ok = jnp.where(small & (slope < 0.0), armijo, filter_ok)
+        ok = ok & jnp.isfinite(theta) & jnp.isfinite(phi) & (theta <= jnp.maximum(1e4, 10.0 * theta0))
+        index = jnp.where(jnp.any(ok), jnp.argmax(ok), settings.line_search_steps - 1)
+        finite_step = jnp.all(jnp.isfinite(dx)) & jnp.isfinite(phi[index])
+        alpha = jnp.where(finite_step, alphas[index], 0.0)
+
+        x_new = x + alpha * dx
+        s_new = s + alpha * ds
+        z_new = z + jnp.where(finite_step, alpha_d, 0.0) * dz
+        first_new = first_order(x_new)
+        f_n, grad_n, c_n, G_n, Jc_n, JG_n = first_new
+        # slacks no smaller than the constraints allow; duals within IPOPT's safeguard band
+        s_new = jnp.maximum(s_new, jnp.maximum(-G_n, 1e-14))
+        z_new = jnp.clip(z_new, mu / (1e10 * s_new), 1e10 * mu / s_new)
+
+        error_mu = kkt(grad_n, c_n, G_n, Jc_n, JG_n, lam, rho, z_new, s_new, mu)
+        # the original problem's KKT error: its equality multipliers are λ + ρc
+        error_0 = kkt(grad_n, c_n, G_n, Jc_n, JG_n, lam, rho, z_new, s_new, 0.0)
+        violation = _violation(c_n, G_n)
+        iterations = state.iterations + 1
+
+        # the barrier problem is solved for this μ: decrease μ
+        barrier_done = error_mu <= settings.barrier_kappa * mu
+        mu_next = jnp.maximum(
+            settings.barrier_min, jnp.minimum(settings.barrier_factor * mu, mu**settings.barrier_power)
         )
-        return y, k, jnp.max(jnp.abs(J.T @ r)), cost(r)
+        # the augmented-Lagrangian subproblem is solved to a tolerance that follows ‖c‖: update λ
+        # and, where ‖c‖ did not shrink enough, ρ
+        c_norm = jnp.max(jnp.abs(c_n), initial=0.0)
+        omega = jnp.maximum(settings.tol_stationarity, 0.1 * jnp.minimum(1.0, c_norm))
+        multipliers_done = barrier_done | (error_mu <= omega)
+        lam_next = jnp.clip(lam + rho * c_n, -settings.multiplier_max, settings.multiplier_max)
+        grow_rho = (c_norm > settings.shrink * state.eq_violation_last) & (c_norm > settings.tol_violation)
+        rho_next = jnp.where(grow_rho, jnp.minimum(rho * settings.penalty_factor, settings.penalty_max), rho)
+        lam = jnp.where(multipliers_done, lam_next, lam)
+        rho = jnp.where(multipliers_done, rho_next, rho)
+        eq_last = jnp.where(multipliers_done, c_norm, state.eq_violation_last)
+        mu = jnp.where(barrier_done, mu_next, mu)
+        outer = state.outer + multipliers_done
 
-    def outer_cond(state: ALMState):
-        return state.status == RUNNING
-
-    def outer_body(state: ALMState) -> ALMState:
-        inner = (
-            lm_solve if (settings.inner_solver == "lm" and functions.residuals is not None) else inner_solve
-        )
-        x, k_inner, gnorm, value = inner(state.x, state.lam, state.mu, state.rho_eq, state.rho_in)
-        c = functions.eq(x, params)
-        g = _inequalities(functions, x, params, lo, hi)
-        lam = jnp.clip(state.lam + state.rho_eq * c, -settings.multiplier_max, settings.multiplier_max)
-        mu = jnp.clip(jnp.maximum(0.0, state.mu + state.rho_in * g), 0.0, settings.multiplier_max)
-        v_eq = jnp.abs(c)
-        v_in = jnp.abs(jnp.maximum(g, -state.mu / state.rho_in))
-        v_eq_old = jnp.abs(functions.eq(state.x, params))
-        v_in_old = jnp.abs(
-            jnp.maximum(_inequalities(functions, state.x, params, lo, hi), -state.mu / state.rho_in)
-        )
-        tol = settings.tol_violation
-        raise_eq = (v_eq > settings.shrink * v_eq_old) & (v_eq > tol)
-        raise_in = (v_in > settings.shrink * v_in_old) & (v_in > tol)
-        rho_eq = jnp.where(
-            raise_eq, jnp.minimum(state.rho_eq * settings.penalty_factor, settings.penalty_max), state.rho_eq
-        )
-        rho_in = jnp.where(
-            raise_in, jnp.minimum(state.rho_in * settings.penalty_factor, settings.penalty_max), state.rho_in
-        )
-        violation = _violation(c, g)
-        outer = state.outer + 1
-        finite = jnp.isfinite(value) & jnp.all(jnp.isfinite(x))
-        converged = (violation <= tol) & (gnorm <= settings.tol_stationarity)
-        stuck = (jnp.min(jnp.concatenate([rho_eq, rho_in])) >= settings.penalty_max) & (violation > tol)
-        at_max_penalty = jnp.all(
-            jnp.where(
-                jnp.concatenate([v_eq, v_in]) > tol,
-                jnp.concatenate([rho_eq, rho_in]) >= settings.penalty_max,
-                True,
-            )
+        finite = jnp.isfinite(f_n) & jnp.all(jnp.isfinite(x_new)) & jnp.isfinite(violation)
+        converged = (violation <= settings.tol_violation) & (error_0 <= settings.tol_stationarity)
+        stuck = (
+            (rho >= settings.penalty_max)
+            & (mu <= settings.barrier_min)
+            & (violation > settings.tol_violation)
         )
         status = jnp.where(
             ~finite,
@@ -241,80 +309,127 @@ def solve(functions: Functions, x0, params, lo, hi, settings: ALMSettings = ALMS
                 converged,
                 CONVERGED,
                 jnp.where(
-                    stuck | (at_max_penalty & (violation > tol)),
+                    stuck,
                     INFEASIBLE,
-                    jnp.where(outer >= settings.max_outer, ITERATION_LIMIT, RUNNING),
+                    jnp.where(iterations >= settings.max_iterations, ITERATION_LIMIT, RUNNING),
                 ),
             ),
         )
-        return ALMState(
-            x=x,
+        if DEBUG:
+            jax.debug.print(
+                "it {i} f {f:.6f} viol {v:.2e} kkt_mu {e:.2e} kkt {k:.2e} mu {m:.1e} rho {r:.1e} "
+                "alpha {a:.2e} delta {d:.1e}",
+                i=iterations,
+                f=f_n,
+                v=violation,
+                e=error_mu,
+                k=error_0,
+                m=mu,
+                r=rho,
+                a=alpha,
+                d=delta,
+            )
+        new_state = State(
+            x=x_new,
             lam=lam,
-            mu=mu,
-            rho_eq=rho_eq,
-            rho_in=rho_in,
+            z=z_new,
+            s=s_new,
+            penalty=rho,
+            barrier=mu,
+            objective=f_n,
             violation=violation,
-            grad_norm=gnorm,
-            objective=functions.objective(x, params),
+            kkt_error=error_0,
             outer=outer,
-            inner=state.inner + k_inner,
+            iterations=iterations,
             status=status,
+            eq_violation_last=eq_last,
+            regularization=delta,
+            theta_init=state.theta_init,
         )
+        return new_state, first_new
 
-    initial = ALMState(
+    first0 = first_order(x0)
+    f0, _, c0, G0, _, _ = first0
+    mu0 = jnp.asarray(settings.barrier_init, x0.dtype)
+    s0 = jnp.maximum(-G0, 1e-2)
+    finite0 = jnp.all(jnp.asarray([jnp.all(jnp.isfinite(a)) for a in first0])) & jnp.all(jnp.isfinite(x0))
+    initial = State(
         x=x0,
         lam=jnp.zeros_like(c0),
-        mu=jnp.zeros_like(g0),
-        rho_eq=jnp.full_like(c0, settings.penalty_init),
-        rho_in=jnp.full_like(g0, settings.penalty_init),
-        violation=_violation(c0, g0),
-        grad_norm=jnp.asarray(jnp.inf, x0.dtype),
-        objective=functions.objective(x0, params),
+        z=mu0 / s0,
+        s=s0,
+        penalty=jnp.asarray(settings.penalty_init, x0.dtype),
+        barrier=mu0,
+        objective=f0,
+        violation=_violation(c0, G0),
+        kkt_error=jnp.asarray(jnp.inf, x0.dtype),
         outer=jnp.asarray(0),
-        inner=jnp.asarray(0),
-        status=jnp.where(jnp.all(jnp.isfinite(x0)), RUNNING, NON_FINITE),
+        iterations=jnp.asarray(0),
+        status=jnp.where(finite0, RUNNING, NON_FINITE),
+        eq_violation_last=jnp.asarray(jnp.inf, x0.dtype),
+        regularization=jnp.asarray(0.0, x0.dtype),
+        theta_init=jnp.sum(jnp.abs(G0 + s0)),
     )
-    return jax.lax.while_loop(outer_cond, outer_body, initial)
+    state, _ = jax.lax.while_loop(lambda carry: carry[0].status == RUNNING, step, (initial, first0))
+    return state
 
 
-def solve_batch(
-    functions: Functions, x0, params, lo, hi, settings: ALMSettings = ALMSettings(), devices=None
-) -> ALMState:
-    """Solve a batch (leading axis of ``x0``, ``params``, ``lo``, ``hi``), sharded over ``devices``
-    (default: all local devices) with ``shard_map``; the batch is padded to a multiple of the
-    device count with copies of its first instance, and the padding dropped from the result."""
+def _mesh_and_padding(batch: int, devices):
     from jax.sharding import Mesh, PartitionSpec
 
     devices = list(devices if devices is not None else jax.local_devices())
-    batch = int(np.shape(x0)[0])
     n_dev = max(1, min(len(devices), batch))
-    devices = devices[:n_dev]
-    pad = (-batch) % n_dev
+    return Mesh(np.array(devices[:n_dev]), ("tasks",)), PartitionSpec("tasks"), (-batch) % n_dev
 
+
+def _pad(args, pad):
     def pad_leaf(a):
         a = jnp.asarray(a)
         return jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)]) if pad else a
 
-    args = jax.tree_util.tree_map(pad_leaf, (x0, params, lo, hi))
-    mesh = Mesh(np.array(devices), ("tasks",))
-    spec = PartitionSpec("tasks")
-    run = _compiled_batch(functions, settings, mesh, spec)
-    out = run(*args)
+    return jax.tree_util.tree_map(pad_leaf, args)
+
+
+def _sharded(functions, settings, mesh, spec):
+    def one(x0, params, lo, hi):
+        return solve(functions, x0, params, lo, hi, settings)
+
+    return jax.jit(
+        jax.shard_map(
+            jax.vmap(one), mesh=mesh, in_specs=(spec, spec, spec, spec), out_specs=spec, check_vma=False
+        )
+    )
+
+
+def compiled_batch_for(functions: Functions, settings: Settings, x0, params, lo, hi, devices=None):
+    """Compile (ahead of time) the batched solve for arrays shaped like these, sharded over
+    ``devices`` (default all); returns ``run(x0, params, lo, hi) -> State`` for such batches.
+    The batch is padded to a multiple of the device count with copies of its first instance,
+    and the padding dropped from the result."""
+    batch = int(np.shape(x0)[0])
+    mesh, spec, pad = _mesh_and_padding(batch, devices)
+    executable = _sharded(functions, settings, mesh, spec).lower(*_pad((x0, params, lo, hi), pad)).compile()
+
+    def run(x0, params, lo, hi):
+        out = executable(*_pad((x0, params, lo, hi), pad))
+        return jax.tree_util.tree_map(lambda a: a[:batch], out)
+
+    return run
+
+
+def solve_batch(
+    functions: Functions, x0, params, lo, hi, settings: Settings = Settings(), devices=None
+) -> State:
+    """Solve a batch (leading axis of ``x0``, ``params``, ``lo``, ``hi``), sharded over ``devices``
+    (default: all local devices) with ``shard_map``; the batch is padded to a multiple of the
+    device count with copies of its first instance, and the padding dropped from the result."""
+    batch = int(np.shape(x0)[0])
+    mesh, spec, pad = _mesh_and_padding(batch, devices)
+    key = (functions, settings, mesh)
+    if key not in _CACHE:
+        _CACHE[key] = _sharded(functions, settings, mesh, spec)
+    out = _CACHE[key](*_pad((x0, params, lo, hi), pad))
     return jax.tree_util.tree_map(lambda a: a[:batch], out)
 
 
 _CACHE: dict = {}
-
-
-def _compiled_batch(functions, settings, mesh, spec):
-    key = (functions, settings, mesh)
-    if key not in _CACHE:
-
-        def one(x0, params, lo, hi):
-            return solve(functions, x0, params, lo, hi, settings)
-
-        sharded = jax.shard_map(
-            jax.vmap(one), mesh=mesh, in_specs=(spec, spec, spec, spec), out_specs=spec, check_vma=False
-        )
-        _CACHE[key] = jax.jit(sharded)
-    return _CACHE[key]

@@ -65,14 +65,32 @@ def _compiled(problem, hessian: bool):
         ev = problem.evaluate(x, p)
         return jnp.concatenate([ev.eq, ev.ineq])
 
-    fns = {"f": jax.jit(f), "grad": jax.jit(jax.grad(f)), "c": jax.jit(c), "jac": jax.jit(jax.jacfwd(c))}
+    fns = {"f": jax.jit(f), "grad": jax.jit(jax.grad(f)), "c": jax.jit(c)}
+    if hasattr(problem, "linearize"):  # the chain-rule Jacobian (jacfwd through x is ~5x slower)
+
+        def jac(x, p):
+            _, _, _, _, Jc, Jg = problem.linearize(x, p)
+            return jnp.concatenate([Jc, Jg])
+
+        fns["jac"] = jax.jit(jac)
+    else:
+        fns["jac"] = jax.jit(jax.jacfwd(c))
     if hessian:
+        m_eq = problem.n_eq
+        if hasattr(problem, "lagrangian_hessian"):
 
-        def lagrangian(x, lam, sigma, p):
-            return sigma * f(x, p) + lam @ c(x, p)
+            def hess(x, lam, sigma, p):
+                return problem.lagrangian_hessian(x, sigma, lam[:m_eq], lam[m_eq:], p)[rows, cols]
 
-        hess = jax.hessian(lagrangian)
-        fns["hess"] = jax.jit(lambda x, lam, sigma, p: hess(x, lam, sigma, p)[rows, cols])
+        else:
+
+            def lagrangian(x, lam, sigma, p):
+                return sigma * f(x, p) + lam @ c(x, p)
+
+            def hess(x, lam, sigma, p):
+                return jax.hessian(lagrangian)(x, lam, sigma, p)[rows, cols]
+
+        fns["hess"] = jax.jit(hess)
         fns["hess_rows"], fns["hess_cols"] = rows, cols
     _CACHE[key] = fns
     return fns, True

@@ -1,0 +1,217 @@
+"""Solve lift tasks: task → problem → solver → :class:`LiftResult` (the row a database stores).
+
+``solve_tasks`` solves a batch in one compiled call of the batched solver
+(:mod:`jaxlift.solvers.alm`, sharded over the JAX devices) or one by one with IPOPT
+(:mod:`jaxlift.solvers.ipopt`); ``solve_task`` is the one-task case.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import jax
+import numpy as np
+
+from jaxlift.problem import HUMAN_PHYSICAL, ROBOT_ARM, LiftProblem, ProblemConfig, make_params, stack_params
+from jaxlift.solvers import alm
+from jaxlift.task import LiftTask
+
+SOLVERS = ("alm", "ipopt")
+
+
+@dataclasses.dataclass
+class LiftResult:
+    """One solved (or failed) lift, in physical units; arrays over the ``n_time`` samples.
+
+    status: ``"converged"`` or the failure (``iteration_limit``, ``infeasible``, ``non_finite``,
+    IPOPT's own).  objective: the scaled objective the solver minimised; objective_physical:
+    ``∫ Σ τ² dt`` over the human's physical joints, N²·m²·s.  max_violation: scaled.  time (s).
+    human_q/qd/qdd (n_time, 13), robot_* (n_time, 10), box_* (n_time, 6): rad, m and their rates.
+    human_tau (n_time, 13), robot_tau (n_time, 10): N·m (N for prismatic DOFs).  box_residual
+    (n_time, 6): the box's Newton-Euler residual.  human_wrench, robot_wrench (n_time, 6): force
+    (N) and couple (N·m) each agent applies on the box, world frame.  x: the solver's variables.
+    """
+
+    task: LiftTask
+    config: ProblemConfig
+    solver: str
+    status: str
+    objective: float
+    objective_physical: float
+    max_violation: float
+    iterations: int
+    solve_time_s: float
+    compile_time_s: float
+    x: np.ndarray
+    time: np.ndarray
+    human_q: np.ndarray
+    human_qd: np.ndarray
+    human_qdd: np.ndarray
+    robot_q: np.ndarray
+    robot_qd: np.ndarray
+    robot_qdd: np.ndarray
+    box_q: np.ndarray
+    box_qd: np.ndarray
+    box_qdd: np.ndarray
+    human_tau: np.ndarray
+    robot_tau: np.ndarray
+    box_residual: np.ndarray
+    human_wrench: np.ndarray
+    robot_wrench: np.ndarray
+    hand_error: np.ndarray
+    flange_error: np.ndarray
+
+    @property
+    def converged(self) -> bool:
+        return self.status == "converged"
+
+    def peak_torques(self, human_names, robot_names) -> dict[str, float]:
+        """Peak |τ| (N·m) of the human's physical joints and the robot's arm joints by name."""
+        peaks = {}
+        for names, tau, part in (
+            (human_names, self.human_tau, HUMAN_PHYSICAL),
+            (robot_names, self.robot_tau, ROBOT_ARM),
+        ):
+            for name, column in zip(names[part], np.abs(tau[:, part]).T, strict=True):
+                peaks[name] = float(column.max())
+        return peaks
+
+
+def _result(
+    problem: LiftProblem,
+    params,
+    task,
+    x,
+    *,
+    solver,
+    status,
+    objective,
+    violation,
+    iterations,
+    solve_s,
+    compile_s,
+):
+    ev = problem.evaluate(x, params)
+    ev = jax.tree_util.tree_map(np.asarray, ev)
+    eq = ev.eq.reshape(problem.config.n_time, 2, 3)
+    (hq, hqd, hqdd), (rq, rqd, rqdd), (bq, bqd, bqdd) = ev.profiles.human, ev.profiles.robot, ev.profiles.box
+    return LiftResult(
+        task=task,
+        config=problem.config,
+        solver=solver,
+        status=status,
+        objective=float(objective),
+        objective_physical=float(ev.objective_physical),
+        max_violation=float(violation),
+        iterations=int(iterations),
+        solve_time_s=float(solve_s),
+        compile_time_s=float(compile_s),
+        x=np.asarray(x),
+        time=ev.profiles.time,
+        human_q=hq,
+        human_qd=hqd,
+        human_qdd=hqdd,
+        robot_q=rq,
+        robot_qd=rqd,
+        robot_qdd=rqdd,
+        box_q=bq,
+        box_qd=bqd,
+        box_qdd=bqdd,
+        human_tau=ev.human_tau,
+        robot_tau=ev.robot_tau,
+        box_residual=ev.box_residual,
+        human_wrench=ev.human_wrench,
+        robot_wrench=ev.robot_wrench,
+        hand_error=eq[:, 0],
+        flange_error=eq[:, 1],
+    )
+
+
+_COMPILED: dict = {}
+
+
+def solve_tasks(
+    tasks: list[LiftTask],
+    config: ProblemConfig = ProblemConfig(),
+    *,
+    solver: str = "alm",
+    settings: alm.Settings = alm.Settings(),
+    x0: np.ndarray | None = None,
+    devices=None,
+) -> list[LiftResult]:
+    """Solve ``tasks`` (one compiled batched call for ``solver="alm"``, sharded over ``devices``
+    — default all JAX devices; one IPOPT run per task for ``"ipopt"``).
+
+    x0: (len(tasks), n_variables) warm starts; default :meth:`LiftProblem.initial_guess`.
+    The compile time is reported on the first result of a fresh shape (0 when cached).
+    """
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    problem = LiftProblem(config)
+    params = [make_params(t) for t in tasks]
+    batch = stack_params(params)
+    if x0 is None:
+        x0 = np.asarray(jax.jit(jax.vmap(problem.initial_guess))(batch))
+    bounds = [problem.bounds(p) for p in params]
+    if solver == "ipopt":
+        from jaxlift.solvers.ipopt import solve_ipopt
+
+        results = []
+        for task, p, x_start in zip(tasks, params, x0, strict=True):
+            r = solve_ipopt(problem, p, x_start)
+            results.append(
+                _result(
+                    problem,
+                    p,
+                    task,
+                    r.x,
+                    solver=solver,
+                    status=r.status,
+                    objective=r.objective,
+                    violation=r.max_violation,
+                    iterations=r.iterations,
+                    solve_s=r.solve_time_s,
+                    compile_s=r.compile_time_s,
+                )
+            )
+        return results
+
+    lo = np.stack([b[0] for b in bounds])
+    hi = np.stack([b[1] for b in bounds])
+    functions = problem.solver_functions()
+    key = (config, settings, len(tasks), None if devices is None else tuple(devices))
+    compile_s = 0.0
+    if key not in _COMPILED:
+        t0 = time.perf_counter()
+        _COMPILED[key] = (functions, alm.compiled_batch_for(functions, settings, x0, batch, lo, hi, devices))
+        compile_s = time.perf_counter() - t0
+    functions, run = _COMPILED[key]
+    t0 = time.perf_counter()
+    states = jax.block_until_ready(run(x0, batch, lo, hi))
+    solve_s = time.perf_counter() - t0
+    states = jax.tree_util.tree_map(np.asarray, states)
+    results = []
+    for i, (task, p) in enumerate(zip(tasks, params, strict=True)):
+        results.append(
+            _result(
+                problem,
+                p,
+                task,
+                states.x[i],
+                solver=solver,
+                status=alm.STATUS_NAMES[int(states.status[i])],
+                objective=states.objective[i],
+                violation=states.violation[i],
+                iterations=states.iterations[i],
+                solve_s=solve_s / len(tasks),
+                compile_s=compile_s if i == 0 else 0.0,
+            )
+        )
+    return results
+
+
+def solve_task(task: LiftTask, config: ProblemConfig = ProblemConfig(), **kwargs) -> LiftResult:
+    """Solve one task (see :func:`solve_tasks`)."""
+    x0 = kwargs.pop("x0", None)
+    return solve_tasks([task], config, x0=None if x0 is None else np.asarray(x0)[None], **kwargs)[0]

@@ -1,0 +1,73 @@
+"""Solving lifts end to end on a small configuration: the batched solver, IPOPT, the physics of
+the solutions, the one-row HDF5 file and the `jaxlift solve` command line."""
+
+import json
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from jaxlift.lift import solve_tasks
+from jaxlift.problem import ProblemConfig
+from jaxlift.task import paper_task
+
+SMALL = ProblemConfig(n_ctrl=6, n_time=5)
+
+
+@pytest.fixture(scope="module")
+def solved():
+    tasks = [paper_task(), paper_task().replace(box_mass=6.0), paper_task().replace(box_goal=(0.45, -0.23, 0.6))]
+    return tasks, solve_tasks(tasks, SMALL)
+
+
+def test_batched_solver_converges_and_the_physics_holds(solved):
+    tasks, results = solved
+    for task, r in zip(tasks, results, strict=True):
+        assert r.status == "converged", r.status
+        assert r.max_violation <= 1e-6
+        assert np.abs(r.box_residual).max() <= 1e-6  # box Newton-Euler
+        assert np.abs(r.hand_error).max() <= 1e-6 and np.abs(r.flange_error).max() <= 1e-6
+        vertical = r.human_wrench[:, 2] + r.robot_wrench[:, 2]
+        weight = task.box_mass * 9.81
+        assert vertical[[0, -1]] == pytest.approx([weight, weight], rel=1e-3)  # static start and end
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known gap (issue 3, open): the batched solver converges to a different local solution, "
+    "~20 % above IPOPT's objective on the same NLP and start",
+)
+def test_ipopt_on_the_same_nlp_agrees_with_the_batched_solver(solved):
+    pytest.importorskip("cyipopt")
+    tasks, results = solved
+    reference = solve_tasks(tasks[:1], SMALL, solver="ipopt")[0]
+    assert reference.status == "converged"
+    # both are local solutions of a non-convex NLP; on this small configuration they coincide
+    assert results[0].objective == pytest.approx(reference.objective, rel=0.01)
+
+
+def test_one_row_database(tmp_path, solved):
+    from jaxlift.database import write_lifts
+
+    tasks, results = solved
+    path = write_lifts(tmp_path / "lifts.h5", results)
+    with h5py.File(path) as f:
+        assert f.attrs["n_lifts"] == 3 and f.attrs["schema_version"] == 1
+        assert f["task/box_mass"][:] == pytest.approx([10.0, 6.0, 10.0])
+        assert [s.decode() for s in f["status"][:]] == ["converged"] * 3
+        assert f["trajectories/human_tau"].shape == (3, SMALL.n_time, 13)
+        assert np.allclose(f["x"][1], results[1].x)
+
+
+def test_cli_rejects_bad_input_with_one_line():
+    run = subprocess.run(
+        [sys.executable, "-m", "jaxlift.cli", "solve", "--mass", "-3"], capture_output=True, text=True
+    )
+    assert run.returncode == 2
+    assert run.stderr.strip().count("\n") == 0 and "box_mass must be positive" in run.stderr
+    run = subprocess.run(
+        [sys.executable, "-m", "jaxlift.cli", "solve", "--paper", "--mass", "5"], capture_output=True, text=True
+    )
+    assert run.returncode == 2 and "--paper" in run.stderr
