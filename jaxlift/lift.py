@@ -78,9 +78,24 @@ class LiftResult:
         return peaks
 
 
+_JITTED: dict = {}
+
+
+def _jitted(config: ProblemConfig):
+    """The problem of ``config`` with its jitted, batched initial guess and evaluation (built once)."""
+    if config not in _JITTED:
+        problem = LiftProblem(config)
+        _JITTED[config] = (
+            problem,
+            jax.jit(jax.vmap(problem.initial_guess)),
+            jax.jit(jax.vmap(problem.evaluate)),
+        )
+    return _JITTED[config]
+
+
 def _result(
     problem: LiftProblem,
-    params,
+    ev,
     task,
     x,
     *,
@@ -92,8 +107,7 @@ def _result(
     solve_s,
     compile_s,
 ):
-    ev = problem.evaluate(x, params)
-    ev = jax.tree_util.tree_map(np.asarray, ev)
+    """The :class:`LiftResult` of one task from its (unbatched, NumPy) evaluation ``ev``."""
     eq = ev.eq.reshape(problem.config.n_time, 2, 3)
     (hq, hqd, hqdd), (rq, rqd, rqdd), (bq, bqd, bqdd) = ev.profiles.human, ev.profiles.robot, ev.profiles.box
     return LiftResult(
@@ -148,22 +162,27 @@ def solve_tasks(
     """
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
-    problem = LiftProblem(config)
+    problem, initial_guess, evaluate = _jitted(config)
     params = [make_params(t) for t in tasks]
     batch = stack_params(params)
     if x0 is None:
-        x0 = np.asarray(jax.jit(jax.vmap(problem.initial_guess))(batch))
+        x0 = np.asarray(initial_guess(batch))
+
+    def evaluations(x):
+        ev = jax.tree_util.tree_map(np.asarray, evaluate(np.asarray(x), batch))
+        return [jax.tree_util.tree_map(lambda a, i=i: a[i], ev) for i in range(len(tasks))]
+
     bounds = [problem.bounds(p) for p in params]
     if solver == "ipopt":
         from jaxlift.solvers.ipopt import solve_ipopt
 
+        runs = [solve_ipopt(problem, p, x_start) for p, x_start in zip(params, x0, strict=True)]
         results = []
-        for task, p, x_start in zip(tasks, params, x0, strict=True):
-            r = solve_ipopt(problem, p, x_start)
+        for task, r, ev in zip(tasks, runs, evaluations(np.stack([r.x for r in runs])), strict=True):
             results.append(
                 _result(
                     problem,
-                    p,
+                    ev,
                     task,
                     r.x,
                     solver=solver,
@@ -192,11 +211,11 @@ def solve_tasks(
     solve_s = time.perf_counter() - t0
     states = jax.tree_util.tree_map(np.asarray, states)
     results = []
-    for i, (task, p) in enumerate(zip(tasks, params, strict=True)):
+    for i, (task, ev) in enumerate(zip(tasks, evaluations(states.x), strict=True)):
         results.append(
             _result(
                 problem,
-                p,
+                ev,
                 task,
                 states.x[i],
                 solver=solver,

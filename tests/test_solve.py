@@ -1,7 +1,6 @@
 """Solving lifts end to end on a small configuration: the batched solver, IPOPT, the physics of
 the solutions, the one-row HDF5 file and the `jaxlift solve` command line."""
 
-import json
 import subprocess
 import sys
 
@@ -18,7 +17,11 @@ SMALL = ProblemConfig(n_ctrl=6, n_time=5)
 
 @pytest.fixture(scope="module")
 def solved():
-    tasks = [paper_task(), paper_task().replace(box_mass=6.0), paper_task().replace(box_goal=(0.45, -0.23, 0.6))]
+    tasks = [
+        paper_task(),
+        paper_task().replace(box_mass=6.0),
+        paper_task().replace(box_goal=(0.45, -0.23, 0.6)),
+    ]
     return tasks, solve_tasks(tasks, SMALL)
 
 
@@ -68,6 +71,8 @@ def test_cli_rejects_bad_input_with_one_line():
     assert run.returncode == 2
     assert run.stderr.strip().count("\n") == 0 and "box_mass must be positive" in run.stderr
     run = subprocess.run(
-        [sys.executable, "-m", "jaxlift.cli", "solve", "--paper", "--mass", "5"], capture_output=True, text=True
+        [sys.executable, "-m", "jaxlift.cli", "solve", "--paper", "--mass", "5"],
+        capture_output=True,
+        text=True,
     )
     assert run.returncode == 2 and "--paper" in run.stderr

@@ -1,0 +1,155 @@
+"""Benchmark of the batched lift solver against IPOPT (issue 3).
+
+Measures, in one run on this machine: the compile time of the batched solver; the solve time of
+the paper's task after compiling; batch throughput (lifts per second) for the given batch sizes
+on 1 and on all CPU devices; and IPOPT solving the same tasks one by one (same NLP, same start,
+same chain-rule derivatives).  Iterations, objectives and violations are recorded beside the
+times.  Prints a Markdown table and writes JSON.
+
+    python experiments/bench_solve.py --n-ctrl 6 --n-time 5 --batches 1 8 --out experiments/results/solve.json
+
+Run it on an otherwise idle machine; the figures in experiments/README.md say which.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+from datetime import date
+from pathlib import Path
+
+# one JAX CPU device per core; single-threaded Eigen in each (with the multi-threaded pool the
+# sharded solve wedged: all threads idle, no progress — XLA CPU's known thread-pool hang)
+os.environ["XLA_FLAGS"] = (
+    os.environ.get("XLA_FLAGS", "")
+    + f" --xla_force_host_platform_device_count={os.cpu_count() or 1} --xla_cpu_multi_thread_eigen=false"
+)
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxlift.lift import solve_tasks  # noqa: E402
+from jaxlift.problem import ProblemConfig  # noqa: E402
+from jaxlift.task import paper_task  # noqa: E402
+
+
+def varied_tasks(n: int, seed: int = 0):
+    """``n`` tasks around the paper's: box mass 5-15 kg, goal moved by up to ±5 cm in x and z."""
+    rng = np.random.default_rng(seed)
+    base = paper_task()
+    tasks = []
+    for _ in range(n):
+        goal = np.asarray(base.box_goal) + np.array([rng.uniform(-0.05, 0.05), 0.0, rng.uniform(-0.05, 0.05)])
+        tasks.append(
+            base.replace(box_mass=float(rng.uniform(5.0, 15.0)), box_goal=tuple(float(v) for v in goal))
+        )
+    return tasks
+
+
+def summary(results):
+    return {
+        "converged": sum(r.converged for r in results),
+        "iterations_median": statistics.median(r.iterations for r in results),
+        "objective": [r.objective for r in results],
+        "max_violation": max(r.max_violation for r in results),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n-ctrl", type=int, default=8)
+    parser.add_argument("--n-time", type=int, default=11)
+    parser.add_argument("--batches", type=int, nargs="+", default=[1, 8])
+    parser.add_argument("--ipopt", type=int, default=8, help="tasks IPOPT solves one by one (0: skip)")
+    parser.add_argument(
+        "--devices", type=int, nargs="+", default=None, help="device counts (default: 1 and all)"
+    )
+    parser.add_argument("--out", default="experiments/results/solve.json")
+    args = parser.parse_args()
+    config = ProblemConfig(n_ctrl=args.n_ctrl, n_time=args.n_time)
+    devices = jax.devices()
+    record = {
+        "date": date.today().isoformat(),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}",
+        "jax": jax.__version__,
+        "config": {"n_ctrl": args.n_ctrl, "n_time": args.n_time},
+        "devices": len(devices),
+        "rows": [],
+    }
+
+    paper = solve_tasks([paper_task()], config, devices=devices[:1])[0]
+    record["paper"] = {
+        "status": paper.status,
+        "compile_s": paper.compile_time_s,
+        "solve_s": paper.solve_time_s,
+        "iterations": paper.iterations,
+        "objective": paper.objective,
+        "max_violation": paper.max_violation,
+    }
+    # again, compiled: the solve time after compile
+    again = solve_tasks([paper_task()], config, devices=devices[:1])[0]
+    record["paper"]["solve_s_warm"] = again.solve_time_s
+
+    for batch in args.batches:
+        tasks = varied_tasks(batch)
+        for n_dev in args.devices or sorted({1, len(devices)}):
+            solve_tasks(tasks, config, devices=devices[:n_dev])  # compile
+            t0 = time.perf_counter()
+            results = solve_tasks(tasks, config, devices=devices[:n_dev])
+            wall = time.perf_counter() - t0
+            record["rows"].append(
+                {
+                    "solver": "alm",
+                    "tasks": batch,
+                    "devices": n_dev,
+                    "wall_s": wall,
+                    "lifts_per_s": batch / wall,
+                }
+                | summary(results)
+            )
+            print(record["rows"][-1], flush=True)
+    if args.ipopt:
+        tasks = varied_tasks(args.ipopt)
+        solve_tasks(tasks[:1], config, solver="ipopt")  # compile its derivatives
+        t0 = time.perf_counter()
+        results = solve_tasks(tasks, config, solver="ipopt")
+        wall = time.perf_counter() - t0
+        record["rows"].append(
+            {
+                "solver": "ipopt",
+                "tasks": len(tasks),
+                "devices": 1,
+                "wall_s": wall,
+                "lifts_per_s": len(tasks) / wall,
+            }
+            | summary(results)
+        )
+        print(record["rows"][-1], flush=True)
+        alm_rows = [r for r in record["rows"] if r["solver"] == "alm" and r["tasks"] == len(tasks)]
+        if alm_rows:
+            ours = np.asarray(alm_rows[-1]["objective"])
+            theirs = np.asarray(record["rows"][-1]["objective"])
+            record["objective_ratio_alm_over_ipopt"] = (ours / theirs).tolist()
+
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(record, indent=1))
+    print("\n| solver | tasks | devices | wall s | lifts/s | converged | median iterations | max violation |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in record["rows"]:
+        print(
+            f"| {r['solver']} | {r['tasks']} | {r['devices']} | {r['wall_s']:.1f} | {r['lifts_per_s']:.3f} | "
+            f"{r['converged']}/{r['tasks']} | {r['iterations_median']} | {r['max_violation']:.1e} |"
+        )
+    print(f"\npaper task: {record['paper']}")
+    if "objective_ratio_alm_over_ipopt" in record:
+        print(
+            f"objective ratio ours / IPOPT: {np.round(record['objective_ratio_alm_over_ipopt'], 3).tolist()}"
+        )
+
+
+if __name__ == "__main__":
+    main()
