@@ -255,17 +255,23 @@ class LiftProblem:
         parts = [*self.profile(zh, T), *self.profile(zr, T), *self.profile(zb, T, box=True), w_h]
         return jnp.concatenate(parts, axis=1)
 
-    def _split_point(self, u, params: LiftParams):
+    @staticmethod
+    def _split_inputs(u, params: LiftParams, axis: int = 0):
+        """(qh, qhd, qhdd, qr, qrd, qrdd, qb, qbd, qbdd, w) from inputs laid out as :meth:`lift`."""
         nh, nr, nb = params.human.n, params.robot.n, params.box.n
-        sizes = [nh, nh, nh, nr, nr, nr, nb, nb, nb, 6]
-        cuts = np.cumsum(sizes)[:-1]
-        return jnp.split(u, cuts)
+        cuts = np.cumsum([nh, nh, nh, nr, nr, nr, nb, nb, nb])
+        return jnp.split(u, cuts, axis=axis)
+
+    def _inputs_and_basis(self, x, params: LiftParams):
+        """``U = lift(x)`` and its constant Jacobian ``A`` (n_time, n_u, n_x) — exact and cheap,
+        ``lift`` being linear."""
+        return self.lift(x, params), jax.jacfwd(self.lift)(x, params)
 
     def pointwise(self, u, sqrt_weight, params: LiftParams) -> Point:
         """Everything at one time point from its inputs ``u`` (:meth:`lift`); ``sqrt_weight`` is
         √(T·w_t) of the trapezoidal rule (the objective residuals carry it)."""
         cfg = self.config
-        qh, qhd, qhdd, qr, qrd, qrdd, qb, qbd, qbdd, w = self._split_point(u, params)
+        qh, qhd, qhdd, qr, qrd, qrdd, qb, qbd, qbdd, w = self._split_inputs(u, params)
         box, human, robot = params.box, params.human, params.robot
         T = params.duration
 
@@ -351,9 +357,7 @@ class LiftProblem:
         """Objective, constraints and the physics behind them at ``x`` for one task."""
         U = self.lift(x, params)
         pts = jax.vmap(lambda u, s: self.pointwise(u, s, params))(U, self._sqrt_weights(params))
-        nh, nr, nb = params.human.n, params.robot.n, params.box.n
-        cuts = np.cumsum([nh, nh, nh, nr, nr, nr, nb, nb, nb])
-        parts = jnp.split(U, cuts, axis=1)
+        parts = self._split_inputs(U, params, axis=1)
         residuals = pts.residuals.ravel()
         return Evaluation(
             objective=jnp.sum(residuals**2),
@@ -376,8 +380,7 @@ class LiftProblem:
         forward-mode Jacobians of :meth:`pointwise` per time point (w.r.t. its ~90 inputs) times
         the constant basis of :meth:`lift`.  Returns ``(r, c, g, J_r, J_c, J_g)`` in the layout of
         :meth:`evaluate`."""
-        U = self.lift(x, params)
-        A = jax.jacfwd(self.lift)(x, params)  # (n_time, n_u, n_x), linear: exact and cheap
+        U, A = self._inputs_and_basis(x, params)
 
         def outputs(u, s):
             p = self.pointwise(u, s, params)
@@ -393,8 +396,7 @@ class LiftProblem:
     def lagrangian_hessian(self, x, sigma, lam_eq, lam_in, params: LiftParams):
         """∇²ₓ [σ f + λ_eqᵀ c_eq + λ_inᵀ c_in] (n_x, n_x) by the same chain rule (``lift`` is
         linear, so only the per-time-point Hessians of :meth:`pointwise` enter)."""
-        U = self.lift(x, params)
-        A = jax.jacfwd(self.lift)(x, params)
+        U, A = self._inputs_and_basis(x, params)
         nt = self.config.n_time
         le = lam_eq.reshape(nt, -1)
         li = lam_in.reshape(nt, -1)

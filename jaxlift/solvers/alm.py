@@ -184,14 +184,13 @@ def solve(functions: Functions, x0, params, lo, hi, settings: Settings = Setting
         f, grad, c, g, Jc, Jg = _first_order(functions, x, params)
         return f, grad, c, jnp.concatenate([g, bounds(x)]), Jc, jnp.concatenate([Jg, J_bounds])
 
-    def kkt(grad, c, G, Jc, JG, lam, rho, z, s, mu):
-        """The inner problem's KKT error at μ (dual and complementarity scaled as IPOPT does)."""
+    def kkt(grad, c, G, Jc, JG, lam, rho, z, s, mus):
+        """The inner problem's KKT errors at each barrier value in ``mus`` (dual and
+        complementarity scaled as IPOPT does); the dual residual is computed once."""
         dual = grad + Jc.T @ (lam + rho * c) + JG.T @ z
         scale = jnp.maximum(100.0, jnp.mean(jnp.abs(z))) / 100.0
-        primal = jnp.max(jnp.abs(G + s))
-        return jnp.maximum(
-            jnp.max(jnp.abs(dual)) / scale, jnp.maximum(primal, jnp.max(jnp.abs(s * z - mu)) / scale)
-        )
+        base = jnp.maximum(jnp.max(jnp.abs(dual)) / scale, jnp.max(jnp.abs(G + s)))
+        return [jnp.maximum(base, jnp.max(jnp.abs(s * z - mu)) / scale) for mu in mus]
 
     def step(carry):
         state, first = carry
@@ -270,9 +269,8 @@ def solve(functions: Functions, x0, params, lo, hi, settings: Settings = Setting
         s_new = jnp.maximum(s_new, jnp.maximum(-G_n, 1e-14))
         z_new = jnp.clip(z_new, mu / (1e10 * s_new), 1e10 * mu / s_new)
 
-        error_mu = kkt(grad_n, c_n, G_n, Jc_n, JG_n, lam, rho, z_new, s_new, mu)
-        # the original problem's KKT error: its equality multipliers are λ + ρc
-        error_0 = kkt(grad_n, c_n, G_n, Jc_n, JG_n, lam, rho, z_new, s_new, 0.0)
+        # at μ, and the original problem's (μ = 0; its equality multipliers are λ + ρc)
+        error_mu, error_0 = kkt(grad_n, c_n, G_n, Jc_n, JG_n, lam, rho, z_new, s_new, (mu, 0.0))
         violation = _violation(c_n, G_n)
         iterations = state.iterations + 1
 
