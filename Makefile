@@ -1,4 +1,4 @@
-# jaxlift: `make demo` runs the main job, `make test` the tests. Both build .venv from nothing.
+# jaxlift: `make demo` runs the main job (default database + the paper's lift), `make test` the tests. Both build .venv from nothing.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -14,8 +14,10 @@ $(VENV)/.installed: pyproject.toml $(BIN)/activate
 	touch $@
 
 demo: $(VENV)/.installed
-	$(BIN)/jaxlift models --out figures
+	$(BIN)/jaxlift build-db --out db/lifts.h5
+	$(BIN)/jaxlift info db/lifts.h5
 	$(BIN)/jaxlift solve --paper --out db/paper.h5
+	$(BIN)/jaxlift models --out figures
 
 test: $(VENV)/.installed
 	$(BIN)/python -m pytest

@@ -11,4 +11,23 @@ __version__ = "0.1.0"
 
 from jaxlift.errors import JaxliftError  # noqa: E402
 
-__all__ = ["JaxliftError", "__version__"]
+_EXPORTS = {
+    "LiftTask": "jaxlift.task",
+    "paper_task": "jaxlift.task",
+    "ProblemConfig": "jaxlift.problem",
+    "solve_tasks": "jaxlift.lift",
+    "solve_task": "jaxlift.lift",
+    "LiftResult": "jaxlift.lift",
+    "load_grid": "jaxlift.grid",
+    "build_database": "jaxlift.build",
+    "LiftDB": "jaxlift.database",
+}
+__all__ = ["JaxliftError", "__version__", *_EXPORTS]
+
+
+def __getattr__(name):
+    if name in _EXPORTS:
+        import importlib
+
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'jaxlift' has no attribute {name!r}")

@@ -178,8 +178,15 @@ def cmd_solve(args) -> int:
         except ImportError:
             raise JaxliftError("--solver ipopt needs cyipopt: pip install 'jaxlift[ipopt]'") from None
     task = task_from_args(args)
-    config = ProblemConfig()
-    result = solve_task(task, config, solver=args.solver)
+    config, x0, warm = ProblemConfig(), None, None
+    if args.warm_start:
+        from jaxlift.database import LiftDB
+
+        db = LiftDB(args.warm_start)
+        index, distance = db.nearest(task, k=1)
+        warm = (int(index[0]), float(distance[0]), db.lift(int(index[0])))
+        config, x0 = db.config, warm[2].x
+    result = solve_task(task, config, solver=args.solver, x0=x0)
     problem = LiftProblem(config)
     counts = problem.counts()
     human = models.human_arm(task.human_height, task.human_mass, task.human_sex)
@@ -202,6 +209,13 @@ def cmd_solve(args) -> int:
         "peak_torques": peaks,
         "solver": args.solver,
     }
+    if warm:
+        summary["warm_start"] = {
+            "database": str(args.warm_start),
+            "lift": warm[0],
+            "distance": warm[1],
+            "stored_iterations": warm[2].iterations,
+        }
     if args.json:
         print(json.dumps(summary))
     else:
@@ -209,6 +223,12 @@ def cmd_solve(args) -> int:
         lift = result.human_wrench[:, 2] + result.robot_wrench[:, 2]
         path = f"{task.box_start} -> {task.box_goal} m"
         print(f"lift of a {task.box_mass:g} kg box in {task.duration:g} s, {path}")
+        if warm:
+            print(
+                f"warm start: lift {warm[0]} of {args.warm_start} (distance {warm[1]:.3g}; "
+                f"it took {warm[2].iterations} iterations from the default guess), "
+                f"in its configuration n_ctrl={config.n_ctrl}, n_time={config.n_time}"
+            )
         print(
             f"solver {args.solver}: {result.status} after {result.iterations} iterations, "
             f"{result.solve_time_s:.2f} s (+ {result.compile_time_s:.1f} s compile)"
@@ -232,6 +252,144 @@ def cmd_solve(args) -> int:
     return 0 if result.converged else 1
 
 
+def cmd_build_db(args) -> int:
+    """Solve a grid of lifts into a database (resuming a partial one); exit 1 if any failed."""
+    from jaxlift.build import build_database, plan_build
+    from jaxlift.grid import load_grid
+
+    grid = load_grid(args.grid)
+    if args.batch < 1:
+        raise JaxliftError(f"--batch must be a positive integer, got {args.batch}")
+    tasks, todo = plan_build(grid, args.out, solver=args.solver)
+    source = args.grid or "the built-in default grid"
+    axes = " x ".join(f"{n} {name}" for (name, _), n in zip(grid.axes, grid.shape, strict=True))
+    print(
+        f"grid {source}: {len(grid)} lifts ({axes or 'one task'}), n_ctrl={grid.config.n_ctrl}, "
+        f"n_time={grid.config.n_time}; {len(tasks) - len(todo)} stored in {args.out}, {len(todo)} to solve "
+        f"in batches of {args.batch} on {_device_count()} CPU device(s)",
+        flush=True,
+    )
+    report = build_database(grid, args.out, batch=args.batch, solver=args.solver, progress=not args.quiet)
+    failed = report.n_lifts - report.n_converged
+    print(
+        f"{report.path}: {report.n_lifts} lifts ({report.n_converged} converged, {failed} not); "
+        f"{report.n_stored_before} were stored already, {report.n_solved} solved in {report.elapsed_s:.1f} s"
+        + (f" ({report.lifts_per_second:.3f} lifts/s incl. compile)" if report.n_solved else "")
+    )
+    return 0 if failed == 0 else 1
+
+
+def _device_count() -> int:
+    import jax
+
+    return jax.local_device_count()
+
+
+def cmd_query(args) -> int:
+    """Print the stored lifts nearest to a task."""
+    import json
+
+    from jaxlift.database import LiftDB
+
+    db = LiftDB(args.database)
+    task = task_from_args(args)
+    if args.k < 1:
+        raise JaxliftError(f"-k must be at least 1, got {args.k}")
+    indices, distances = db.nearest(task, k=args.k, converged_only=not args.all)
+    rows = []
+    for i, d in zip(indices, distances, strict=True):
+        rows.append(
+            {
+                "lift": int(i),
+                "distance": float(d),
+                "status": str(db.status[i]),
+                "objective": float(db.statistics["objective"][i]),
+                "iterations": int(db.statistics["iterations"][i]),
+                "task": db.task(int(i)).to_dict(),
+            }
+        )
+    if args.json:
+        print(json.dumps({"query": task.to_dict(), "nearest": rows}))
+        return 0
+    print(
+        f"{db.path}: {len(db)} lifts; nearest to box {task.box_mass:g} kg, "
+        f"{task.box_start} -> {task.box_goal} m, T {task.duration:g} s:"
+    )
+    for r in rows:
+        t = r["task"]
+        print(
+            f"  lift {r['lift']:6d}  distance {r['distance']:.4g}  {r['status']:10s} "
+            f"objective {r['objective']:.5g}  box {t['box_mass']:g} kg "
+            f"{tuple(t['box_start'])} -> {tuple(t['box_goal'])}  T {t['duration']:g} s"
+        )
+    return 0
+
+
+def cmd_info(args) -> int:
+    """Describe a database: size, grid, converged fraction, model and versions."""
+    import collections
+    import json
+
+    from jaxlift.database import LiftDB
+
+    db = LiftDB(args.database)
+    counts = collections.Counter(db.status.tolist())
+    grid = json.loads(db.attrs["grid"]) if "grid" in db.attrs else None
+    info = {
+        "path": str(db.path),
+        "size_bytes": db.path.stat().st_size,
+        "n_lifts": len(db),
+        "grid_size": int(db.attrs["grid_size"]) if "grid_size" in db.attrs else None,
+        "converged": int(counts.get("converged", 0)),
+        "converged_fraction": counts.get("converged", 0) / len(db) if len(db) else 0.0,
+        "status_counts": dict(counts),
+        "grid": grid,
+        "problem_config": json.loads(db.attrs["problem_config"]),
+        "solver": db.solver,
+        "solver_settings": json.loads(db.attrs["solver_settings"]),
+        "chains": {name: c["name"] + f" ({len(c['joint_names'])} DOFs)" for name, c in db.chains.items()},
+        "gravity": np.asarray(db.attrs["gravity"]).tolist(),
+        "schema_version": int(db.attrs["schema_version"]),
+        "jaxlift_version": str(db.attrs["jaxlift_version"]),
+        "created": str(db.attrs.get("created", "")),
+    }
+    if args.json:
+        print(json.dumps(info))
+        return 0
+    print(f"{info['path']}: {info['n_lifts']} lifts, {info['size_bytes'] / 1e6:.2f} MB")
+    if info["grid_size"] is not None:
+        print(f"  grid: {info['grid_size']} lifts planned, {info['n_lifts']} stored")
+        for name, values in (grid or {}).get("axes", {}).items():
+            print(f"    {name}: {values}")
+        for name, value in (grid or {}).get("task", {}).items():
+            print(f"    {name} = {value} (fixed)")
+    status = ", ".join(f"{n} {s}" for s, n in counts.most_common())
+    share = 100 * info["converged_fraction"]
+    print(f"  converged: {info['converged']}/{info['n_lifts']} ({share:.0f} %); {status}")
+    c = info["problem_config"]
+    print(f"  problem: n_ctrl={c['n_ctrl']}, n_time={c['n_time']}; solver {info['solver']}")
+    print(f"  models: {', '.join(info['chains'].values())}; gravity {info['gravity']} m/s²")
+    print(
+        f"  schema {info['schema_version']}, written by jaxlift {info['jaxlift_version']} "
+        f"on {info['created']}"
+    )
+    return 0
+
+
+def _add_task_flags(parser) -> None:
+    parser.add_argument(
+        "--task", metavar="FILE.toml", help="a task file (LiftTask fields); flags override it"
+    )
+    parser.add_argument("--mass", type=float, metavar="KG", help="box mass, kg (default 10)")
+    parser.add_argument("--duration", type=float, metavar="S", help="lift duration T, s (default 1.2)")
+    parser.add_argument(
+        "--start", type=_triple, metavar="X,Y,Z", help="box centre at t = 0, m (default 0.5,-0.23,0.2)"
+    )
+    parser.add_argument(
+        "--goal", type=_triple, metavar="X,Y,Z", help="box centre at t = T, m (default 0.425,-0.23,0.7)"
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="jaxlift",
@@ -251,21 +409,42 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument(
         "--paper", action="store_true", help="the seed paper's Table 4 task (the default task)"
     )
-    solve.add_argument("--task", metavar="FILE.toml", help="a task file (LiftTask fields); flags override it")
-    solve.add_argument("--mass", type=float, metavar="KG", help="box mass, kg (default 10)")
-    solve.add_argument("--duration", type=float, metavar="S", help="lift duration T, s (default 1.2)")
-    solve.add_argument(
-        "--start", type=_triple, metavar="X,Y,Z", help="box centre at t = 0, m (default 0.5,-0.23,0.2)"
-    )
-    solve.add_argument(
-        "--goal", type=_triple, metavar="X,Y,Z", help="box centre at t = T, m (default 0.425,-0.23,0.7)"
-    )
+    _add_task_flags(solve)
     solve.add_argument(
         "--solver", choices=["alm", "ipopt"], default="alm", help="default: alm (batched, JAX)"
     )
     solve.add_argument("--out", metavar="FILE.h5", help="write the lift as a one-row database")
     solve.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
+    solve.add_argument(
+        "--warm-start",
+        metavar="DB",
+        help="start from the nearest converged lift of a database (and solve in its configuration)",
+    )
     solve.set_defaults(func=cmd_solve)
+
+    build = sub.add_parser("build-db", help="solve a grid of lifts into a database (resumes a partial one)")
+    build.add_argument("--grid", metavar="GRID.toml", help="the grid (default: the built-in default grid)")
+    build.add_argument("--out", default="db/lifts.h5", metavar="FILE.h5", help="default: db/lifts.h5")
+    build.add_argument("--batch", type=int, default=8, help="lifts per batched solve (default 8)")
+    build.add_argument(
+        "--devices", type=int, metavar="N", help="CPU devices to shard each batch over (default: 1)"
+    )
+    build.add_argument("--solver", choices=["alm", "ipopt"], default="alm", help="default: alm (batched)")
+    build.add_argument("--quiet", action="store_true", help="no progress bar")
+    build.set_defaults(func=cmd_build_db)
+
+    query = sub.add_parser("query", help="the stored lifts nearest to a task")
+    query.add_argument("database", metavar="DB", help="a database file (.h5)")
+    _add_task_flags(query)
+    query.add_argument("-k", type=int, default=1, help="how many lifts (default 1)")
+    query.add_argument("--all", action="store_true", help="include lifts that did not converge")
+    query.add_argument("--json", action="store_true", help="print one JSON object")
+    query.set_defaults(func=cmd_query)
+
+    info = sub.add_parser("info", help="describe a database")
+    info.add_argument("database", metavar="DB", help="a database file (.h5)")
+    info.add_argument("--json", action="store_true", help="print one JSON object")
+    info.set_defaults(func=cmd_info)
     return parser
 
 
@@ -275,8 +454,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
-    enable_compilation_cache()
     try:
+        devices = getattr(args, "devices", None)
+        if devices is not None:
+            if devices < 1:
+                raise JaxliftError(f"--devices must be a positive integer, got {devices}")
+            import jax
+
+            jax.config.update("jax_num_cpu_devices", devices)
+        enable_compilation_cache()
         return args.func(args)
     except JaxliftError as err:
         print(f"jaxlift: error: {err}", file=sys.stderr)

@@ -1,15 +1,25 @@
-"""HDF5 storage of solved lifts: one row per lift (the layout is public; see the README).
+"""HDF5 databases of solved lifts: one row per lift (the layout is public; see the README).
 
-A file is written whole into a temporary file beside the target and moved into place, so a
-failure never leaves a half-written file nor touches an existing one.
+Writing: :func:`write_lifts` creates a file, :func:`append_lifts` adds rows.  Both write a new
+file beside the target (a copy of it, for an append) and move it into place with ``os.replace``
+once it is complete and flushed to disk, so a process killed at any moment (SIGKILL included)
+leaves either the old file or the new one, never a half-written one — and a reader that has the
+file open keeps a consistent snapshot while a build replaces it.  The cost is one copy of the
+file per append (measured in ``experiments/README.md``).
+
+Reading: :class:`LiftDB` (task parameters as arrays, a stored lift as a
+:class:`~jaxlift.lift.LiftResult`, nearest stored lifts to a task).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import json
 import os
+import shutil
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +27,10 @@ import numpy as np
 from jaxlift import __version__
 from jaxlift.dynamics import GRAVITY
 from jaxlift.errors import JaxliftError
+from jaxlift.problem import ProblemConfig, make_params
+from jaxlift.task import LiftTask
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 TRAJECTORIES = (
     "time",
     "human_q",
@@ -39,86 +51,389 @@ TRAJECTORIES = (
     "flange_error",
 )
 SCALARS = ("objective", "objective_physical", "max_violation", "iterations", "solve_time_s", "compile_time_s")
+CHAINS = ("human", "robot", "box")
+CHAIN_FIELDS = (
+    "theta0",
+    "d",
+    "a",
+    "alpha",
+    "mass",
+    "com",
+    "inertia",
+    "q_lower",
+    "q_upper",
+    "tau_min",
+    "tau_max",
+    "qd_max",
+    "base",
+)
+TASK_FIELDS = tuple(f.name for f in dataclasses.fields(LiftTask))
+CHUNK_ROWS = 64
+_STRING = {"status": "S32", "human_sex": "S16"}
 
 
-def _task_columns(results) -> dict[str, np.ndarray]:
-    columns: dict[str, list] = {}
-    for r in results:
-        for name, value in dataclasses.asdict(r.task).items():
-            columns.setdefault(name, []).append(value)
-    out = {}
-    for name, values in columns.items():
-        if isinstance(values[0], str):
-            out[name] = np.array([v.encode() for v in values], dtype="S16")
-        else:
-            out[name] = np.asarray(values, dtype=np.float64)
-    return out
+# --------------------------------------------------------------------------------------------
+# Rows: the arrays of a batch of lifts, keyed by their dataset path
+# --------------------------------------------------------------------------------------------
 
 
-def write_lifts(path: str | Path, results) -> Path:
-    """Write ``results`` (a list of :class:`jaxlift.lift.LiftResult` of one config and solver) to
-    a new HDF5 file at ``path`` (replacing it only once the new file is complete)."""
-    import h5py
+def lift_rows(results, grid_index: Sequence[int] | None = None) -> dict[str, np.ndarray]:
+    """The dataset rows of ``results`` (:class:`~jaxlift.lift.LiftResult`), path → (n, ...) array.
 
-    from jaxlift import models
-
-    if not results:
-        raise JaxliftError("no lifts to write")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    grid_index: each lift's number in its grid (default 0, 1, ...).
+    """
     n = len(results)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    rows: dict[str, np.ndarray] = {}
+    rows["grid_index"] = np.asarray(range(n) if grid_index is None else grid_index, dtype=np.int64)
+    if rows["grid_index"].shape != (n,):
+        raise ValueError(f"grid_index must have {n} entries")
+    for name in TASK_FIELDS:
+        values = [getattr(r.task, name) for r in results]
+        rows[f"task/{name}"] = (
+            np.array([v.encode() for v in values], dtype=_STRING[name])
+            if name in _STRING
+            else np.asarray(values, dtype=np.float64)
+        )
+    rows["status"] = np.array([r.status.encode() for r in results], dtype=_STRING["status"])
+    for name in SCALARS:
+        dtype = np.int64 if name == "iterations" else np.float64
+        rows[name] = np.array([getattr(r, name) for r in results], dtype=dtype)
+    rows["x"] = np.stack([np.asarray(r.x, dtype=np.float64) for r in results])
+    for name in TRAJECTORIES:
+        rows[f"trajectories/{name}"] = np.stack([np.asarray(getattr(r, name)) for r in results])
+    params = [make_params(r.task) for r in results]
+    for chain in CHAINS:
+        for field in CHAIN_FIELDS:
+            rows[f"model/{chain}/{field}"] = np.stack(
+                [np.asarray(getattr(getattr(p, chain), field), dtype=np.float64) for p in params]
+            )
+    return rows
+
+
+def _chain_attrs(task: LiftTask) -> dict[str, dict]:
+    params = make_params(task)
+    return {
+        chain: {
+            "name": getattr(params, chain).name,
+            "joint_names": list(getattr(params, chain).joint_names),
+            "joint_types": list(getattr(params, chain).joint_types),
+        }
+        for chain in CHAINS
+    }
+
+
+def _metadata(
+    results, *, config: ProblemConfig, solver: str, settings: dict | None, grid=None
+) -> dict[str, object]:
+    """The file attributes of a database of ``results``."""
+    meta: dict[str, object] = {
+        "format": "jaxlift lift database",
+        "schema_version": SCHEMA_VERSION,
+        "jaxlift_version": __version__,
+        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "solver": solver,
+        "solver_settings": json.dumps(settings or {}),
+        "problem_config": json.dumps(dataclasses.asdict(config)),
+        "gravity": np.asarray(GRAVITY, dtype=np.float64),
+        "task_fields": json.dumps(list(TASK_FIELDS)),
+        "chains": json.dumps(_chain_attrs(results[0].task)),
+        "units": "SI: m, rad, s, kg, N, N·m; see the README's database table",
+    }
+    if grid is not None:
+        meta |= {"grid": grid.spec, "grid_fingerprint": grid.fingerprint, "grid_size": len(grid)}
+    return meta
+
+
+# --------------------------------------------------------------------------------------------
+# Writing (always to a temporary file, then os.replace)
+# --------------------------------------------------------------------------------------------
+
+
+def _fsync_dir(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def temporary_files(path: str | Path) -> list[Path]:
+    """Temporary files a killed writer of ``path`` may have left beside it."""
+    path = Path(path)
+    return sorted(path.parent.glob(f".{path.name}.*.tmp"))
+
+
+def _replace_atomically(path: Path, fill, *, copy_existing: bool) -> None:
+    """Write a new version of ``path``: ``fill(tmp)`` writes into a temporary file (a copy of
+    ``path`` when ``copy_existing``), which is flushed and moved into place."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["schema_version"] = SCHEMA_VERSION
-            f.attrs["jaxlift_version"] = __version__
-            f.attrs["solver"] = results[0].solver
-            f.attrs["problem_config"] = json.dumps(dataclasses.asdict(results[0].config))
-            f.attrs["gravity"] = np.asarray(GRAVITY)
-            robot = models.sawyer()
-            f.attrs["robot_model"] = json.dumps(
-                {
-                    k: np.asarray(getattr(robot, k)).tolist()
-                    for k in (
-                        "theta0",
-                        "d",
-                        "a",
-                        "alpha",
-                        "mass",
-                        "com",
-                        "inertia",
-                        "q_lower",
-                        "q_upper",
-                        "tau_min",
-                        "tau_max",
-                        "qd_max",
-                    )
-                }
-                | {"joint_names": list(robot.joint_names)}
-            )
-            options = {"chunks": True, "compression": "gzip", "compression_opts": 4}
-            task = f.create_group("task")
-            for name, column in _task_columns(results).items():
-                task.create_dataset(name, data=column, maxshape=(None, *column.shape[1:]), **options)
-            f.create_dataset(
-                "status",
-                data=np.array([r.status.encode() for r in results], dtype="S32"),
-                maxshape=(None,),
-                **options,
-            )
-            for name in SCALARS:
-                data = np.array([getattr(r, name) for r in results])
-                f.create_dataset(name, data=data, maxshape=(None,), **options)
-            x = np.stack([r.x for r in results])
-            f.create_dataset("x", data=x, maxshape=(None, x.shape[1]), **options)
-            traj = f.create_group("trajectories")
-            for name in TRAJECTORIES:
-                data = np.stack([getattr(r, name) for r in results])
-                traj.create_dataset(name, data=data, maxshape=(None, *data.shape[1:]), **options)
-            f.attrs["n_lifts"] = n
+        if copy_existing:
+            shutil.copyfile(path, tmp)
+        fill(tmp)
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
         os.replace(tmp, path)
+        _fsync_dir(path.parent)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def write_rows(path: str | Path, rows: dict[str, np.ndarray], attrs: dict[str, object]) -> Path:
+    """Create the database ``path`` holding ``rows`` (see :func:`lift_rows`) and ``attrs``,
+    replacing any file there only once the new one is complete."""
+    import h5py
+
+    path = Path(path)
+    n = len(rows["grid_index"])
+
+    def fill(tmp):
+        with h5py.File(tmp, "w") as f:
+            for key, value in attrs.items():
+                f.attrs[key] = value
+            for key, data in rows.items():
+                if len(data) != n:
+                    raise ValueError(f"row count of {key} is {len(data)}, expected {n}")
+                f.create_dataset(
+                    key,
+                    data=data,
+                    maxshape=(None, *data.shape[1:]),
+                    chunks=(CHUNK_ROWS, *data.shape[1:]),
+                    compression="gzip",
+                    compression_opts=4,
+                    shuffle=True,
+                )
+            f.attrs["n_lifts"] = n
+
+    _replace_atomically(path, fill, copy_existing=False)
     return path
+
+
+def write_lifts(
+    path: str | Path,
+    results,
+    *,
+    grid=None,
+    grid_index: Sequence[int] | None = None,
+    solver_settings: dict | None = None,
+) -> Path:
+    """Write ``results`` (:class:`~jaxlift.lift.LiftResult` of one config and solver) as a new
+    database at ``path``; ``grid`` (a :class:`~jaxlift.grid.TaskGrid`) when they belong to one."""
+    if not results:
+        raise JaxliftError("no lifts to write")
+    attrs = _metadata(
+        results, config=results[0].config, solver=results[0].solver, settings=solver_settings, grid=grid
+    )
+    return write_rows(path, lift_rows(results, grid_index), attrs)
+
+
+def append_lifts(path: str | Path, results, grid_index: Sequence[int]) -> int:
+    """Add ``results`` with their ``grid_index`` to the database ``path``; returns the new row
+    count.  Refuses lifts whose grid index is already stored."""
+    import h5py
+
+    path = Path(path)
+    rows = lift_rows(results, grid_index)
+    stored = LiftDB(path).grid_index
+    duplicates = np.intersect1d(stored, rows["grid_index"])
+    if duplicates.size:
+        raise JaxliftError(f"{path}: grid points {duplicates.tolist()} are already stored")
+    total = {}
+
+    def fill(tmp):
+        with h5py.File(tmp, "a") as f:
+            n_old = int(f.attrs["n_lifts"])
+            for key, data in rows.items():
+                dataset = f[key]
+                if dataset.shape[1:] != data.shape[1:]:
+                    raise JaxliftError(
+                        f"{path}: {key} has rows of shape {dataset.shape[1:]}, not {data.shape[1:]}"
+                    )
+                dataset.resize(n_old + len(data), axis=0)
+                dataset[n_old:] = data
+            f.attrs["n_lifts"] = total["n"] = n_old + len(results)
+
+    _replace_atomically(path, fill, copy_existing=True)
+    return total["n"]
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------------
+
+
+def _feature_columns(task_columns: dict[str, np.ndarray]) -> tuple[list[str], np.ndarray]:
+    """Numeric task parameters as an (n, m) matrix (vectors split into components, sex 0/1)."""
+    names, columns = [], []
+    for field in TASK_FIELDS:
+        values = task_columns[field]
+        if field == "human_sex":
+            names.append(field)
+            columns.append((values == b"female").astype(np.float64)[:, None])
+        elif values.ndim == 2:
+            names += [f"{field}_{c}" for c in "xyz"[: values.shape[1]]]
+            columns.append(values)
+        else:
+            names.append(field)
+            columns.append(values[:, None])
+    return names, np.hstack(columns)
+
+
+class LiftDB:
+    """A lift database opened for reading: ``len(db)``, task parameters as arrays, stored lifts,
+    nearest stored lifts to a task.
+
+    The row-level columns (task parameters, status, statistics) are read once on opening; a
+    stored lift's arrays are read on demand.  Opening never changes the file; a file that a build
+    replaces later keeps its rows (rows are only ever appended).
+    """
+
+    def __init__(self, path: str | Path):
+        import h5py
+
+        self.path = Path(path)
+        if not self.path.exists():
+            raise JaxliftError(f"database {self.path} does not exist")
+        try:
+            with h5py.File(self.path, "r") as f:
+                self._read(f)
+        except JaxliftError:
+            raise
+        except (OSError, KeyError, ValueError, TypeError) as err:
+            raise JaxliftError(f"{self.path} is not a readable jaxlift database: {err}") from None
+        self._trees: dict[bool, tuple] = {}
+
+    def _read(self, f) -> None:
+        attrs = dict(f.attrs)
+        if attrs.get("format") != "jaxlift lift database" and "schema_version" not in attrs:
+            raise JaxliftError(f"{self.path} is not a jaxlift database (no format attribute)")
+        version = int(attrs.get("schema_version", -1))
+        if version != SCHEMA_VERSION:
+            raise JaxliftError(
+                f"{self.path} has schema version {version}; "
+                f"this jaxlift ({__version__}) reads {SCHEMA_VERSION}"
+            )
+        self.attrs = attrs
+        n = int(attrs["n_lifts"])
+        self.task_columns = {name: f[f"task/{name}"][:n] for name in TASK_FIELDS}
+        self.grid_index = f["grid_index"][:n]
+        self.status = np.array([s.decode() for s in f["status"][:n]])
+        self.statistics = {name: f[name][:n] for name in SCALARS}
+        for key, column in [*self.task_columns.items(), ("status", self.status), *self.statistics.items()]:
+            if len(column) != n:
+                raise JaxliftError(f"{self.path}: {key} has {len(column)} rows, the file says {n}")
+        self.config = ProblemConfig(**json.loads(attrs["problem_config"]))
+        self.solver = str(attrs["solver"])
+        self.chains = json.loads(attrs["chains"])
+
+    def __len__(self) -> int:
+        return len(self.grid_index)
+
+    @property
+    def converged(self) -> np.ndarray:
+        """(n,) bool: which stored lifts converged."""
+        return self.status == "converged"
+
+    @property
+    def grid_fingerprint(self) -> str | None:
+        value = self.attrs.get("grid_fingerprint")
+        return None if value is None else str(value)
+
+    def task(self, i: int) -> LiftTask:
+        """The task of row ``i``."""
+        values = {}
+        for name, column in self.task_columns.items():
+            value = column[i]
+            if isinstance(value, bytes):
+                value = value.decode()
+            elif np.ndim(value):
+                value = tuple(float(v) for v in value)
+            else:
+                value = float(value)
+            values[name] = value
+        return LiftTask(**values)
+
+    def lift(self, i: int):
+        """Row ``i`` as a :class:`~jaxlift.lift.LiftResult` (arrays in physical units)."""
+        import h5py
+
+        from jaxlift.lift import LiftResult
+
+        if not -len(self) <= i < len(self):
+            raise JaxliftError(f"{self.path} has {len(self)} lifts; there is no lift {i}")
+        i = int(i) % len(self)
+        with h5py.File(self.path, "r") as f:
+            arrays = {name: f[f"trajectories/{name}"][i] for name in TRAJECTORIES}
+            x = f["x"][i]
+        return LiftResult(
+            task=self.task(i),
+            config=self.config,
+            solver=self.solver,
+            status=str(self.status[i]),
+            **{name: (int if name == "iterations" else float)(self.statistics[name][i]) for name in SCALARS},
+            x=x,
+            **arrays,
+        )
+
+    def model(self, i: int) -> dict[str, dict[str, np.ndarray]]:
+        """The chains' parameters stored with row ``i``: chain → field → array."""
+        import h5py
+
+        with h5py.File(self.path, "r") as f:
+            return {c: {k: f[f"model/{c}/{k}"][i] for k in CHAIN_FIELDS} for c in CHAINS}
+
+    # ---- nearest stored lifts ----------------------------------------------------------------
+
+    def _tree(self, converged_only: bool):
+        if converged_only not in self._trees:
+            from scipy.spatial import KDTree
+
+            names, features = _feature_columns(self.task_columns)
+            rows = np.flatnonzero(self.converged) if converged_only else np.arange(len(self))
+            if rows.size == 0:
+                raise JaxliftError(f"{self.path} holds no {'converged ' if converged_only else ''}lifts")
+            mean = features.mean(axis=0)
+            scale = features.std(axis=0)
+            varying = scale > 0
+            scale = np.where(varying, scale, 1.0)
+            standard = (features[rows] - mean) / scale
+            self._trees[converged_only] = (
+                KDTree(standard[:, varying]),
+                rows,
+                mean,
+                scale,
+                varying,
+                standard[0, ~varying],
+            )
+        return self._trees[converged_only]
+
+    def nearest(self, task, k: int = 1, *, converged_only: bool = True):
+        """The ``k`` stored lifts nearest to ``task`` (a :class:`LiftTask` or a list of them).
+
+        Distance: Euclidean over the task parameters standardised by the database's mean and
+        standard deviation of each (a parameter that all rows share counts in its own units).
+        Returns (indices, distances): (k,) each for one task, (m, k) for m tasks; rows are
+        database rows (``db.lift(index)``).  converged_only: skip lifts that did not converge.
+        """
+        single = isinstance(task, LiftTask)
+        tasks = [task] if single else list(task)
+        tree, rows, mean, scale, varying, constant = self._tree(converged_only)
+        k = min(int(k), len(rows))
+        if k < 1:
+            raise JaxliftError("k must be at least 1")
+        columns = {name: np.asarray([getattr(t, name) for t in tasks]) for name in TASK_FIELDS}
+        columns["human_sex"] = np.array([s.encode() for s in columns["human_sex"]])
+        _, features = _feature_columns(columns)
+        query = (features - mean) / scale
+        distances, found = tree.query(query[:, varying], k=k)
+        distances, found = np.reshape(distances, (len(tasks), k)), np.reshape(found, (len(tasks), k))
+        offset = np.sum((query[:, ~varying] - constant) ** 2, axis=1, keepdims=True)
+        distances = np.sqrt(distances**2 + offset)
+        indices = rows[found]
+        return (indices[0], distances[0]) if single else (indices, distances)

@@ -53,6 +53,12 @@ def forward_kinematics(chain: Chain, q):
     return jnp.concatenate([base[None], frames], axis=0)
 
 
+forward_kinematics_compiled = jax.jit(forward_kinematics)
+""":func:`forward_kinematics` compiled once per chain structure: for callers outside ``jit``
+(building models, task parameters, pictures), where the eager ``lax.scan`` would compile anew on
+every call."""
+
+
 def point_position(chain: Chain, q, point, link: int = -1):
     """World position (3,) of ``point`` (3,), given in frame ``link`` (default: the last frame)."""
     frame = forward_kinematics(chain, q)[link]

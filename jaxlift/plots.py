@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxlift.kinematics import forward_kinematics
+from jaxlift.kinematics import forward_kinematics_compiled as forward_kinematics
 from jaxlift.models.chain import Chain
 
 

@@ -48,7 +48,8 @@ import numpy as np
 from jaxlift import models
 from jaxlift.bspline import basis, static_map
 from jaxlift.dynamics import GRAVITY, Wrench, inverse_dynamics
-from jaxlift.kinematics import forward_kinematics, geometric_jacobian
+from jaxlift.errors import JaxliftError
+from jaxlift.kinematics import forward_kinematics, forward_kinematics_compiled, geometric_jacobian
 from jaxlift.models.chain import Chain
 from jaxlift.task import LiftTask
 
@@ -91,6 +92,25 @@ class ProblemConfig:
     robot_couple_limit: float = 10.0
     box_tilt: float = float(np.deg2rad(10.0))
     toe_clearance: float = 0.05
+
+    def __post_init__(self):
+        for name in ("n_ctrl", "n_time"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
+                raise JaxliftError(f"{name} must be an integer, got {value!r}")
+        if self.n_ctrl < 6:
+            raise JaxliftError(f"n_ctrl must be at least 6 (static ends of the box), got {self.n_ctrl}")
+        if self.n_time < 3:
+            raise JaxliftError(f"n_time must be at least 3, got {self.n_time}")
+        for name in ("agents_static_acceleration", "normalize_torques"):
+            if not isinstance(getattr(self, name), bool):
+                raise JaxliftError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        for name in ("robot_weight", "human_couple_limit", "robot_couple_limit", "box_tilt", "toe_clearance"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not np.isfinite(value):
+                raise JaxliftError(f"{name} must be a finite number, got {value!r}")
+            if value < 0 or (value == 0 and name != "robot_weight" and name != "toe_clearance"):
+                raise JaxliftError(f"{name} must be positive, got {value}")
 
 
 class LiftParams(NamedTuple):
@@ -154,7 +174,7 @@ def make_params(task: LiftTask) -> LiftParams:
     robot = models.sawyer(position=task.robot_position, yaw=np.pi, pedestal_height=task.robot_base_height)
     box = models.box(task.box_mass, task.box_size)
     # grasp points in the box's last DH frame: at zero rotation that frame is turned w.r.t. the world
-    R0 = np.asarray(forward_kinematics(box, np.zeros(box.n)))[-1, :3, :3]
+    R0 = np.asarray(forward_kinematics_compiled(box, np.zeros(box.n)))[-1, :3, :3]
     return LiftParams(
         human=human,
         robot=robot,

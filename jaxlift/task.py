@@ -107,10 +107,10 @@ class LiftTask:
             lowest_hip = hip_point - np.array([0, 0, 0.4])
             reach = arm + trunk + shoulder_half
             if min(np.linalg.norm(hand - hip_point), np.linalg.norm(hand - lowest_hip)) > reach:
-                raise JaxliftError(f"{name} {tuple(centre)} is out of the human's reach")
+                raise JaxliftError(f"{name} {tuple(getattr(self, name))} is out of the human's reach")
             j1 = np.array([self.robot_position[0], self.robot_position[1], self.robot_base_height + 0.317])
             if np.linalg.norm(flange - j1) > 1.25:
-                raise JaxliftError(f"{name} {tuple(centre)} is out of the robot's reach")
+                raise JaxliftError(f"{name} {tuple(getattr(self, name))} is out of the robot's reach")
             if hand[0] <= self.human_position[0] + 0.1:
                 raise JaxliftError(f"{name} puts the box behind the human's toes")
 

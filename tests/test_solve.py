@@ -52,12 +52,15 @@ def test_ipopt_on_the_same_nlp_agrees_with_the_batched_solver(solved):
 
 
 def test_one_row_database(tmp_path, solved):
-    from jaxlift.database import write_lifts
+    from jaxlift.database import LiftDB, write_lifts
 
     tasks, results = solved
     path = write_lifts(tmp_path / "lifts.h5", results)
+    db = LiftDB(path)
+    assert len(db) == 3 and db.config == SMALL and db.task(2) == tasks[2]
+    assert np.array_equal(db.lift(1).human_tau, results[1].human_tau)
     with h5py.File(path) as f:
-        assert f.attrs["n_lifts"] == 3 and f.attrs["schema_version"] == 1
+        assert f.attrs["n_lifts"] == 3 and f.attrs["schema_version"] == 2
         assert f["task/box_mass"][:] == pytest.approx([10.0, 6.0, 10.0])
         assert [s.decode() for s in f["status"][:]] == ["converged"] * 3
         assert f["trajectories/human_tau"].shape == (3, SMALL.n_time, 13)

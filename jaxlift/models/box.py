@@ -40,7 +40,7 @@ def box(mass: float = 10.0, size=DEFAULT_SIZE) -> Chain:
         extent_world[0] ** 2 + extent_world[2] ** 2,
         extent_world[0] ** 2 + extent_world[1] ** 2,
     ])
-    from jaxlift.kinematics import forward_kinematics
+    from jaxlift.kinematics import forward_kinematics_compiled as forward_kinematics
 
     R = np.asarray(forward_kinematics(skeleton, np.zeros(skeleton.n)))[-1, :3, :3]
     n = skeleton.n

@@ -125,7 +125,7 @@ def _segment_inertials(skeleton: Chain, lengths, height, mass, sex, table) -> di
     ``skeleton`` stands at the origin facing +x, so world axes are anatomical axes here:
     x anteroposterior (sagittal axis), y mediolateral (transverse axis), z longitudinal.
     """
-    from jaxlift.kinematics import forward_kinematics
+    from jaxlift.kinematics import forward_kinematics_compiled as forward_kinematics
 
     frames = np.asarray(forward_kinematics(skeleton, np.zeros(skeleton.n)))
     origin = frames[:, :3, 3]
