@@ -42,12 +42,13 @@ def clamped_knots(n_ctrl: int) -> np.ndarray:
     return np.concatenate([np.zeros(DEGREE + 1), interior, np.ones(DEGREE + 1)])
 
 
-def basis(n_ctrl: int = 8, n_time: int = 21) -> Basis:
-    """Basis matrices of :class:`Basis` for ``n_ctrl`` control points at ``n_time`` uniform times."""
-    if n_time < 2:
-        raise JaxliftError(f"need at least 2 time points, got {n_time}")
+def basis_at(n_ctrl: int, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Value and first two ``s``-derivative basis matrices, each (len(s), n_ctrl), at normalised
+    times ``s`` in [0, 1]."""
+    s = np.asarray(s, dtype=float)
+    if s.ndim != 1 or s.size == 0 or s.min() < 0 or s.max() > 1:
+        raise JaxliftError("basis times must be a non-empty 1-D array within [0, 1]")
     knots = clamped_knots(n_ctrl)
-    s = np.linspace(0.0, 1.0, n_time)
     mats = []
     for derivative in range(3):
         columns = []
@@ -58,6 +59,15 @@ def basis(n_ctrl: int = 8, n_time: int = 21) -> Basis:
             spline = BSpline(knots, coefficients, DEGREE, extrapolate=True)
             columns.append(spline.derivative(derivative)(s) if derivative else spline(s))
         mats.append(np.stack(columns, axis=1))
+    return tuple(mats)
+
+
+def basis(n_ctrl: int = 8, n_time: int = 21) -> Basis:
+    """Basis matrices of :class:`Basis` for ``n_ctrl`` control points at ``n_time`` uniform times."""
+    if n_time < 2:
+        raise JaxliftError(f"need at least 2 time points, got {n_time}")
+    s = np.linspace(0.0, 1.0, n_time)
+    mats = basis_at(n_ctrl, s)
     h = np.diff(s)
     weights = np.zeros(n_time)
     weights[:-1] += h / 2

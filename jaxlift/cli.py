@@ -376,6 +376,76 @@ def cmd_info(args) -> int:
     return 0
 
 
+def _load_lift(path: str, index: int | None):
+    """Lift ``index`` (default: the first, or the only one) of a database or one-lift file."""
+    from jaxlift.database import LiftDB
+
+    db = LiftDB(path)
+    if len(db) == 0:
+        raise JaxliftError(f"{path} holds no lifts")
+    return db.lift(0 if index is None else index)
+
+
+def cmd_plot(args) -> int:
+    """The paper's figures (and an animation) of a stored lift."""
+    from jaxlift.figures import PAPER_HUMAN_JOINTS, lift_figures
+
+    lift = _load_lift(args.source, args.lift)
+    joints = PAPER_HUMAN_JOINTS if args.human_joints is None else args.human_joints
+    if joints != "all" and joints is not PAPER_HUMAN_JOINTS:
+        joints = [j.strip() for j in joints.split(",") if j.strip()]
+        from jaxlift import models
+
+        known = models.human_arm().joint_names
+        unknown = [j for j in joints if j not in known]
+        if unknown or not joints:
+            raise JaxliftError(f"unknown human joints {unknown}; known: {', '.join(known[3:])}, or 'all'")
+    for f in lift_figures(lift, args.out, human_joints=joints, gif=not args.no_gif):
+        print(f"wrote {f}")
+    return 0
+
+
+def cmd_export(args) -> int:
+    """The robot's (and the human's) joint trajectories of a stored lift as CSV."""
+    from jaxlift.export import write_trajectory_csv
+
+    if not (args.robot_csv or args.human_csv):
+        raise JaxliftError("nothing to export: give --robot-csv FILE and / or --human-csv FILE")
+    lift = _load_lift(args.source, args.lift)
+    for who, path in (("robot", args.robot_csv), ("human", args.human_csv)):
+        if not path:
+            continue
+        problems = write_trajectory_csv(lift, path, who, args.rate)
+        print(f"wrote {path} ({who}, {args.rate:g} Hz, {lift.task.duration:g} s)")
+        for p in problems:
+            print(f"jaxlift: warning: the {who} trajectory breaks a limit: {p}", file=sys.stderr)
+    return 0
+
+
+def cmd_paper(args) -> int:
+    """Solve the paper's task, write its figures and a Markdown reproduction report."""
+    from jaxlift.database import write_lifts
+    from jaxlift.figures import lift_figures
+    from jaxlift.lift import solve_task
+    from jaxlift.problem import ProblemConfig
+    from jaxlift.report import paper_claims, write_report
+    from jaxlift.task import paper_task
+
+    out = Path(args.out)
+    lift = solve_task(paper_task(), ProblemConfig(), solver=args.solver)
+    write_lifts(out / "paper_lift.h5", [lift])
+    figures = lift_figures(lift, out)
+    report = write_report(lift, out / "report.md", figures)
+    print(
+        f"the paper's lift: {lift.status} after {lift.iterations} iterations, {lift.solve_time_s:.1f} s "
+        f"(+ {lift.compile_time_s:.1f} s compile); objective {lift.objective:.6g}"
+    )
+    for c in paper_claims(lift):
+        print(f"  [{'holds' if c.holds else 'does not hold'}] {c.claim}: {c.ours}")
+    print(f"wrote {out / 'paper_lift.h5'}, {len(figures)} figure files and {report}")
+    return 0 if lift.converged else 1
+
+
 def _add_task_flags(parser) -> None:
     parser.add_argument(
         "--task", metavar="FILE.toml", help="a task file (LiftTask fields); flags override it"
@@ -440,6 +510,36 @@ def build_parser() -> argparse.ArgumentParser:
     query.add_argument("--all", action="store_true", help="include lifts that did not converge")
     query.add_argument("--json", action="store_true", help="print one JSON object")
     query.set_defaults(func=cmd_query)
+
+    plot = sub.add_parser("plot", help="the paper's figures of a stored lift (PNG, PDF, GIF)")
+    plot.add_argument("source", metavar="LIFT_OR_DB", help="a database or one-lift file (.h5)")
+    plot.add_argument("--lift", type=int, metavar="I", help="which row (default 0)")
+    plot.add_argument("--out", default="figures", metavar="DIR", help="default: figures")
+    plot.add_argument(
+        "--human-joints",
+        metavar="NAMES",
+        help="comma-separated human joints for Figs. 4-5, or 'all' "
+        "(default: shoulder_flexion,shoulder_abduction,elbow_flexion)",
+    )
+    plot.add_argument("--no-gif", action="store_true", help="skip the animation")
+    plot.set_defaults(func=cmd_plot)
+
+    export = sub.add_parser("export", help="joint trajectories of a stored lift as CSV")
+    export.add_argument("source", metavar="LIFT_OR_DB", help="a database or one-lift file (.h5)")
+    export.add_argument("--lift", type=int, metavar="I", help="which row (default 0)")
+    export.add_argument(
+        "--robot-csv", metavar="FILE", help="right_j0..right_j6 positions, velocities, accelerations"
+    )
+    export.add_argument("--human-csv", metavar="FILE", help="the human's joints likewise")
+    export.add_argument(
+        "--rate", type=float, default=100.0, metavar="HZ", help="samples per second (default 100)"
+    )
+    export.set_defaults(func=cmd_export)
+
+    paper = sub.add_parser("paper", help="solve the paper's lift; figures and a reproduction report")
+    paper.add_argument("--out", default="paper", metavar="DIR", help="default: paper")
+    paper.add_argument("--solver", choices=["alm", "ipopt"], default="alm", help="default: alm")
+    paper.set_defaults(func=cmd_paper)
 
     info = sub.add_parser("info", help="describe a database")
     info.add_argument("database", metavar="DB", help="a database file (.h5)")

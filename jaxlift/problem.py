@@ -46,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxlift import models
-from jaxlift.bspline import basis, static_map
+from jaxlift.bspline import basis, basis_at, static_map
 from jaxlift.dynamics import GRAVITY, Wrench, inverse_dynamics
 from jaxlift.errors import JaxliftError
 from jaxlift.kinematics import forward_kinematics, forward_kinematics_compiled, geometric_jacobian
@@ -248,6 +248,21 @@ class LiftProblem:
         agent (or of the box, ``box=True``)."""
         B0, B1, B2 = self.box_basis if box else self.agent_basis
         return (B0 @ z.T, B1 @ z.T / duration, B2 @ z.T / duration**2)
+
+    def sample(self, x, params: LiftParams, times):
+        """The B-spline profiles of ``x`` at any ``times`` (k,) in [0, T], s: ``((q, q̇, q̈) of
+        the human (k, 13), of the robot (k, 10), of the box (k, 6))`` in rad, m and their rates
+        (NumPy; for pictures and exported trajectories — the NLP samples its own ``n_time``)."""
+        T = float(params.duration)
+        B = basis_at(self.config.n_ctrl, np.clip(np.asarray(times, dtype=float) / T, 0.0, 1.0))
+        S = static_map(self.config.n_ctrl, zero_acceleration=self.config.agents_static_acceleration)
+        S_box = static_map(self.config.n_ctrl)
+        zh, zr, zb, _ = (np.asarray(a) for a in self.unpack(jnp.asarray(x), params))
+        out = []
+        for z, M in ((zh, S), (zr, S), (zb, S_box)):
+            B0, B1, B2 = (b @ M for b in B)
+            out.append((B0 @ z.T, B1 @ z.T / T, B2 @ z.T / T**2))
+        return tuple(out)
 
     def bounds(self, params: LiftParams):
         """Lower and upper bounds (n_variables,) on ``x`` (joint limits, box tilt, couples)."""

@@ -130,3 +130,109 @@ def test_a_different_grid_is_refused_and_the_file_kept(built, tmp_path):
     bad.write_text("[axes]\nbox_mass = [5.0, -2.0]\n")
     code, _, stderr = run("build-db", "--grid", str(bad), "--out", str(tmp_path / "new.h5"))
     assert code == 2 and "box_mass must be positive" in stderr and not (tmp_path / "new.h5").exists()
+
+
+def test_figures_of_a_stored_lift(built, tmp_path):
+    from jaxlift.figures import forces_figure, joint_figures, lift_figures, snapshots_figure
+
+    _, out, _, _ = built
+    lift = LiftDB(out).lift(1)
+    assert len(snapshots_figure(lift).axes) == 4
+    angles, torques = joint_figures(lift, "human")
+    assert len(angles.axes) == len(torques.axes) == 3
+    assert [a.get_title() for a in angles.axes] == ["shoulder flexion", "shoulder abduction", "elbow flexion"]
+    assert all(a.get_ylabel() == "torque (N·m)" and a.get_xlabel() == "time (s)" for a in torques.axes)
+    assert len(joint_figures(lift, "human", "all")[0].axes) == 10
+    angles, torques = joint_figures(lift, "robot")
+    assert len(angles.axes) == len(torques.axes) == 7
+    # torque limits are drawn: right_j1's ±80 N·m dashed lines
+    limits = {line.get_ydata()[0] for line in torques.axes[1].lines if line.get_linestyle() == "--"}
+    assert limits == {-80.0, 80.0}
+    forces = forces_figure(lift)
+    assert len(forces.axes) == 3 and any(
+        "box weight" in t.get_text() for t in forces.axes[2].get_legend().texts
+    )
+    code, stdout, stderr = run("plot", str(out), "--lift", "1", "--out", str(tmp_path / "figs"))
+    assert code == 0, stderr
+    names = {p.name for p in (tmp_path / "figs").iterdir()}
+    for stem in (
+        "fig3_snapshots",
+        "fig4_human_angles",
+        "fig5_human_torques",
+        "fig6_robot_angles",
+        "fig7_robot_torques",
+        "fig8_grasp_forces",
+    ):
+        for suffix in (".png", ".pdf"):
+            assert stem + suffix in names and (tmp_path / "figs" / (stem + suffix)).stat().st_size > 5000
+    gif = tmp_path / "figs" / "lift.gif"
+    assert gif.read_bytes()[:6] == b"GIF89a" and gif.stat().st_size > 20000
+    files = lift_figures(lift, tmp_path / "more", human_joints=["wrist_flexion"], gif=False)
+    assert len(files) == 12
+    code, _, stderr = run("plot", str(out), "--human-joints", "knee", "--out", str(tmp_path / "x"))
+    assert code == 2 and "unknown human joints ['knee']" in stderr
+
+
+def test_exported_robot_trajectory_matches_the_lift(built, tmp_path):
+    from jaxlift.export import limit_violations
+    from jaxlift.problem import make_params
+
+    _, out, _, _ = built
+    db = LiftDB(out)
+    lift = db.lift(2)
+    csv = tmp_path / "robot.csv"
+    code, _, stderr = run(
+        "export",
+        str(out),
+        "--lift",
+        "2",
+        "--robot-csv",
+        str(csv),
+        "--human-csv",
+        str(tmp_path / "human.csv"),
+        "--rate",
+        "100",
+    )
+    assert code == 0, stderr
+    header = csv.read_text().splitlines()[0].split(",")
+    assert header[0] == "time_s" and header[1] == "right_j0_position_rad"
+    assert header[8] == "right_j0_velocity_rad_per_s" and header[-1] == "right_j6_acceleration_rad_per_s2"
+    data = np.loadtxt(csv, delimiter=",", skiprows=1)
+    t, q, qd, qdd = data[:, 0], data[:, 1:8], data[:, 8:15], data[:, 15:22]
+    assert t[0] == 0 and t[-1] == pytest.approx(lift.task.duration) and np.allclose(np.diff(t), 0.01)
+    # the samples at the NLP's time points are the stored ones (rows 0, 30, 60, ... at 100 Hz)
+    rows = np.round(lift.time * 100).astype(int)
+    assert np.allclose(q[rows], lift.robot_q[:, 3:], atol=1e-8)
+    assert np.allclose(qd[rows], lift.robot_qd[:, 3:], atol=1e-8)
+    # velocities are the derivative of the positions, accelerations of the velocities
+    scale = np.abs(qd).max()
+    assert np.abs(np.gradient(q, t, axis=0)[1:-1] - qd[1:-1]).max() <= 1e-2 * scale
+    assert np.abs(np.gradient(qd, t, axis=0)[1:-1] - qdd[1:-1]).max() <= 2e-2 * np.abs(qdd).max()
+    # limits: the export warns exactly when the URDF's joint or speed limits are broken
+    robot = make_params(lift.task).robot
+    speeding = (np.abs(qd) > np.asarray(robot.qd_max)[3:]).any()
+    outside = ((q < np.asarray(robot.q_lower)[3:]) | (q > np.asarray(robot.q_upper)[3:])).any()
+    assert bool(limit_violations(robot, slice(3, 10), q, qd)) == bool(speeding or outside)
+    assert ("breaks a limit" in stderr) == bool(speeding or outside)
+    human = np.loadtxt(tmp_path / "human.csv", delimiter=",", skiprows=1)
+    assert human.shape == (len(t), 1 + 3 * 13)
+    code, _, stderr = run("export", str(out), "--rate", "0", "--robot-csv", str(tmp_path / "r.csv"))
+    assert code == 2 and "positive number of Hz" in stderr and not (tmp_path / "r.csv").exists()
+
+
+def test_paper_claims_are_decided_by_their_criteria(built):
+    from jaxlift.report import _opposite_and_alike, paper_claims
+
+    share, _ = _opposite_and_alike(np.array([-40.0, -30, 20]), np.array([38.0, 35, -25]))
+    assert share == 1.0
+    share, _ = _opposite_and_alike(np.array([-40.0, -30, 20]), np.array([-38.0, 10, -25]))
+    assert share == pytest.approx(1 / 3)
+    _, out, _, _ = built
+    lift = LiftDB(out).lift(0)
+    claims = paper_claims(lift)
+    assert len(claims) == 5
+    weight = next(c for c in claims if "weight" in c.claim)
+    assert weight.holds  # the box is at rest at both ends: physics, not a choice
+    robot = next(c for c in claims if "right_j1" in c.claim)
+    peaks = np.abs(lift.robot_tau[:, 3:]).max(axis=0)
+    assert robot.holds == (set(np.argsort(-peaks)[:2]) == {1, 3})
