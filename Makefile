@@ -16,7 +16,7 @@ $(VENV)/.installed: pyproject.toml $(BIN)/activate
 demo: $(VENV)/.installed
 	$(BIN)/jaxlift build-db --out db/lifts.h5
 	$(BIN)/jaxlift info db/lifts.h5
-	$(BIN)/jaxlift solve --paper --out db/paper.h5
+	$(BIN)/jaxlift paper --out paper
 	$(BIN)/jaxlift models --out figures
 
 test: $(VENV)/.installed
@@ -29,4 +29,4 @@ bench: $(VENV)/.installed
 	$(BIN)/python experiments/bench_dynamics.py
 
 clean:
-	rm -rf $(VENV) figures .pytest_cache
+	rm -rf $(VENV) figures paper .pytest_cache
