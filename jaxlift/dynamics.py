@@ -101,6 +101,13 @@ def inverse_dynamics(chain: Chain, q, qd, qdd, *, gravity=GRAVITY, wrench: Wrenc
     ``A`` is ``[0 0 0 1]``, of its derivatives zero), and every product with ``Q_j`` is written as
     a column operation, so that each link costs four 3x4·4x4 products forward and two backward.
     """
+    return inverse_dynamics_with_frames(chain, q, qd, qdd, gravity=gravity, wrench=wrench)[0]
+
+
+def inverse_dynamics_with_frames(chain: Chain, q, qd, qdd, *, gravity=GRAVITY, wrench: Wrench | None = None):
+    """:func:`inverse_dynamics` and the world frames (n+1, 4, 4) it computes on the way — those of
+    :func:`~jaxlift.kinematics.forward_kinematics` at ``q`` (equal to rounding) — so that a caller
+    who also needs a frame (a tip position, a grasp point) does not run the kinematics twice."""
     dtype = jnp.result_type(q, qd, qdd, float)
     q, qd, qdd = (jnp.asarray(x, dtype) for x in (q, qd, qdd))
     prismatic = jnp.asarray(chain.is_prismatic)
@@ -140,11 +147,11 @@ def inverse_dynamics(chain: Chain, q, qd, qdd, *, gravity=GRAVITY, wrench: Wrenc
     g = jnp.asarray(gravity, dtype)
     tau = jnp.einsum("nij,nji->n", dA, D) - jnp.einsum("i,nij,nj->n", g, dA, E)
 
+    bottom = jnp.broadcast_to(jnp.array([0.0, 0.0, 0.0, 1.0], dtype), (chain.n, 1, 4))
+    all_frames = jnp.concatenate([base[None], jnp.concatenate([frames, bottom], axis=1)])
     if wrench is not None:
-        bottom = jnp.broadcast_to(jnp.array([0.0, 0.0, 0.0, 1.0], dtype), (chain.n, 1, 4))
-        all_frames = jnp.concatenate([base[None], jnp.concatenate([frames, bottom], axis=1)])
         tau = tau - generalized_wrench(chain, all_frames, wrench)
-    return tau
+    return tau, all_frames
 
 
 def inverse_dynamics_batch(chain: Chain, q, qd, qdd, *, gravity=GRAVITY, wrench: Wrench | None = None,

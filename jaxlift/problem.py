@@ -47,7 +47,7 @@ import numpy as np
 
 from jaxlift import models
 from jaxlift.bspline import basis, static_map
-from jaxlift.dynamics import GRAVITY, Wrench, inverse_dynamics
+from jaxlift.dynamics import GRAVITY, Wrench, inverse_dynamics_with_frames
 from jaxlift.kinematics import forward_kinematics, geometric_jacobian
 from jaxlift.models.chain import Chain
 from jaxlift.task import LiftTask
@@ -57,6 +57,67 @@ MOMENT_SCALE = 10.0
 HUMAN_PHYSICAL = slice(3, 13)
 ROBOT_ARM = slice(3, 10)
 PAPER_COUNTS = {"n_variables": 224, "n_constraints": 894}
+HUMAN_FREE = slice(2, 13)  # the human DOFs the variables move: global_z and the 10 physical joints
+_N_HUMAN, _N_ROBOT, _N_BOX = 11, 7, 6  # DOFs the variables move (the robot's: ROBOT_ARM)
+_N_AGENT = _N_HUMAN + _N_ROBOT
+_W_SCALE = np.array([FORCE_SCALE] * 3 + [MOMENT_SCALE] * 3)
+
+
+def _jacobian(f, *args):
+    """``f(*args)`` (a vector) and its Jacobians w.r.t. each of ``args``, by reverse mode (each
+    block of :meth:`LiftProblem.pointwise` has fewer outputs than inputs)."""
+    y, pullback = jax.vjp(f, *args)
+    return y, jax.vmap(pullback)(jnp.eye(y.shape[0], dtype=y.dtype))
+
+
+def _hessian_linear_tail(f, P, w):
+    """Hessian of the scalar ``f(P, w)`` w.r.t. (P (3, n), w (6,)), as blocks ``(H_PP (3, n, 3, n),
+    H_Pw (3, n, 6), H_ww (6, 6))``, for ``f`` linear in (P[2], w) jointly — the q̈ row and the
+    wrench: the second derivatives among those vanish, so only the Hessian-vector products
+    along ``P[:2]`` (q, q̇) are formed (forward over reverse) and the rest follows by symmetry."""
+    n_P = P.size
+    n_nl = P[:2].size
+    n = n_P + w.shape[0]
+
+    def scalar(v):
+        return f(v[:n_P].reshape(P.shape), v[n_P:])
+
+    v = jnp.concatenate([P.ravel(), w])
+    grad = jax.grad(scalar)
+    rows = jax.vmap(lambda e: jax.jvp(grad, (v,), (e,))[1])(jnp.eye(n, dtype=v.dtype)[:n_nl])  # H[:n_nl, :]
+    n_l = n_P - n_nl
+    H_PP = jnp.concatenate(
+        [rows[:, :n_P], jnp.concatenate([rows[:, n_nl:n_P].T, jnp.zeros((n_l, n_l), v.dtype)], axis=1)]
+    )
+    H_Pw = jnp.concatenate([rows[:, n_P:], jnp.zeros((n_l, n - n_P), v.dtype)])
+    m = P.shape[1]
+    return H_PP.reshape(3, m, 3, m), H_Pw.reshape(3, m, -1), jnp.zeros((n - n_P, n - n_P), v.dtype)
+
+
+def _pad_agent(X, who: str, axes):
+    """Zero-pad the agent axes ``axes`` of ``X`` from the human's 11 or the robot's 7 DOFs to
+    all 18 agent DOFs (human first)."""
+    before, after = (0, _N_ROBOT) if who == "human" else (_N_HUMAN, 0)
+    widths = [(before, after) if i in axes else (0, 0) for i in range(X.ndim)]
+    return jnp.pad(X, widths)
+
+
+# d(Y rows q_b, q̇_b) / d(box inputs (3, 6)): selections
+_E_QB = np.zeros((2 * _N_BOX, 3, _N_BOX))
+_E_QB[np.arange(6), 0, np.arange(6)] = 1.0
+_E_QB[6 + np.arange(6), 1, np.arange(6)] = 1.0
+
+
+class _PointHessian(NamedTuple):
+    """Blocks of a per-time-point Hessian w.r.t. the reduced inputs (A: the agents' q, q̇, q̈
+    (3, 18), B: the box's (3, 6), w: the human wrench (6,))."""
+
+    AA: jax.Array  # (3, 18, 3, 18)
+    AB: jax.Array  # (3, 18, 3, 6)
+    Aw: jax.Array  # (3, 18, 6)
+    BB: jax.Array  # (3, 6, 3, 6)
+    Bw: jax.Array  # (3, 6, 6)
+    ww: jax.Array  # (6, 6)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -262,25 +323,14 @@ class LiftProblem:
         cuts = np.cumsum([nh, nh, nh, nr, nr, nr, nb, nb, nb])
         return jnp.split(u, cuts, axis=axis)
 
-    def _inputs_and_basis(self, x, params: LiftParams):
-        """``U = lift(x)`` and its constant Jacobian ``A`` (n_time, n_u, n_x) — exact and cheap,
-        ``lift`` being linear."""
-        return self.lift(x, params), jax.jacfwd(self.lift)(x, params)
-
-    def pointwise(self, u, sqrt_weight, params: LiftParams) -> Point:
-        """Everything at one time point from its inputs ``u`` (:meth:`lift`); ``sqrt_weight`` is
-        √(T·w_t) of the trapezoidal rule (the objective residuals carry it)."""
-        cfg = self.config
-        qh, qhd, qhdd, qr, qrd, qrdd, qb, qbd, qbdd, w = self._split_inputs(u, params)
-        box, human, robot = params.box, params.human, params.robot
-        T = params.duration
-
-        # the box: grasp points, and the robot wrench that balances its Newton-Euler equations
-        frames = forward_kinematics(box, qb)
+    def _box(self, params: LiftParams, qb, qbd, qbdd, w):
+        """The box at one time point: its grasp points (2, 3), the robot wrench (6,) that balances
+        its Newton-Euler equations against the human wrench ``w`` (6,), and their residual (6,)."""
+        box = params.box
+        tau_free, frames = inverse_dynamics_with_frames(box, qb, qbd, qbdd)
         last = frames[-1]
         grasps = jnp.stack([params.human_grasp, params.robot_grasp])
         points = grasps @ last[:3, :3].T + last[:3, 3]
-        tau_free = inverse_dynamics(box, qb, qbd, qbdd)
 
         def grasp_map(p):
             Jp, Jw = geometric_jacobian(box, frames, p, -1)
@@ -288,16 +338,23 @@ class LiftProblem:
 
         G_h, G_r = grasp_map(points[0]), grasp_map(points[1])
         w_r = jnp.linalg.solve(G_r, tau_free - G_h @ w)
-        box_residual = tau_free - G_h @ w - G_r @ w_r
+        return points, w_r, tau_free - G_h @ w - G_r @ w_r
 
-        def agent(chain, q, qd, qdd, wrench):
-            on_agent = Wrench(-wrench[:3], -wrench[3:], jnp.zeros(3))
-            tau = inverse_dynamics(chain, q, qd, qdd, gravity=GRAVITY, wrench=on_agent)
-            tip = forward_kinematics(chain, q)[-1, :3, 3]
-            return tau, tip
+    @staticmethod
+    def _agent(chain: Chain, q, qd, qdd, wrench):
+        """An agent's joint torques (n,) and tip position (3,) while it applies ``wrench`` (force,
+        couple; world frame) on the box; one pass of the kinematics serves both."""
+        on_agent = Wrench(-wrench[:3], -wrench[3:], jnp.zeros(3))
+        tau, frames = inverse_dynamics_with_frames(chain, q, qd, qdd, gravity=GRAVITY, wrench=on_agent)
+        return tau, frames[-1, :3, 3]
 
-        tau_h, hand = agent(human, qh, qhd, qhdd, w)
-        tau_r, flange = agent(robot, qr, qrd, qrdd, w_r)
+    def _outputs(self, tau_hp, hand, tau_rp, flange, points, w_r, qb, qbd, sqrt_weight, params: LiftParams):
+        """``(residuals, physical_residuals, eq, ineq)`` at one time point from the physics: all
+        affine in the human's and robot's physical torques, the tips, the grasp points, the robot
+        wrench and the box's q, q̇ (:meth:`linearize` relies on it)."""
+        cfg = self.config
+        human, robot = params.human, params.robot
+        T = params.duration
 
         # objective residuals (scaled by the reference value of the module docstring)
         h_limit = jnp.maximum(jnp.abs(human.tau_min), jnp.abs(human.tau_max))[HUMAN_PHYSICAL]
@@ -308,8 +365,6 @@ class LiftProblem:
             jnp.sum((0.5 * h_limit / h_scale) ** 2)
             + cfg.robot_weight * jnp.sum((0.5 * r_limit / r_scale) ** 2)
         )
-        tau_hp = tau_h[HUMAN_PHYSICAL]
-        tau_rp = tau_r[ROBOT_ARM]
         physical = sqrt_weight * jnp.concatenate(
             [tau_hp / h_scale, jnp.sqrt(cfg.robot_weight) * tau_rp / r_scale]
         )
@@ -339,8 +394,21 @@ class LiftProblem:
                 front[None],
             ]
         )
+        return physical / jnp.sqrt(reference), physical, eq, ineq
+
+    def pointwise(self, u, sqrt_weight, params: LiftParams) -> Point:
+        """Everything at one time point from its inputs ``u`` (:meth:`lift`); ``sqrt_weight`` is
+        √(T·w_t) of the trapezoidal rule (the objective residuals carry it)."""
+        qh, qhd, qhdd, qr, qrd, qrdd, qb, qbd, qbdd, w = self._split_inputs(u, params)
+        # the box: grasp points, and the robot wrench that balances its Newton-Euler equations
+        points, w_r, box_residual = self._box(params, qb, qbd, qbdd, w)
+        tau_h, hand = self._agent(params.human, qh, qhd, qhdd, w)
+        tau_r, flange = self._agent(params.robot, qr, qrd, qrdd, w_r)
+        residuals, physical, eq, ineq = self._outputs(
+            tau_h[HUMAN_PHYSICAL], hand, tau_r[ROBOT_ARM], flange, points, w_r, qb, qbd, sqrt_weight, params
+        )
         return Point(
-            residuals=physical / jnp.sqrt(reference),
+            residuals=residuals,
             physical_residuals=physical,
             eq=eq,
             ineq=ineq,
@@ -375,38 +443,177 @@ class LiftProblem:
             robot_wrench=pts.robot_wrench,
         )
 
+    # ---------------------------------------------------------------- derivatives
+    # The chain rule of linearize / lagrangian_hessian.  Per time point, the *reduced inputs* are
+    # A (3, 18): q, q̇, q̈ (rows) of the agents' DOFs that x moves (the human's 11, then the
+    # robot's 7 arm joints), B (3, 6): the box's, and w (6,): the human wrench.  pointwise splits
+    # into three blocks, each differentiated only w.r.t. its own inputs:
+    #
+    #   human (A_h (3, 11), w)   -> y_h = (τ_h physical (10), hand (3))
+    #   box   (B, w)             -> y_b = (grasp points (6), robot wrench w_r (6))
+    #   robot (A_r (3, 7), w_r)  -> y_r = (τ_r arm (7), flange (3))
+    #
+    # and the outputs (residuals, eq, ineq) are affine in Y = (y_h, y_r, y_b, q_b, q̇_b) (47,).
+    # Each block is linear in its trailing inputs jointly (q̈ and the wrench: τ = M(q) q̈ + h(q, q̇)
+    # + Jᵀ(q) w; the tips and grasp points depend on q alone; w_r = G_r(q)⁻¹ (τ_box − G_h(q) w)),
+    # so the second derivatives among those vanish and only the q, q̇ directions need
+    # Hessian-vector products.  x maps to A and B through the B-spline bases, to w by a scale.
+
+    def _bases(self, params: LiftParams):
+        """(n_time, 3, n_free) basis of the agents' and (n_time, 3, n_free_box − 2) of the box's
+        interior parameters: ∂(q, q̇, q̈)[t] / ∂z."""
+        T = params.duration
+        agent = jnp.stack([B / T**d for d, B in enumerate(self.agent_basis)], 1)
+        box = jnp.stack([B[:, 1:-1] / T**d for d, B in enumerate(self.box_basis)], 1)
+        return agent, box
+
+    def _blocks(self, u, params: LiftParams):
+        """The three blocks of :meth:`pointwise` at inputs ``u`` as functions of their reduced
+        inputs (the fixed DOFs are taken from ``u``), and those inputs."""
+        qh, qhd, qhdd, qr, qrd, qrdd, qb, qbd, qbdd, w = self._split_inputs(u, params)
+        Uh, Ur = jnp.stack([qh, qhd, qhdd]), jnp.stack([qr, qrd, qrdd])
+
+        def human(Ah, w):
+            tau, hand = self._agent(params.human, *Uh.at[:, HUMAN_FREE].set(Ah), w)
+            return jnp.concatenate([tau[HUMAN_PHYSICAL], hand])
+
+        def robot(Ar, w_r):
+            tau, flange = self._agent(params.robot, *Ur.at[:, ROBOT_ARM].set(Ar), w_r)
+            return jnp.concatenate([tau[ROBOT_ARM], flange])
+
+        def box(B, w):
+            points, w_r, _ = self._box(params, *B, w)
+            return jnp.concatenate([points.ravel(), w_r])
+
+        return (human, Uh[:, HUMAN_FREE]), (robot, Ur[:, ROBOT_ARM]), (box, jnp.stack([qb, qbd, qbdd])), w
+
+    def _flat_outputs(self, Y, sqrt_weight, params: LiftParams):
+        """``(residuals, eq, ineq)`` from the block values ``Y`` (47,) of :meth:`_point_jacobians`."""
+        tau_hp, hand, tau_rp, flange, points, w_r, qb, qbd = jnp.split(Y, np.cumsum([10, 3, 7, 3, 6, 6, 6]))
+        residuals, _, eq, ineq = self._outputs(
+            tau_hp, hand, tau_rp, flange, points.reshape(2, 3), w_r, qb, qbd, sqrt_weight, params
+        )
+        return residuals, eq, ineq
+
+    def _point_jacobians(self, u, params: LiftParams):
+        """At one time point: ``Y`` (47,), its Jacobians ``(J_A (47, 3, 18), J_B (47, 3, 6), J_w
+        (47, 6))`` w.r.t. the reduced inputs, and what :meth:`_point_hessian` needs besides."""
+        (human, Ah), (robot, Ar), (box, B), w = self._blocks(u, params)
+        yh, (Jh_A, Jh_w) = _jacobian(human, Ah, w)
+        yb, (Jb_B, Jb_w) = _jacobian(box, B, w)
+        yr, (Jr_A, Jr_wr) = _jacobian(robot, Ar, yb[6:])
+        Jwr_B, Jwr_w = Jb_B[6:], Jb_w[6:]  # ∂w_r / ∂(B, w)
+        zeros = jnp.zeros
+        J_A = jnp.concatenate(
+            [_pad_agent(Jh_A, "human", (2,)), _pad_agent(Jr_A, "robot", (2,)), zeros((24, 3, _N_AGENT))]
+        )
+        J_B = jnp.concatenate([zeros((13, 3, _N_BOX)), jnp.einsum("rc,cda->rda", Jr_wr, Jwr_B), Jb_B, _E_QB])
+        J_w = jnp.concatenate([Jh_w, Jr_wr @ Jwr_w, Jb_w, zeros((12, 6))])
+        Y = jnp.concatenate([yh, yr, yb, B[0], B[1]])
+        return Y, (J_A, J_B, J_w), ((human, Ah), (robot, Ar), (box, B), w, Jr_wr)
+
+    def _point_linearize(self, u, sqrt_weight, params: LiftParams):
+        """``(r, c, g)`` at one time point and, for each, its Jacobian blocks (m, 3, 18), (m, 3, 6),
+        (m, 6) w.r.t. the reduced inputs."""
+        Y, (J_A, J_B, J_w), _ = self._point_jacobians(u, params)
+        values = self._flat_outputs(Y, sqrt_weight, params)
+        L = jax.jacfwd(self._flat_outputs)(Y, sqrt_weight, params)  # constant: the outputs are affine
+        return values, tuple(
+            (jnp.einsum("my,yda->mda", Lk, J_A), jnp.einsum("my,yda->mda", Lk, J_B), Lk @ J_w) for Lk in L
+        )
+
+    def _point_hessian(self, u, sqrt_weight, sigma, lam_eq, lam_in, params: LiftParams) -> _PointHessian:
+        """Hessian of σ Σ r² + λ_eqᵀ c + λ_inᵀ g at one time point w.r.t. the reduced inputs:
+        Gauss-Newton 2σ J_rᵀ J_r (exact: r is linear in Y, c and g are affine) plus Σ ȳᵢ ∇² Yᵢ
+        with ȳ = ∂L/∂Y, block by block (the robot's through w_r by the chain rule)."""
+        Y, (J_A, J_B, J_w), ((human, Ah), (robot, Ar), (box, B), w, Jr_wr) = self._point_jacobians(u, params)
+
+        def lagrangian(Y):
+            r, c, g = self._flat_outputs(Y, sqrt_weight, params)
+            return sigma * jnp.sum(r**2) + lam_eq @ c + lam_in @ g
+
+        ybar = jax.grad(lagrangian)(Y)
+        L_r = jax.jacfwd(self._flat_outputs)(Y, sqrt_weight, params)[0]
+        R_A, R_B = jnp.einsum("my,yda->mda", L_r, J_A), jnp.einsum("my,yda->mda", L_r, J_B)
+        R_w = L_r @ J_w
+        c = 2.0 * sigma
+        gn = _PointHessian(
+            AA=c * jnp.einsum("mda,meb->daeb", R_A, R_A),
+            AB=c * jnp.einsum("mda,meb->daeb", R_A, R_B),
+            Aw=c * jnp.einsum("mda,mc->dac", R_A, R_w),
+            BB=c * jnp.einsum("mda,meb->daeb", R_B, R_B),
+            Bw=c * jnp.einsum("mda,mc->dac", R_B, R_w),
+            ww=c * R_w.T @ R_w,
+        )
+
+        yh_bar, yr_bar, yb_bar = ybar[:13], ybar[13:23], ybar[23:35]
+        g_wr = yb_bar[6:] + Jr_wr.T @ yr_bar  # total ∂L/∂w_r: directly (the couples) and via the robot
+        w_r = Y[29:35]
+        hPP, hPw, hww = _hessian_linear_tail(lambda A, w: yh_bar @ human(A, w), Ah, w)
+        rPP, rPw, rww = _hessian_linear_tail(lambda A, w_r: yr_bar @ robot(A, w_r), Ar, w_r)
+        yb_total = jnp.concatenate([yb_bar[:6], g_wr])
+        bPP, bPw, bww = _hessian_linear_tail(lambda B, w: yb_total @ box(B, w), B, w)
+
+        # the robot's second-order part through w_r(B, w): [I, 0; 0, ∂w_r/∂(B, w)]ᵀ H_r [..]
+        Jwr_B, Jwr_w = J_B[29:35], J_w[29:35]
+        rwB = jnp.einsum("dac,ceb->daeb", rPw, Jwr_B)
+        return _PointHessian(
+            AA=gn.AA + _pad_agent(hPP, "human", (1, 3)) + _pad_agent(rPP, "robot", (1, 3)),
+            AB=gn.AB + _pad_agent(rwB, "robot", (1,)),
+            Aw=gn.Aw + _pad_agent(hPw, "human", (1,)) + _pad_agent(rPw @ Jwr_w, "robot", (1,)),
+            BB=gn.BB + bPP + jnp.einsum("cda,cf,feb->daeb", Jwr_B, rww, Jwr_B),
+            Bw=gn.Bw + bPw + jnp.einsum("cda,cf,fg->dag", Jwr_B, rww, Jwr_w),
+            ww=gn.ww + hww + bww + Jwr_w.T @ rww @ Jwr_w,
+        )
+
     def linearize(self, x, params: LiftParams):
         """Residuals, equalities, inequalities and their Jacobians at ``x``, by the chain rule:
-        forward-mode Jacobians of :meth:`pointwise` per time point (w.r.t. its ~90 inputs) times
-        the constant basis of :meth:`lift`.  Returns ``(r, c, g, J_r, J_c, J_g)`` in the layout of
+        per time point, the Jacobians of the three blocks of :meth:`pointwise` (reverse mode,
+        each w.r.t. its own inputs only), through the affine outputs, times the constant B-spline
+        bases of :meth:`lift`.  Returns ``(r, c, g, J_r, J_c, J_g)`` in the layout of
         :meth:`evaluate`."""
-        U, A = self._inputs_and_basis(x, params)
-
-        def outputs(u, s):
-            p = self.pointwise(u, s, params)
-            return p.residuals, p.eq, p.ineq
-
+        U = self.lift(x, params)
         sw = self._sqrt_weights(params)
-        values = jax.vmap(outputs)(U, sw)
-        jacobians = jax.vmap(jax.jacfwd(outputs))(U, sw)
-        flat = tuple(v.ravel() for v in values)
-        chained = tuple(jnp.einsum("tmu,tux->tmx", J, A).reshape(-1, x.shape[0]) for J in jacobians)
-        return (*flat, *chained)
+        values, jacobians = jax.vmap(lambda u, s: self._point_linearize(u, s, params))(U, sw)
+        Ba, Bb = self._bases(params)
+        nt = self.config.n_time
+        eye = jnp.eye(nt, dtype=U.dtype)
+
+        def chain(J_A, J_B, J_w):
+            m = J_A.shape[1]
+            return jnp.concatenate(
+                [
+                    jnp.einsum("tmda,tdk->tmak", J_A, Ba).reshape(nt, m, -1),
+                    jnp.einsum("tmda,tdk->tmak", J_B, Bb).reshape(nt, m, -1),
+                    jnp.einsum("tmc,ts->tmsc", J_w * _W_SCALE, eye).reshape(nt, m, -1),
+                ],
+                axis=2,
+            ).reshape(nt * m, -1)
+
+        return (*(v.ravel() for v in values), *(chain(*J) for J in jacobians))
 
     def lagrangian_hessian(self, x, sigma, lam_eq, lam_in, params: LiftParams):
         """∇²ₓ [σ f + λ_eqᵀ c_eq + λ_inᵀ c_in] (n_x, n_x) by the same chain rule (``lift`` is
         linear, so only the per-time-point Hessians of :meth:`pointwise` enter)."""
-        U, A = self._inputs_and_basis(x, params)
+        U = self.lift(x, params)
         nt = self.config.n_time
-        le = lam_eq.reshape(nt, -1)
-        li = lam_in.reshape(nt, -1)
+        H = jax.vmap(lambda u, s, a, b: self._point_hessian(u, s, sigma, a, b, params))(
+            U, self._sqrt_weights(params), lam_eq.reshape(nt, -1), lam_in.reshape(nt, -1)
+        )
+        Ba, Bb = self._bases(params)
+        na, nb = Ba.shape[2] * _N_AGENT, Bb.shape[2] * _N_BOX
 
-        def scalar(u, s, a, b):
-            p = self.pointwise(u, s, params)
-            return sigma * jnp.sum(p.residuals**2) + a @ p.eq + b @ p.ineq
+        def two(B1, X, B2, n1, n2):
+            return jnp.einsum("tdk,tdaeb,tel->akbl", B1, X, B2).reshape(n1, n2)
 
-        H = jax.vmap(jax.hessian(scalar))(U, self._sqrt_weights(params), le, li)
-        return jnp.einsum("tux,tuv,tvy->xy", A, H, A)
+        def with_w(B1, X, n1):
+            return jnp.einsum("tdk,tdac->aktc", B1, X * _W_SCALE).reshape(n1, nt * 6)
+
+        AA, AB, BB = two(Ba, H.AA, Ba, na, na), two(Ba, H.AB, Bb, na, nb), two(Bb, H.BB, Bb, nb, nb)
+        Aw, Bw = with_w(Ba, H.Aw, na), with_w(Bb, H.Bw, nb)
+        ww = jnp.einsum("tcd,ts->tcsd", H.ww * np.outer(_W_SCALE, _W_SCALE), jnp.eye(nt, dtype=U.dtype))
+        ww = ww.reshape(nt * 6, nt * 6)
+        return jnp.block([[AA, AB, Aw], [AB.T, BB, Bw], [Aw.T, Bw.T, ww]])
 
     # ---------------------------------------------------------------- what solvers call
     def functions(self, params: LiftParams):
