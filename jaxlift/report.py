@@ -145,7 +145,8 @@ def write_report(lift, path: str | Path, figures: list[Path] | None = None) -> P
         "|---|---|---|---|",
     ]
     for c in claims:
-        lines.append(f"| {c.claim} | {c.criterion} | {c.ours} | {'yes' if c.holds else '**no**'} |")
+        cells = (c.claim, c.criterion, c.ours, "yes" if c.holds else "**no**")
+        lines.append("| " + " | ".join(cell.replace("|", "\\|") for cell in cells) + " |")
     lines += (
         []
         if all(c.holds for c in claims)
