@@ -14,7 +14,9 @@ calls it) of the current ``jaxlift/problem.py`` and of the same file at a baseli
    persistent cache) and the largest difference between the two implementations' results,
    relative to the largest entry;
 4. run time: ``--repeats`` rounds, each calling every compiled function once (blocked) in turn,
-   so that slow phases of a shared machine hit all alike; the medians are reported.
+   so that slow phases of a shared machine hit all alike; the medians of the wall time and of
+   the process's CPU time (``time.process_time``, all threads: less sensitive to other load on
+   the core) are reported.
 5. ``--solver``: also the compile time of the batched solver (``alm.compiled_batch_for``, one
    device) built on each implementation's ``solver_functions()``, and the time of a solve of
    the paper's task capped at ``--solver-iterations`` Newton iterations.
@@ -67,6 +69,7 @@ def load_baseline(rev: str):
     path.write_text(source)
     spec = importlib.util.spec_from_file_location("baseline_problem", path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules["baseline_problem"] = module  # dataclasses look their module up
     spec.loader.exec_module(module)
     return module
 
@@ -135,6 +138,7 @@ def main(argv=None):
     ap.add_argument("--cpu", type=int, default=0, help="core to pin to")
     ap.add_argument("--solver", action="store_true", help="also compile and run the batched solver")
     ap.add_argument("--solver-iterations", type=int, default=50)
+    ap.add_argument("--calls", nargs="+", help="measure only these (default: all four)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
 
@@ -146,8 +150,11 @@ def main(argv=None):
     }
     data = inputs(problems["current"], current, args.batch)
     compiled, compile_s, results = {}, {}, {}
+    names = args.calls or list(calls(problems["current"], *data))
     for impl, problem in problems.items():
         for name, (f, a) in calls(problem, *data).items():
+            if name not in names:
+                continue
             t0 = time.perf_counter()
             compiled[impl, name] = (jax.jit(f).lower(*a).compile(), a)
             compile_s[impl, name] = time.perf_counter() - t0
@@ -155,24 +162,32 @@ def main(argv=None):
             print(f"compiled {impl:8s} {name:26s} {compile_s[impl, name]:6.1f} s", flush=True)
 
     times = {key: [] for key in compiled}
+    cpu_times = {key: [] for key in compiled}
     for _ in range(args.repeats):
         for key, (c, a) in compiled.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             jax.block_until_ready(c(*a))
             times[key].append(time.perf_counter() - t0)
+            cpu_times[key].append(time.process_time() - c0)
 
     rows = []
-    print("\n| function | baseline ms | current ms | speed-up | baseline compile s | current compile s "
-          "| max rel. diff |")
-    print("|---|---|---|---|---|---|---|")
-    for name in calls(problems["current"], *data):
+    print(
+        "\n| function | baseline ms | current ms | speed-up | baseline CPU ms | current CPU ms "
+        "| speed-up (CPU) | baseline compile s | current compile s | max rel. diff |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for name in names:
         old, new = (statistics.median(times[impl, name]) * 1e3 for impl in implementations)
+        old_cpu, new_cpu = (statistics.median(cpu_times[impl, name]) * 1e3 for impl in implementations)
         diff = max_rel_diff(results["baseline", name], results["current", name])
         row = {
             "function": name,
             "baseline_ms": old,
             "current_ms": new,
             "speedup": old / new,
+            "baseline_cpu_ms": old_cpu,
+            "current_cpu_ms": new_cpu,
+            "speedup_cpu": old_cpu / new_cpu,
             "baseline_compile_s": compile_s["baseline", name],
             "current_compile_s": compile_s["current", name],
             "max_rel_diff": diff,
@@ -181,8 +196,9 @@ def main(argv=None):
         }
         rows.append(row)
         print(
-            f"| {name} | {old:.2f} | {new:.2f} | {old / new:.2f}x | {row['baseline_compile_s']:.1f} "
-            f"| {row['current_compile_s']:.1f} | {diff:.1e} |"
+            f"| {name} | {old:.2f} | {new:.2f} | {old / new:.2f}x | {old_cpu:.2f} | {new_cpu:.2f} "
+            f"| {old_cpu / new_cpu:.2f}x | {row['baseline_compile_s']:.1f} | {row['current_compile_s']:.1f} "
+            f"| {diff:.1e} |"
         )
 
     solver = {}

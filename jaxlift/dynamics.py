@@ -154,6 +154,59 @@ def inverse_dynamics_with_frames(chain: Chain, q, qd, qdd, *, gravity=GRAVITY, w
     return tau, all_frames
 
 
+def weighted_inverse_dynamics(
+    chain: Chain, q, qd, qdd, weights, *, gravity=GRAVITY, wrench: Wrench | None = None
+):
+    """``weights · inverse_dynamics(chain, q, qd, qdd, ...)`` (a scalar) and the world frames
+    (n+1, 4, 4), in one forward recursion and without the torques.
+
+    With ``y = weights``: ``yᵀ τ = Σ_l tr(V_l I_l C_lᵀ) − gᵀ V_l m_l r_l − Σ_k (V_n p̄_k)·f_k + ω_y·m_k``
+    where ``V_l = Σ_{i ≤ l} y_i ∂A_l/∂q_i`` (the derivative of frame ``l`` along ``y``: the
+    recursion of ``B`` with ``q̇`` replaced by ``y``), since ``τ_i = Σ_{l ≥ i} tr(∂A_l/∂q_i I_l
+    C_lᵀ) − gᵀ ∂A_l/∂q_i m_l r_l − (J_pᵀ f + J_ωᵀ m)_i``; ``J_p y = V_n p̄`` and ``ω_y`` is the
+    axial vector of ``V_n[:3, :3] R_nᵀ``.  Equal to the weighted torques to rounding, and cheaper
+    to differentiate twice (one scan instead of two, no torques): a Hessian of ``yᵀ τ`` for fixed
+    ``y`` is what a Lagrangian's second-order term needs.
+    """
+    dtype = jnp.result_type(q, qd, qdd, weights, float)
+    q, qd, qdd, weights = (jnp.asarray(x, dtype) for x in (q, qd, qdd, weights))
+    prismatic = jnp.asarray(chain.is_prismatic)
+    transforms = joint_transforms(chain, q)
+    base = jnp.asarray(chain.base, dtype)
+    zero34 = jnp.zeros((3, 4), dtype)
+    J = pseudo_inertia(chain.mass, chain.com, chain.inertia)
+    mr = jnp.concatenate([chain.mass[:, None] * chain.com, chain.mass[:, None]], axis=1)
+    g = jnp.asarray(gravity, dtype)
+
+    def forward(carry, x):
+        A, B, C, V = carry  # top 3x4 blocks of A_{j-1}, B_{j-1}, C_{j-1}, V_{j-1}
+        T, is_p, v, acc, y, J_j, mr_j = x
+        AQ = _times_generator(is_p, A)
+        AQQ = _times_generator(is_p, AQ)
+        BQ = _times_generator(is_p, B)
+        stacked = jnp.stack([A, B + AQ * v, C + 2.0 * v * BQ + AQQ * (v * v) + AQ * acc, V + AQ * y]) @ T
+        A_next, B_next, C_next, V_next = stacked
+        power = jnp.sum((V_next @ J_j) * C_next) - g @ (V_next @ mr_j)
+        return (A_next, B_next, C_next, V_next), (A_next, power)
+
+    (_, _, _, V), (frames, power) = jax.lax.scan(
+        forward, (base[:3], zero34, zero34, zero34), (transforms, prismatic, qd, qdd, weights, J, mr),
+        unroll=SCAN_UNROLL,
+    )
+    total = jnp.sum(power)
+    if wrench is not None:
+        R = frames[-1, :, :3]
+        spin = V[:, :3] @ R.T
+        omega = jnp.stack([spin[2, 1], spin[0, 2], spin[1, 0]])
+        points = jnp.atleast_2d(wrench.point)
+        velocity = points @ V[:, :3].T + V[:, 3]  # (k, 3): J_p y at each point
+        total = total - jnp.sum(velocity * jnp.atleast_2d(wrench.force)) - jnp.sum(
+            omega * jnp.atleast_2d(wrench.moment)
+        )
+    bottom = jnp.broadcast_to(jnp.array([0.0, 0.0, 0.0, 1.0], dtype), (chain.n, 1, 4))
+    return total, jnp.concatenate([base[None], jnp.concatenate([frames, bottom], axis=1)])
+
+
 def inverse_dynamics_batch(chain: Chain, q, qd, qdd, *, gravity=GRAVITY, wrench: Wrench | None = None,
                            chunk_size: int = 64):
     """:func:`inverse_dynamics` over a leading batch axis: ``q``, ``qd``, ``qdd`` (N, n) → (N, n).

@@ -39,6 +39,7 @@ their bound, the box's speed along its path by ``|goal − start| / T``.
 from __future__ import annotations
 
 import dataclasses
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -47,7 +48,7 @@ import numpy as np
 
 from jaxlift import models
 from jaxlift.bspline import basis, static_map
-from jaxlift.dynamics import GRAVITY, Wrench, inverse_dynamics_with_frames
+from jaxlift.dynamics import GRAVITY, Wrench, inverse_dynamics_with_frames, weighted_inverse_dynamics
 from jaxlift.kinematics import forward_kinematics, geometric_jacobian
 from jaxlift.models.chain import Chain
 from jaxlift.task import LiftTask
@@ -63,35 +64,45 @@ _N_AGENT = _N_HUMAN + _N_ROBOT
 _W_SCALE = np.array([FORCE_SCALE] * 3 + [MOMENT_SCALE] * 3)
 
 
-def _jacobian(f, *args):
+def _jacobian(f, *args, rows: slice = slice(None)):
     """``f(*args)`` (a vector) and its Jacobians w.r.t. each of ``args``, by reverse mode (each
-    block of :meth:`LiftProblem.pointwise` has fewer outputs than inputs)."""
+    block of :meth:`LiftProblem.pointwise` has fewer outputs than inputs); only the rows
+    ``rows`` are computed, the others are zero."""
     y, pullback = jax.vjp(f, *args)
-    return y, jax.vmap(pullback)(jnp.eye(y.shape[0], dtype=y.dtype))
+    n = y.shape[0]
+    start, stop, _ = rows.indices(n)
+    Js = jax.vmap(pullback)(jnp.eye(n, dtype=y.dtype)[start:stop])
+    return y, tuple(jnp.pad(J, [(start, n - stop)] + [(0, 0)] * (J.ndim - 1)) for J in Js)
 
 
-def _hessian_linear_tail(f, P, w):
-    """Hessian of the scalar ``f(P, w)`` w.r.t. (P (3, n), w (6,)), as blocks ``(H_PP (3, n, 3, n),
-    H_Pw (3, n, 6), H_ww (6, 6))``, for ``f`` linear in (P[2], w) jointly — the q̈ row and the
-    wrench: the second derivatives among those vanish, so only the Hessian-vector products
-    along ``P[:2]`` (q, q̇) are formed (forward over reverse) and the rest follows by symmetry."""
+def _block_hessian(f, P, w, f_rest=None):
+    """Hessian of a block's scalar ``f(P, w)`` w.r.t. (P (3, n): q, q̇, q̈; w (6,): a wrench), as
+    ``(H_PP (3, n, 3, n), H_Pw (3, n, 6), H_ww (6, 6))``, for ``f`` of the form of a weighted
+    inverse dynamics: ``f = ½ q̇ᵀ K(q) q̇ + h(q, q̈, w)`` with ``h`` linear in (q̈, w) jointly
+    (τ = M(q) q̈ + c(q, q̇) + g(q) + J(q)ᵀ w, c quadratic in q̇; tips and grasp points depend on q
+    alone).  So the second derivatives vanish among (q̈, w) and between q̇ and (q̈, w); the rows of
+    q come from Hessian-vector products along q (forward over reverse), and ``K = ∂²f/∂q̇²``
+    column by column from plain gradients, ``K e_k = ∇_q̇ f`` at ``q̇ = e_k``.  ``f_rest``: ``f``
+    with every other velocity it depends on set to zero (default ``f``)."""
+    f_rest = f if f_rest is None else f_rest
+    m = P.shape[1]
     n_P = P.size
-    n_nl = P[:2].size
     n = n_P + w.shape[0]
 
     def scalar(v):
         return f(v[:n_P].reshape(P.shape), v[n_P:])
 
     v = jnp.concatenate([P.ravel(), w])
-    grad = jax.grad(scalar)
-    rows = jax.vmap(lambda e: jax.jvp(grad, (v,), (e,))[1])(jnp.eye(n, dtype=v.dtype)[:n_nl])  # H[:n_nl, :]
-    n_l = n_P - n_nl
-    H_PP = jnp.concatenate(
-        [rows[:, :n_P], jnp.concatenate([rows[:, n_nl:n_P].T, jnp.zeros((n_l, n_l), v.dtype)], axis=1)]
+    eye = jnp.eye(n, dtype=v.dtype)
+    rows = jax.vmap(lambda e: jax.jvp(jax.grad(scalar), (v,), (e,))[1])(eye[:m])  # H[q, :] (m, n)
+    K = jax.vmap(lambda e: jax.grad(lambda qd: f_rest(P.at[1].set(qd), w))(e))(eye[:m, :m])
+    zero = jnp.zeros((m, m), v.dtype)
+    H_q = rows[:, :n_P].reshape(m, 3, m)
+    H_PP = jnp.stack(  # (d, a, e, b): the rows of q̇ and q̈ are the transposed columns of q's, and K
+        [H_q, jnp.stack([H_q[:, 1].T, K, zero], axis=1), jnp.stack([H_q[:, 2].T, zero, zero], axis=1)]
     )
-    H_Pw = jnp.concatenate([rows[:, n_P:], jnp.zeros((n_l, n - n_P), v.dtype)])
-    m = P.shape[1]
-    return H_PP.reshape(3, m, 3, m), H_Pw.reshape(3, m, -1), jnp.zeros((n - n_P, n - n_P), v.dtype)
+    H_Pw = jnp.stack([rows[:, n_P:], jnp.zeros((m, n - n_P), v.dtype), jnp.zeros((m, n - n_P), v.dtype)])
+    return H_PP, H_Pw, jnp.zeros((n - n_P, n - n_P), v.dtype)
 
 
 def _pad_agent(X, who: str, axes):
@@ -348,6 +359,16 @@ class LiftProblem:
         tau, frames = inverse_dynamics_with_frames(chain, q, qd, qdd, gravity=GRAVITY, wrench=on_agent)
         return tau, frames[-1, :3, 3]
 
+    @staticmethod
+    def _agent_power(chain: Chain, q, qd, qdd, wrench, tau_weights, tip_weights):
+        """``tau_weights · τ + tip_weights · tip`` of :meth:`_agent`, by
+        :func:`~jaxlift.dynamics.weighted_inverse_dynamics` (cheaper to differentiate twice)."""
+        on_agent = Wrench(-wrench[:3], -wrench[3:], jnp.zeros(3))
+        power, frames = weighted_inverse_dynamics(
+            chain, q, qd, qdd, tau_weights, gravity=GRAVITY, wrench=on_agent
+        )
+        return power + tip_weights @ frames[-1, :3, 3]
+
     def _outputs(self, tau_hp, hand, tau_rp, flange, points, w_r, qb, qbd, sqrt_weight, params: LiftParams):
         """``(residuals, physical_residuals, eq, ineq)`` at one time point from the physics: all
         affine in the human's and robot's physical torques, the tips, the grasp points, the robot
@@ -454,10 +475,12 @@ class LiftProblem:
     #   robot (A_r (3, 7), w_r)  -> y_r = (τ_r arm (7), flange (3))
     #
     # and the outputs (residuals, eq, ineq) are affine in Y = (y_h, y_r, y_b, q_b, q̇_b) (47,).
-    # Each block is linear in its trailing inputs jointly (q̈ and the wrench: τ = M(q) q̈ + h(q, q̇)
-    # + Jᵀ(q) w; the tips and grasp points depend on q alone; w_r = G_r(q)⁻¹ (τ_box − G_h(q) w)),
-    # so the second derivatives among those vanish and only the q, q̇ directions need
-    # Hessian-vector products.  x maps to A and B through the B-spline bases, to w by a scale.
+    # The Lagrangian's Hessian is then the exact Gauss-Newton part plus Σ ȳᵢ ∇² Yᵢ (ȳ = ∂L/∂Y),
+    # block by block.  Each block is rigid-body dynamics: τ = M(q) q̈ + c(q, q̇) + g(q) + Jᵀ(q) w
+    # with c quadratic in q̇, the tips and grasp points depend on q alone, w_r = G_r(q)⁻¹ (τ_box −
+    # G_h(q) w) — so only q needs Hessian-vector products; ∂²/∂q̇² comes from gradients and the
+    # rest vanishes (_block_hessian).  The agents' ȳ · τ is evaluated by weighted_inverse_dynamics
+    # (one recursion, no torques).  x maps to A and B through the B-spline bases, to w by a scale.
 
     def _bases(self, params: LiftParams):
         """(n_time, 3, n_free) basis of the agents' and (n_time, 3, n_free_box − 2) of the box's
@@ -487,6 +510,25 @@ class LiftProblem:
 
         return (human, Uh[:, HUMAN_FREE]), (robot, Ur[:, ROBOT_ARM]), (box, jnp.stack([qb, qbd, qbdd])), w
 
+    def _agent_powers(self, u, params: LiftParams):
+        """``y · human(A_h, w)`` and ``y · robot(A_r, w_r)`` of :meth:`_blocks` as functions of
+        ``(A, wrench, y)``, by :meth:`_agent_power`; each with its twin whose DOFs outside ``A``
+        are at rest (:func:`_block_hessian`'s ``f_rest``)."""
+        qh, qhd, qhdd, qr, qrd, qrdd, *_ = self._split_inputs(u, params)
+        Uh, Ur = jnp.stack([qh, qhd, qhdd]), jnp.stack([qr, qrd, qrdd])
+
+        def power(chain, U, free, physical):
+            def f(A, wrench, y, U=U):
+                weights = jnp.zeros(chain.n, y.dtype).at[physical].set(y[:-3])
+                return self._agent_power(chain, *U.at[:, free].set(A), wrench, weights, y[-3:])
+
+            return f, partial(f, U=U.at[1].set(0.0))  # the other: the fixed DOFs' velocities zero
+
+        return (
+            power(params.human, Uh, HUMAN_FREE, HUMAN_PHYSICAL),
+            power(params.robot, Ur, ROBOT_ARM, ROBOT_ARM),
+        )
+
     def _flat_outputs(self, Y, sqrt_weight, params: LiftParams):
         """``(residuals, eq, ineq)`` from the block values ``Y`` (47,) of :meth:`_point_jacobians`."""
         tau_hp, hand, tau_rp, flange, points, w_r, qb, qbd = jnp.split(Y, np.cumsum([10, 3, 7, 3, 6, 6, 6]))
@@ -495,13 +537,16 @@ class LiftProblem:
         )
         return residuals, eq, ineq
 
-    def _point_jacobians(self, u, params: LiftParams):
+    def _point_jacobians(self, u, params: LiftParams, residual_rows_only: bool = False):
         """At one time point: ``Y`` (47,), its Jacobians ``(J_A (47, 3, 18), J_B (47, 3, 6), J_w
-        (47, 6))`` w.r.t. the reduced inputs, and what :meth:`_point_hessian` needs besides."""
+        (47, 6))`` w.r.t. the reduced inputs, and what :meth:`_point_hessian` needs besides.
+        ``residual_rows_only``: only the rows the residuals and ``w_r`` depend on (the torques,
+        ``w_r``) are computed, the others are zero."""
         (human, Ah), (robot, Ar), (box, B), w = self._blocks(u, params)
-        yh, (Jh_A, Jh_w) = _jacobian(human, Ah, w)
-        yb, (Jb_B, Jb_w) = _jacobian(box, B, w)
-        yr, (Jr_A, Jr_wr) = _jacobian(robot, Ar, yb[6:])
+        only = residual_rows_only
+        yh, (Jh_A, Jh_w) = _jacobian(human, Ah, w, rows=slice(0, 10) if only else slice(None))
+        yb, (Jb_B, Jb_w) = _jacobian(box, B, w, rows=slice(6, 12) if only else slice(None))
+        yr, (Jr_A, Jr_wr) = _jacobian(robot, Ar, yb[6:], rows=slice(0, 7) if only else slice(None))
         Jwr_B, Jwr_w = Jb_B[6:], Jb_w[6:]  # ∂w_r / ∂(B, w)
         zeros = jnp.zeros
         J_A = jnp.concatenate(
@@ -526,7 +571,10 @@ class LiftProblem:
         """Hessian of σ Σ r² + λ_eqᵀ c + λ_inᵀ g at one time point w.r.t. the reduced inputs:
         Gauss-Newton 2σ J_rᵀ J_r (exact: r is linear in Y, c and g are affine) plus Σ ȳᵢ ∇² Yᵢ
         with ȳ = ∂L/∂Y, block by block (the robot's through w_r by the chain rule)."""
-        Y, (J_A, J_B, J_w), ((human, Ah), (robot, Ar), (box, B), w, Jr_wr) = self._point_jacobians(u, params)
+        Y, (J_A, J_B, J_w), ((human, Ah), (robot, Ar), (box, B), w, Jr_wr) = self._point_jacobians(
+            u, params, residual_rows_only=True
+        )
+        human_power, robot_power = self._agent_powers(u, params)
 
         def lagrangian(Y):
             r, c, g = self._flat_outputs(Y, sqrt_weight, params)
@@ -549,10 +597,14 @@ class LiftProblem:
         yh_bar, yr_bar, yb_bar = ybar[:13], ybar[13:23], ybar[23:35]
         g_wr = yb_bar[6:] + Jr_wr.T @ yr_bar  # total ∂L/∂w_r: directly (the couples) and via the robot
         w_r = Y[29:35]
-        hPP, hPw, hww = _hessian_linear_tail(lambda A, w: yh_bar @ human(A, w), Ah, w)
-        rPP, rPw, rww = _hessian_linear_tail(lambda A, w_r: yr_bar @ robot(A, w_r), Ar, w_r)
+        hPP, hPw, hww = _block_hessian(
+            lambda A, w: human_power[0](A, w, yh_bar), Ah, w, lambda A, w: human_power[1](A, w, yh_bar)
+        )
+        rPP, rPw, rww = _block_hessian(
+            lambda A, w: robot_power[0](A, w, yr_bar), Ar, w_r, lambda A, w: robot_power[1](A, w, yr_bar)
+        )
         yb_total = jnp.concatenate([yb_bar[:6], g_wr])
-        bPP, bPw, bww = _hessian_linear_tail(lambda B, w: yb_total @ box(B, w), B, w)
+        bPP, bPw, bww = _block_hessian(lambda B, w: yb_total @ box(B, w), B, w)
 
         # the robot's second-order part through w_r(B, w): [I, 0; 0, ∂w_r/∂(B, w)]ᵀ H_r [..]
         Jwr_B, Jwr_w = J_B[29:35], J_w[29:35]

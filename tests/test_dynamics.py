@@ -13,7 +13,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from lagrange import euler_lagrange
 
-from jaxlift.dynamics import GRAVITY, Wrench, inverse_dynamics, pseudo_inertia
+from jaxlift.dynamics import (
+    GRAVITY,
+    Wrench,
+    inverse_dynamics,
+    inverse_dynamics_with_frames,
+    pseudo_inertia,
+    weighted_inverse_dynamics,
+)
 from jaxlift.kinematics import forward_kinematics
 from jaxlift.models.pinocchio import rnea, to_pinocchio
 
@@ -188,3 +195,34 @@ def test_chunked_batch_equals_vmap(chains):
     vmapped = jax.vmap(lambda a, b, c, w: inverse_dynamics(chain, a, b, c, wrench=w))(q, qd, qdd, wrench)
     assert np.abs(np.asarray(chunked) - np.asarray(vmapped)).max() <= 1e-10
     assert chunked.shape == (37, chain.n)
+
+
+@pytest.mark.parametrize("name", CHAINS)
+def test_weighted_inverse_dynamics_and_frames(chains, name):
+    """weights · τ in one forward recursion equals weights · inverse_dynamics, with one wrench or
+    two, and both return the frames of forward_kinematics; so do their Hessians w.r.t. the state
+    for fixed weights."""
+    chain = chains[name]
+    rng = np.random.default_rng(11)
+    g = np.array(GRAVITY) + rng.normal(size=3)
+    two = [random_wrench(rng) for _ in range(2)]
+    wrenches = [None, Wrench(*two[0]), Wrench(*(np.stack(parts) for parts in zip(*two, strict=True)))]
+    for wrench in wrenches:
+        q, qd, qdd = random_state(chain, rng)
+        y = rng.normal(size=chain.n)
+        tau, frames = inverse_dynamics_with_frames(chain, q, qd, qdd, gravity=g, wrench=wrench)
+        power, frames_w = weighted_inverse_dynamics(chain, q, qd, qdd, y, gravity=g, wrench=wrench)
+        plain = inverse_dynamics(chain, q, qd, qdd, gravity=g, wrench=wrench)
+        assert np.allclose(tau, plain, rtol=0, atol=1e-12)
+        assert float(power) == pytest.approx(float(y @ np.asarray(tau)), rel=1e-12, abs=1e-10)
+        reference = np.asarray(forward_kinematics(chain, q))
+        assert np.allclose(frames, reference, atol=1e-14) and np.allclose(frames_w, reference, atol=1e-14)
+
+    def state(v):
+        return v[: chain.n], v[chain.n : 2 * chain.n], v[2 * chain.n :]
+
+    v = np.concatenate(random_state(chain, rng))
+    wrench = Wrench(*two[0])
+    ours = jax.jit(jax.hessian(lambda v: weighted_inverse_dynamics(chain, *state(v), y, wrench=wrench)[0]))(v)
+    reference = jax.jit(jax.hessian(lambda v: y @ inverse_dynamics(chain, *state(v), wrench=wrench)))(v)
+    assert np.allclose(ours, reference, rtol=0, atol=1e-10 * (1 + np.abs(reference).max()))
