@@ -22,8 +22,9 @@ import time
 from datetime import date
 from pathlib import Path
 
-# one JAX CPU device per core; single-threaded Eigen in each (with the multi-threaded pool the
-# sharded solve wedged: all threads idle, no progress — XLA CPU's known thread-pool hang)
+# one JAX CPU device per core; single-threaded Eigen in each, so that a device is a core.  (The
+# sharded solve's former hang was not Eigen's: batched LAPACK kernels blocking the intra-op pool,
+# see jaxlift/solvers/alm.py's module docstring.)
 os.environ["XLA_FLAGS"] = (
     os.environ.get("XLA_FLAGS", "")
     + f" --xla_force_host_platform_device_count={os.cpu_count() or 1} --xla_cpu_multi_thread_eigen=false"

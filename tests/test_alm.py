@@ -1,5 +1,11 @@
 """The augmented-Lagrangian solver on small NLPs with known solutions."""
 
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -79,3 +85,54 @@ def test_combined_evaluation_gives_the_same_solution_as_separate_functions():
     b = alm.solve(together, jnp.array([0.5, 0.1]), 0.3, lo, hi)
     assert int(b.status) == alm.CONVERGED
     assert np.allclose(np.asarray(a.x), np.asarray(b.x), atol=1e-12)
+
+
+# Run in a fresh interpreter: the device count must be set before JAX starts.  100 variables make
+# the Newton matrices 100 × 100; batched (2 per device), jaxlib's LAPACK Cholesky splits them over
+# the intra-op thread pool and blocks, and the sharded solve deadlocked on 2 devices (as the lifting
+# NLP's did; see alm's module docstring).  With 60 variables it ran: the kernel stays inline.
+SHARDED_SCRIPT = textwrap.dedent(
+    """
+    import os
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    import jaxlift  # noqa: F401  (float64)
+    from jaxlift.solvers import alm
+
+    n = 100
+    w = jnp.linspace(-1.0, 1.0, n) + 0.3
+    sphere = alm.Functions(
+        objective=lambda x, p: jnp.sum((x - p * w) ** 2),
+        eq=lambda x, p: jnp.array([x @ x - 1.0]),
+        ineq=lambda x, p: jnp.array([x[-1] - 0.1]),
+    )
+    p = jnp.array([0.5, 1.0, 2.0, 4.0, 3.0])  # 5: padded to 6, different trip counts per device
+    x0 = jnp.full((5, n), 0.05)
+    lo, hi = jnp.full((5, n), -0.2), jnp.full((5, n), 1e20)
+    assert len(jax.devices()) == 2
+    two = alm.solve_batch(sphere, x0, p, lo, hi)
+    one = alm.solve_batch(sphere, x0, p, lo, hi, devices=jax.devices()[:1])
+    vmapped = jax.jit(jax.vmap(lambda x, q, a, b: alm.solve(sphere, x, q, a, b)))(x0, p, lo, hi)
+    assert (np.asarray(two.status) == alm.CONVERGED).all(), two.status
+    for name in alm.State._fields:
+        a, b, c = (np.asarray(getattr(s, name)) for s in (two, one, vmapped))
+        assert np.array_equal(a, b, equal_nan=True) and np.array_equal(a, c, equal_nan=True), name
+    print("ok", np.asarray(two.iterations).tolist())
+    """
+)
+
+
+def test_sharded_solve_on_two_devices_finishes_and_equals_one_device():
+    root = str(Path(__file__).resolve().parents[1])
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
+    env.pop("XLA_FLAGS", None)
+    try:
+        run = subprocess.run(
+            [sys.executable, "-c", SHARDED_SCRIPT], capture_output=True, text=True, env=env, timeout=240
+        )
+    except subprocess.TimeoutExpired:
+        pytest.fail("the sharded solve on 2 devices hung (no result in 240 s)")
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert run.stdout.startswith("ok"), run.stdout

@@ -1,12 +1,16 @@
 """Solving lifts end to end on a small configuration: the batched solver, IPOPT, the physics of
 the solutions, the one-row HDF5 file and the `jaxlift solve` command line."""
 
+import os
 import subprocess
 import sys
+import textwrap
+from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
+from conftest import CACHE
 
 from jaxlift.lift import solve_tasks
 from jaxlift.problem import ProblemConfig
@@ -49,6 +53,54 @@ def test_ipopt_on_the_same_nlp_agrees_with_the_batched_solver(solved):
     assert reference.status == "converged"
     # both are local solutions of a non-convex NLP; on this small configuration they coincide
     assert results[0].objective == pytest.approx(reference.objective, rel=0.01)
+
+
+# the solved fixture's tasks on 2 devices, in a fresh interpreter (the device count must be set
+# before JAX starts); before the fix in jaxlift/solvers/alm.py this hung (module docstring there)
+SHARDED_SCRIPT = textwrap.dedent(
+    """
+    import os, sys
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+    import jax
+    import numpy as np
+    from jaxlift.lift import solve_tasks
+    from jaxlift.problem import ProblemConfig
+    from jaxlift.task import paper_task
+
+    jax.config.update("jax_compilation_cache_dir", sys.argv[1])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    tasks = [
+        paper_task(),
+        paper_task().replace(box_mass=6.0),
+        paper_task().replace(box_goal=(0.45, -0.23, 0.6)),
+    ]
+    assert len(jax.devices()) == 2
+    results = solve_tasks(tasks, ProblemConfig(n_ctrl=6, n_time=5))
+    np.save(sys.argv[2], np.stack([r.x for r in results]))
+    print("iterations", [r.iterations for r in results])
+    """
+)
+
+
+def test_sharded_solve_on_two_devices_equals_the_one_device_solve(tmp_path, solved):
+    _, results = solved
+    root = str(Path(__file__).resolve().parents[1])
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
+    env.pop("XLA_FLAGS", None)
+    out = tmp_path / "x.npy"
+    try:
+        run = subprocess.run(
+            [sys.executable, "-c", SHARDED_SCRIPT, str(CACHE), str(out)],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=600,
+        )
+    except subprocess.TimeoutExpired:
+        pytest.fail("the sharded solve on 2 devices hung (no result in 600 s)")
+    assert run.returncode == 0, run.stderr[-3000:]
+    # each instance is solved alone on either device count: the same floating-point operations
+    assert np.array_equal(np.load(out), np.stack([r.x for r in results])), run.stdout
 
 
 def test_one_row_database(tmp_path, solved):

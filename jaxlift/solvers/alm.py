@@ -1,8 +1,8 @@
 """A batched augmented-Lagrangian solver in pure JAX, with interior-point inner iterations.
 
 Solves ``min f(x)  s.t.  c(x) = 0,  g(x) <= 0,  lo <= x <= hi`` for one instance inside one
-``lax.while_loop``; ``vmap`` it over instances (each keeps its own status and stops changing once
-finished) and shard the batch over devices with :func:`solve_batch`.
+``lax.while_loop``; ``vmap`` it over instances (each runs its own iterations and keeps its own
+status) and shard the batch over devices with :func:`solve_batch`.
 
 **Equalities: augmented Lagrangian.**  The inner problems minimise ``Φ = f + λᵀc + ½ρ‖c‖²``;
 once an inner problem is solved to a tolerance that follows ``‖c‖`` (an inexact ALM) ``λ ← λ +
@@ -26,6 +26,26 @@ Levenberg-Marquardt / Newton / L-BFGS inner solves stalled at violations of ~1e-
 Converged: ``‖c‖∞``, ``max(G, 0)`` ≤ ``tol_violation`` and the KKT error (the Lagrangian's
 gradient with equality multipliers ``λ + ρc``, complementarity ``s z``; scaled as IPOPT does) ≤
 ``tol_stationarity``, on the scaled problem.
+
+**Batches: one instance after another on each device.**  :func:`solve` batches with
+:func:`jax.custom_batching.sequential_vmap`: under ``vmap`` the instances are solved one after
+another (``lax.map``), each as it would be alone.  :func:`solve_batch` cuts the batch into one
+shard per device and runs the same single-device program on each, the devices at the same time.
+So a batch costs the sum of its instances' iterations (not the batch size times the slowest
+one's), an instance's result does not depend on the device count, and no LAPACK call sees more
+than one instance's matrices.
+
+Why not ``vmap`` in lockstep sharded with ``shard_map``: (1) it hung.  jaxlib's CPU LAPACK kernels
+(``potrf``, ``trsm``, ``getrf``, ...; jaxlib 0.10.2) split a batch of ≥ 2 matrices with ≳ 2·10⁵
+flops in all into chunks on XLA's intra-op thread pool and block the calling thread until the
+chunks are done.  That pool has one thread per core and also runs the device programs' ``while``
+loops; with one device per core and the lifting NLP's ~100 × 100 Newton matrices batched (2 or
+more per device), every pool thread ended up waiting inside ``lapack_dpotrf_ffi`` for chunks no
+free thread could run.  One instance's Cholesky is a batch of one, which the kernel runs inline.
+(2) XLA compiles a multi-device program (``shard_map``, ``pmap``) a little differently from the
+single-device one (e.g. ``x / d`` left as a division where the single-device program multiplies
+by a shared ``1 / d``): results differ in the last bit, and on the lifting NLP that led some
+instances to other iterates and local solutions than on one device.
 """
 
 from __future__ import annotations
@@ -167,11 +187,24 @@ def _violation(c, G):
 
 
 def solve(functions: Functions, x0, params, lo, hi, settings: Settings = Settings()) -> State:
-    """Solve one instance from ``x0`` (warm start: any point); returns the final :class:`State`."""
+    """Solve one instance from ``x0`` (n,) (warm start: any point) within ``lo``, ``hi`` (n,)
+    (beyond ±``NO_BOUND``: none); ``params`` (any pytree of arrays, or None) goes to
+    ``functions``.  Returns the final :class:`State`.
+
+    Under ``vmap`` (leading axes: instances) the instances are solved one after another, each as
+    it would be alone (module docstring)."""
     x0 = jnp.asarray(x0)
-    n = x0.shape[0]
     lo = jnp.asarray(lo, x0.dtype)
     hi = jnp.asarray(hi, x0.dtype)
+    one = jax.custom_batching.sequential_vmap(
+        lambda x0, params, lo, hi: _solve(functions, x0, params, lo, hi, settings)
+    )
+    return one(x0, params, lo, hi)
+
+
+def _solve(functions: Functions, x0, params, lo, hi, settings: Settings) -> State:
+    """:func:`solve` of one instance: x0, lo, hi (n,) arrays of one dtype."""
+    n = x0.shape[0]
     has_lo = lo > -NO_BOUND
     has_hi = hi < NO_BOUND
     eye = jnp.eye(n, dtype=x0.dtype)
@@ -372,45 +405,87 @@ def solve(functions: Functions, x0, params, lo, hi, settings: Settings = Setting
     return state
 
 
-def _mesh_and_padding(batch: int, devices):
-    from jax.sharding import Mesh, PartitionSpec
-
+def _devices_and_padding(batch: int, devices) -> tuple[list, int]:
+    """The devices a batch of ``batch`` instances uses (default all local ones; at most one per
+    instance) and the padding that makes the batch a multiple of their count."""
     devices = list(devices if devices is not None else jax.local_devices())
     n_dev = max(1, min(len(devices), batch))
-    return Mesh(np.array(devices[:n_dev]), ("tasks",)), PartitionSpec("tasks"), (-batch) % n_dev
+    return devices[:n_dev], (-batch) % n_dev
 
 
 def _pad(args, pad):
+    """``(x0, params, lo, hi)`` (NumPy) with ``pad`` copies of the first instance appended, their
+    ``x0`` NaN: they stop before the first iteration (``non_finite``), so they cost one evaluation."""
+
     def pad_leaf(a):
-        a = jnp.asarray(a)
-        return jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)]) if pad else a
+        a = np.asarray(a)
+        return np.concatenate([a, np.repeat(a[:1], pad, axis=0)]) if pad else a
 
-    return jax.tree_util.tree_map(pad_leaf, args)
+    x0, params, lo, hi = jax.tree_util.tree_map(pad_leaf, args)
+    if pad:
+        x0 = x0.astype(np.result_type(x0, np.float32), copy=True)
+        x0[-pad:] = np.nan
+    return x0, params, lo, hi
 
 
-def _sharded(functions, settings, mesh, spec):
+def _shards(args, devices) -> list:
+    """``args`` (leaves with a leading axis that is a multiple of ``len(devices)``) cut into equal
+    consecutive slices, one placed on each device."""
+    per = jax.tree_util.tree_leaves(args)[0].shape[0] // len(devices)
+    return [
+        jax.device_put(jax.tree_util.tree_map(lambda a, k=k: a[k * per : (k + 1) * per], args), d)
+        for k, d in enumerate(devices)
+    ]
+
+
+def _gather(outs: list, devices, batch: int) -> State:
+    """The devices' :class:`State` s (leaves (per, ...), one per device) as one State whose leaves
+    (batch, ...) are sharded over ``devices``; the padding beyond ``batch`` dropped."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    sharding = NamedSharding(Mesh(np.array(devices), ("tasks",)), PartitionSpec("tasks"))
+
+    def leaf(*parts):
+        shape = (sum(p.shape[0] for p in parts), *parts[0].shape[1:])
+        return jax.make_array_from_single_device_arrays(shape, sharding, list(parts))
+
+    out = jax.tree_util.tree_map(leaf, *outs)
+    total = jax.tree_util.tree_leaves(out)[0].shape[0]
+    return out if total == batch else jax.tree_util.tree_map(lambda a: a[:batch], out)
+
+
+def _batched(functions: Functions, settings: Settings):
+    """``jit(vmap(solve))``: one device's shard, compiled for the device its inputs are on."""
+
     def one(x0, params, lo, hi):
         return solve(functions, x0, params, lo, hi, settings)
 
-    return jax.jit(
-        jax.shard_map(
-            jax.vmap(one), mesh=mesh, in_specs=(spec, spec, spec, spec), out_specs=spec, check_vma=False
-        )
-    )
+    return jax.jit(jax.vmap(one))
 
 
 def compiled_batch_for(functions: Functions, settings: Settings, x0, params, lo, hi, devices=None):
-    """Compile (ahead of time) the batched solve for arrays shaped like these, sharded over
-    ``devices`` (default all); returns ``run(x0, params, lo, hi) -> State`` for such batches.
-    The batch is padded to a multiple of the device count with copies of its first instance,
-    and the padding dropped from the result."""
+    """Compile (ahead of time) the batched solve for arrays shaped like these — x0, lo, hi
+    (batch, n), params leaves (batch, ...) — split over ``devices`` (default all); returns
+    ``run(x0, params, lo, hi) -> State`` (leaves (batch, ...), sharded over the devices) for such
+    batches.  The batch is padded to a multiple of the device count (``_pad``: copies of its first
+    instance that stop at once) and cut into one consecutive shard per device; each device runs
+    the single-device program of its shard (compiled once per device, the compiles concurrently),
+    the shards at the same time, and the padding is dropped from the result.  Each instance's
+    result is that of :func:`solve` alone, whatever the device count (module docstring)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     batch = int(np.shape(x0)[0])
-    mesh, spec, pad = _mesh_and_padding(batch, devices)
-    executable = _sharded(functions, settings, mesh, spec).lower(*_pad((x0, params, lo, hi), pad)).compile()
+    devices, pad = _devices_and_padding(batch, devices)
+    batched = _batched(functions, settings)
+    lowered = [batched.lower(*shard) for shard in _shards(_pad((x0, params, lo, hi), pad), devices)]
+    with ThreadPoolExecutor(len(lowered)) as pool:
+        executables = list(pool.map(lambda low: low.compile(), lowered))
 
     def run(x0, params, lo, hi):
-        out = executable(*_pad((x0, params, lo, hi), pad))
-        return jax.tree_util.tree_map(lambda a: a[:batch], out)
+        shards = _shards(_pad((x0, params, lo, hi), pad), devices)
+        # dispatched asynchronously: the devices solve their shards at the same time
+        outs = [executable(*shard) for executable, shard in zip(executables, shards, strict=True)]
+        return _gather(outs, devices, batch)
 
     return run
 
@@ -418,16 +493,18 @@ def compiled_batch_for(functions: Functions, settings: Settings, x0, params, lo,
 def solve_batch(
     functions: Functions, x0, params, lo, hi, settings: Settings = Settings(), devices=None
 ) -> State:
-    """Solve a batch (leading axis of ``x0``, ``params``, ``lo``, ``hi``), sharded over ``devices``
-    (default: all local devices) with ``shard_map``; the batch is padded to a multiple of the
-    device count with copies of its first instance, and the padding dropped from the result."""
+    """Solve a batch (leading axis of ``x0``, ``params``, ``lo``, ``hi``; x0, lo, hi (batch, n))
+    split over ``devices`` (default: all local devices) as in :func:`compiled_batch_for`, the
+    instances of a shard one after another, the shards at the same time (compiled on first use
+    per device).  Returns the :class:`State` (leaves (batch, ...), sharded over the devices); each
+    instance's is that of :func:`solve` alone, whatever the device count."""
     batch = int(np.shape(x0)[0])
-    mesh, spec, pad = _mesh_and_padding(batch, devices)
-    key = (functions, settings, mesh)
+    devices, pad = _devices_and_padding(batch, devices)
+    key = (functions, settings)
     if key not in _CACHE:
-        _CACHE[key] = _sharded(functions, settings, mesh, spec)
-    out = _CACHE[key](*_pad((x0, params, lo, hi), pad))
-    return jax.tree_util.tree_map(lambda a: a[:batch], out)
+        _CACHE[key] = _batched(functions, settings)
+    outs = [_CACHE[key](*shard) for shard in _shards(_pad((x0, params, lo, hi), pad), devices)]
+    return _gather(outs, devices, batch)
 
 
 _CACHE: dict = {}
