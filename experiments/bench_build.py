@@ -6,8 +6,9 @@
 1. builds the grid into a fresh database (``jaxlift.build_database``, batches of ``--batch``),
    recording lifts per second (compile included and excluded), iterations and statuses;
 2. draws ``--held-out`` tasks uniformly inside the grid's ranges, solves them from the default
-   initial guess and again from the nearest stored lift (``LiftDB.nearest``), in one batch each,
-   and records iterations, wall time and objectives side by side.
+   initial guess, from the nearest stored lift's variables (``LiftDB.nearest``) and from its
+   variables and multipliers (``jaxlift.lift.warm_start``), in one batch each, and records
+   iterations, wall time and objectives side by side.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--devices", type=int, default=1)
     parser.add_argument("--held-out", type=int, default=8)
-    parser.add_argument("--db", help="reuse this database instead of building one")
+    parser.add_argument("--db", help="keep the database here; reused (not rebuilt) if it exists")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     os.environ["XLA_FLAGS"] = (
@@ -41,7 +42,7 @@ def main() -> None:
     from jaxlift.build import build_database
     from jaxlift.database import LiftDB
     from jaxlift.grid import load_grid
-    from jaxlift.lift import solve_tasks
+    from jaxlift.lift import solve_tasks, warm_start
 
     grid = load_grid(args.grid)
     record: dict = {
@@ -56,7 +57,7 @@ def main() -> None:
     }
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(args.db) if args.db else Path(tmp) / "lifts.h5"
-        if not args.db:
+        if not path.exists():
             report = build_database(grid, path, batch=args.batch, progress=True)
             db = LiftDB(path)
             compile_s = float(db.statistics["compile_time_s"].sum())
@@ -88,12 +89,13 @@ def main() -> None:
             for _ in range(args.held_out)
         ]
         indices, distances = db.nearest(held_out)
-        x0 = np.stack([db.lift(int(i)).x for i in indices[:, 0]])
+        x0, duals = warm_start([db.lift(int(i)) for i in indices[:, 0]])
         solve_tasks(held_out, grid.config)  # compile (cached for the same shape) before timing
         rows = {}
-        for label, start_x in (("cold", None), ("warm", x0)):
+        starts = {"cold": {}, "x_only": {"x0": x0}, "x_and_duals": {"x0": x0, "duals": duals}}
+        for label, start in starts.items():
             t0 = time.perf_counter()
-            results = solve_tasks(held_out, grid.config, x0=start_x)
+            results = solve_tasks(held_out, grid.config, **start)
             rows[label] = {
                 "wall_s": time.perf_counter() - t0,
                 "iterations": [r.iterations for r in results],

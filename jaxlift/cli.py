@@ -178,15 +178,18 @@ def cmd_solve(args) -> int:
         except ImportError:
             raise JaxliftError("--solver ipopt needs cyipopt: pip install 'jaxlift[ipopt]'") from None
     task = task_from_args(args)
-    config, x0, warm = ProblemConfig(), None, None
+    config, x0, duals, warm = ProblemConfig(), None, None, None
     if args.warm_start:
         from jaxlift.database import LiftDB
+        from jaxlift.lift import warm_start
 
         db = LiftDB(args.warm_start)
         index, distance = db.nearest(task, k=1)
         warm = (int(index[0]), float(distance[0]), db.lift(int(index[0])))
-        config, x0 = db.config, warm[2].x
-    result = solve_task(task, config, solver=args.solver, x0=x0)
+        config = db.config
+        (x0,), duals = warm_start([warm[2]])
+        duals = None if args.solver == "ipopt" else type(duals)(*(a[0] for a in duals))
+    result = solve_task(task, config, solver=args.solver, x0=x0, duals=duals)
     problem = LiftProblem(config)
     counts = problem.counts()
     human = models.human_arm(task.human_height, task.human_mass, task.human_sex)

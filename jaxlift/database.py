@@ -30,7 +30,8 @@ from jaxlift.errors import JaxliftError
 from jaxlift.problem import ProblemConfig, make_params
 from jaxlift.task import LiftTask
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
+READABLE_SCHEMAS = (2, 3)  # 2: no duals/*
 TRAJECTORIES = (
     "time",
     "human_q",
@@ -99,6 +100,7 @@ def lift_rows(results, grid_index: Sequence[int] | None = None) -> dict[str, np.
         dtype = np.int64 if name == "iterations" else np.float64
         rows[name] = np.array([getattr(r, name) for r in results], dtype=dtype)
     rows["x"] = np.stack([np.asarray(r.x, dtype=np.float64) for r in results])
+    rows |= _dual_rows(results)
     for name in TRAJECTORIES:
         rows[f"trajectories/{name}"] = np.stack([np.asarray(getattr(r, name)) for r in results])
     params = [make_params(r.task) for r in results]
@@ -107,6 +109,19 @@ def lift_rows(results, grid_index: Sequence[int] | None = None) -> dict[str, np.
             rows[f"model/{chain}/{field}"] = np.stack(
                 [np.asarray(getattr(getattr(p, chain), field), dtype=np.float64) for p in params]
             )
+    return rows
+
+
+def _dual_rows(results) -> dict[str, np.ndarray]:
+    """``duals/{eq, ineq, penalty}``: each lift's final multipliers and penalty (NaN where the
+    solver gave none, e.g. IPOPT), sized by its configuration's problem."""
+    from jaxlift.lift import warm_start
+
+    _, duals = warm_start(results)
+    rows = {"duals/eq": duals.lam, "duals/ineq": duals.z, "duals/penalty": duals.penalty}
+    missing = duals.barrier <= 0.0
+    for key in rows:
+        rows[key][missing] = np.nan
     return rows
 
 
@@ -240,7 +255,13 @@ def append_lifts(path: str | Path, results, grid_index: Sequence[int]) -> int:
 
     path = Path(path)
     rows = lift_rows(results, grid_index)
-    stored = LiftDB(path).grid_index
+    db = LiftDB(path)
+    if db.schema_version != SCHEMA_VERSION:
+        raise JaxliftError(
+            f"{path} has schema version {db.schema_version}; this jaxlift appends to version "
+            f"{SCHEMA_VERSION} only: build a new database"
+        )
+    stored = db.grid_index
     duplicates = np.intersect1d(stored, rows["grid_index"])
     if duplicates.size:
         raise JaxliftError(f"{path}: grid points {duplicates.tolist()} are already stored")
@@ -314,11 +335,12 @@ class LiftDB:
         if attrs.get("format") != "jaxlift lift database" and "schema_version" not in attrs:
             raise JaxliftError(f"{self.path} is not a jaxlift database (no format attribute)")
         version = int(attrs.get("schema_version", -1))
-        if version != SCHEMA_VERSION:
+        if version not in READABLE_SCHEMAS:
             raise JaxliftError(
                 f"{self.path} has schema version {version}; "
-                f"this jaxlift ({__version__}) reads {SCHEMA_VERSION}"
+                f"this jaxlift ({__version__}) reads {', '.join(map(str, READABLE_SCHEMAS))}"
             )
+        self.schema_version = version
         self.attrs = attrs
         n = int(attrs["n_lifts"])
         self.task_columns = {name: f[f"task/{name}"][:n] for name in TASK_FIELDS}
@@ -371,6 +393,12 @@ class LiftDB:
         with h5py.File(self.path, "r") as f:
             arrays = {name: f[f"trajectories/{name}"][i] for name in TRAJECTORIES}
             x = f["x"][i]
+            if "duals" in f and np.isfinite(f["duals/penalty"][i]):
+                arrays |= {
+                    "eq_multipliers": f["duals/eq"][i],
+                    "ineq_multipliers": f["duals/ineq"][i],
+                    "penalty": float(f["duals/penalty"][i]),
+                }
         return LiftResult(
             task=self.task(i),
             config=self.config,

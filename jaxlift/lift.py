@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 
 import jax
@@ -31,6 +32,9 @@ class LiftResult:
     human_tau (n_time, 13), robot_tau (n_time, 10): N·m (N for prismatic DOFs).  box_residual
     (n_time, 6): the box's Newton-Euler residual.  human_wrench, robot_wrench (n_time, 6): force
     (N) and couple (N·m) each agent applies on the box, world frame.  x: the solver's variables.
+    eq_multipliers (m_eq,), ineq_multipliers (m_in + 2 n_variables,), penalty: the batched
+    solver's final multiplier estimates and penalty ρ (:class:`jaxlift.solvers.alm.Duals`; None
+    / NaN from IPOPT), for warm starts (:func:`warm_start`).
     """
 
     task: LiftTask
@@ -61,6 +65,9 @@ class LiftResult:
     robot_wrench: np.ndarray
     hand_error: np.ndarray
     flange_error: np.ndarray
+    eq_multipliers: np.ndarray | None = None
+    ineq_multipliers: np.ndarray | None = None
+    penalty: float = float("nan")
 
     @property
     def converged(self) -> bool:
@@ -81,10 +88,15 @@ class LiftResult:
 _JITTED: dict = {}
 
 
+@functools.lru_cache
+def _problem(config: ProblemConfig) -> LiftProblem:
+    return LiftProblem(config)
+
+
 def _jitted(config: ProblemConfig):
     """The problem of ``config`` with its jitted, batched initial guess and evaluation (built once)."""
     if config not in _JITTED:
-        problem = LiftProblem(config)
+        problem = _problem(config)
         _JITTED[config] = (
             problem,
             jax.jit(jax.vmap(problem.initial_guess)),
@@ -106,6 +118,7 @@ def _result(
     iterations,
     solve_s,
     compile_s,
+    duals=None,
 ):
     """The :class:`LiftResult` of one task from its (unbatched, NumPy) evaluation ``ev``."""
     eq = ev.eq.reshape(problem.config.n_time, 2, 3)
@@ -139,7 +152,32 @@ def _result(
         robot_wrench=ev.robot_wrench,
         hand_error=eq[:, 0],
         flange_error=eq[:, 1],
+        **(
+            {}
+            if duals is None
+            else {"eq_multipliers": duals.lam, "ineq_multipliers": duals.z, "penalty": float(duals.penalty)}
+        ),
     )
+
+
+WARM_BARRIER = 1e-4
+
+
+def warm_start(lifts: list[LiftResult], barrier: float = WARM_BARRIER) -> tuple[np.ndarray, alm.Duals]:
+    """``(x0, duals)`` for :func:`solve_tasks` that start each task from the corresponding
+    solved ``lifts`` (e.g. the nearest stored ones): their variables and, where they have them
+    (batched solver), their multipliers and penalty, with the barrier μ starting at ``barrier``
+    (default ``WARM_BARRIER``); a lift without multipliers starts its duals cold."""
+    x0 = np.stack([np.asarray(lift.x, np.float64) for lift in lifts])
+    problem = _problem(lifts[0].config)
+    duals = alm.cold_duals(problem.n_eq, problem.n_ineq + 2 * problem.n_variables, (len(lifts),))
+    for i, lift in enumerate(lifts):
+        if lift.eq_multipliers is not None and np.isfinite(lift.penalty) and lift.penalty > 0:
+            duals.lam[i] = lift.eq_multipliers
+            duals.z[i] = lift.ineq_multipliers
+            duals.penalty[i] = lift.penalty
+            duals.barrier[i] = barrier
+    return x0, duals
 
 
 _COMPILED: dict = {}
@@ -152,12 +190,15 @@ def solve_tasks(
     solver: str = "alm",
     settings: alm.Settings = alm.Settings(),
     x0: np.ndarray | None = None,
+    duals: alm.Duals | None = None,
     devices=None,
 ) -> list[LiftResult]:
     """Solve ``tasks`` (one compiled batched call for ``solver="alm"``, sharded over ``devices``
     — default all JAX devices; one IPOPT run per task for ``"ipopt"``).
 
-    x0: (len(tasks), n_variables) warm starts; default :meth:`LiftProblem.initial_guess`.
+    x0: (len(tasks), n_variables) starting points; default :meth:`LiftProblem.initial_guess`.
+    duals: the batched solver's starting multipliers (:class:`~jaxlift.solvers.alm.Duals`,
+    leaves (len(tasks), ...)); default cold.  :func:`warm_start` makes both from solved lifts.
     The compile time is reported on the first result of a fresh shape (0 when cached).
     """
     if solver not in SOLVERS:
@@ -207,7 +248,7 @@ def solve_tasks(
         compile_s = time.perf_counter() - t0
     functions, run = _COMPILED[key]
     t0 = time.perf_counter()
-    states = jax.block_until_ready(run(x0, batch, lo, hi))
+    states = jax.block_until_ready(run(x0, batch, lo, hi, duals))
     solve_s = time.perf_counter() - t0
     states = jax.tree_util.tree_map(np.asarray, states)
     results = []
@@ -225,12 +266,17 @@ def solve_tasks(
                 iterations=states.iterations[i],
                 solve_s=solve_s / len(tasks),
                 compile_s=compile_s if i == 0 else 0.0,
+                duals=alm.Duals(states.lam[i], states.z[i], states.penalty[i], states.barrier[i]),
             )
         )
     return results
 
 
 def solve_task(task: LiftTask, config: ProblemConfig = ProblemConfig(), **kwargs) -> LiftResult:
-    """Solve one task (see :func:`solve_tasks`)."""
-    x0 = kwargs.pop("x0", None)
-    return solve_tasks([task], config, x0=None if x0 is None else np.asarray(x0)[None], **kwargs)[0]
+    """Solve one task (see :func:`solve_tasks`; ``x0``, ``duals`` unbatched)."""
+    x0, duals = kwargs.pop("x0", None), kwargs.pop("duals", None)
+    if x0 is not None:
+        x0 = np.asarray(x0)[None]
+    if duals is not None:
+        duals = alm.Duals(*(np.asarray(a)[None] for a in duals))
+    return solve_tasks([task], config, x0=x0, duals=duals, **kwargs)[0]

@@ -45,6 +45,39 @@ def test_hs071():
     assert 0 < int(state.iterations) < 100
 
 
+def test_warm_start_from_a_neighbours_duals_saves_iterations_and_finds_the_same_solution():
+    # HS071 with the equality's radius² moved from 40 to 40.5: start from the solution of 40
+    def problem(radius2):
+        return alm.Functions(
+            objective=lambda x, p: x[0] * x[3] * (x[0] + x[1] + x[2]) + x[2],
+            eq=lambda x, p: jnp.array([(x @ x - p) / 10.0]),
+            ineq=lambda x, p: jnp.array([(25.0 - jnp.prod(x)) / 10.0]),
+        )
+
+    functions = problem(None)
+    settings = alm.Settings(tol_stationarity=1e-8)
+    lo, hi = jnp.ones(4), 5 * jnp.ones(4)
+    solve = jax.jit(lambda x0, p, duals: alm.solve(functions, x0, p, lo, hi, settings, duals))
+    m_eq, m_G = alm.dual_sizes(functions, jnp.ones(4), 40.0)
+    assert (m_eq, m_G) == (1, 1 + 8)
+    cold = alm.Duals(*(jnp.asarray(a) for a in alm.cold_duals(m_eq, m_G)))
+    start = jnp.array([1.0, 5.0, 5.0, 1.0])
+    old = solve(start, 40.0, cold)
+    assert int(old.status) == alm.CONVERGED
+    new_cold = solve(start, 40.5, cold)
+    x_only = solve(old.x, 40.5, cold)
+    warm = solve(old.x, 40.5, alm.Duals(old.lam, old.z, old.penalty, jnp.asarray(1e-5)))
+    for state in (new_cold, x_only, warm):
+        assert int(state.status) == alm.CONVERGED
+        assert np.asarray(state.x) == pytest.approx(np.asarray(new_cold.x), abs=1e-5)
+    assert int(warm.iterations) < int(x_only.iterations)
+    assert int(warm.iterations) < int(new_cold.iterations)
+    # cold duals are no duals
+    plain = jax.jit(lambda x0: alm.solve(functions, x0, 40.5, lo, hi, settings))(start)
+    assert int(plain.iterations) == int(new_cold.iterations)
+    assert np.asarray(plain.x) == pytest.approx(np.asarray(new_cold.x), abs=1e-12)
+
+
 def test_batched_least_squares_with_a_bad_instance():
     p = jnp.array([1.0, 0.2, -0.5, 0.0])
     x0 = jnp.array([[1.0, 1.0], [0.5, -0.2], [np.nan, 0.0], [-0.3, 0.9]])

@@ -109,12 +109,46 @@ def test_write_append_read(tmp_path, tasks):
     assert model["box"]["mass"].sum() == pytest.approx(tasks[7].box_mass)
     assert model["human"]["mass"].shape == (13,) and model["robot"]["base"].shape == (4, 4)
     with h5py.File(path) as f:  # what MATLAB / h5dump users see
-        assert f.attrs["n_lifts"] == 5 and f.attrs["schema_version"] == 2
+        assert f.attrs["n_lifts"] == 5 and f.attrs["schema_version"] == 3
         assert f["trajectories/human_tau"].shape == (5, CONFIG.n_time, 13)
+        assert np.isnan(f["duals/penalty"][:]).all()  # made-up results carry no multipliers
         assert f["trajectories/human_tau"].compression == "gzip"
         assert f["model/human/inertia"].shape == (5, 13, 3, 3)
     with pytest.raises(JaxliftError, match="there is no lift 9"):
         db.lift(9)
+
+
+def test_multipliers_round_trip_and_a_schema_2_file_reads_but_takes_no_rows(tmp_path, tasks):
+    from jaxlift.lift import warm_start
+    from jaxlift.problem import LiftProblem
+
+    problem = LiftProblem(CONFIG)
+    m_G = problem.n_ineq + 2 * problem.n_variables
+    rng = np.random.default_rng(3)
+    with_duals = fake_result(tasks[0], seed=1)
+    with_duals.eq_multipliers = rng.normal(size=problem.n_eq)
+    with_duals.ineq_multipliers = rng.uniform(size=m_G)
+    with_duals.penalty = 1e3
+    path = tmp_path / "db.h5"
+    write_lifts(path, [with_duals, fake_result(tasks[1], seed=2)], grid_index=[0, 1])
+    db = LiftDB(path)
+    first, second = db.lift(0), db.lift(1)
+    assert np.array_equal(first.eq_multipliers, with_duals.eq_multipliers)
+    assert np.array_equal(first.ineq_multipliers, with_duals.ineq_multipliers) and first.penalty == 1e3
+    assert second.eq_multipliers is None and np.isnan(second.penalty)
+    x0, duals = warm_start([first, second], barrier=1e-5)
+    assert np.array_equal(x0[1], second.x) and duals.lam.shape == (2, problem.n_eq)
+    assert duals.barrier.tolist() == [1e-5, 0.0] and duals.penalty.tolist() == [1e3, 0.0]  # second: cold
+    assert np.array_equal(duals.z[0], with_duals.ineq_multipliers) and not duals.z[1].any()
+    # a file of schema 2 (before duals/): read, but a build must not append schema-3 rows to it
+    with h5py.File(path, "a") as f:
+        del f["duals"]
+        f.attrs["schema_version"] = 2
+    old = LiftDB(path)
+    assert len(old) == 2 and old.lift(0).eq_multipliers is None
+    with pytest.raises(JaxliftError, match="schema version 2; this jaxlift appends to version 3 only"):
+        append_lifts(path, [fake_result(tasks[2], seed=3)], [2])
+    assert len(LiftDB(path)) == 2
 
 
 def test_nearest_finds_itself_and_the_right_neighbour(tmp_path, tasks):

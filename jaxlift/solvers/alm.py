@@ -131,6 +131,35 @@ class State(NamedTuple):
     theta_init: jax.Array
 
 
+class Duals(NamedTuple):
+    """Where the dual variables of one instance start: a warm start from a solved neighbour.
+
+    lam: (m_eq,) equality multipliers (a solution's ``State.lam``).  z: (m_in + 2n,) multipliers
+    of ``G`` (``State.z``).  penalty: () ρ.  barrier: () the barrier μ to begin with.  An
+    instance whose ``barrier`` is not > 0 (0 or NaN: :func:`cold_duals`) starts cold — λ = 0,
+    ρ = ``penalty_init``, μ = ``barrier_init``, ``s = max(−G, 10⁻²)``, ``z = μ / s``; a warm
+    one starts from ``lam``, ``penalty`` and μ = ``barrier`` with ``s = max(−G, min(10⁻², μ /
+    z))`` and ``z = max(z, μ / s)`` (so ``s z = μ`` on the constraints that were active, as in
+    IPOPT's warm start).  The shapes are the same either way: cold and warm instances share one
+    compiled program.
+    """
+
+    lam: jax.Array
+    z: jax.Array
+    penalty: jax.Array
+    barrier: jax.Array
+
+
+def cold_duals(m_eq: int, m_G: int, batch: tuple[int, ...] = (), dtype=np.float64) -> Duals:
+    """:class:`Duals` that start cold, with leading axes ``batch`` (NumPy)."""
+    return Duals(
+        lam=np.zeros((*batch, m_eq), dtype),
+        z=np.zeros((*batch, m_G), dtype),
+        penalty=np.zeros(batch, dtype),
+        barrier=np.zeros(batch, dtype),
+    )
+
+
 class Functions(NamedTuple):
     """The scaled problem of one instance: each maps ``(x, params)`` to a value.
 
@@ -186,23 +215,38 @@ def _violation(c, G):
     return jnp.maximum(jnp.max(jnp.abs(c), initial=0.0), jnp.max(jnp.maximum(G, 0.0), initial=0.0))
 
 
-def solve(functions: Functions, x0, params, lo, hi, settings: Settings = Settings()) -> State:
-    """Solve one instance from ``x0`` (n,) (warm start: any point) within ``lo``, ``hi`` (n,)
-    (beyond ±``NO_BOUND``: none); ``params`` (any pytree of arrays, or None) goes to
-    ``functions``.  Returns the final :class:`State`.
+def solve(
+    functions: Functions, x0, params, lo, hi, settings: Settings = Settings(), duals: Duals | None = None
+) -> State:
+    """Solve one instance from ``x0`` (n,) (any point) within ``lo``, ``hi`` (n,) (beyond
+    ±``NO_BOUND``: none); ``params`` (any pytree of arrays, or None) goes to ``functions``;
+    ``duals``: where the multipliers start (:class:`Duals`; default cold).  Returns the final
+    :class:`State`.
 
     Under ``vmap`` (leading axes: instances) the instances are solved one after another, each as
     it would be alone (module docstring)."""
     x0 = jnp.asarray(x0)
     lo = jnp.asarray(lo, x0.dtype)
     hi = jnp.asarray(hi, x0.dtype)
+    if duals is None:
+        one = jax.custom_batching.sequential_vmap(
+            lambda x0, params, lo, hi: _solve(functions, x0, params, lo, hi, settings, None)
+        )
+        return one(x0, params, lo, hi)
     one = jax.custom_batching.sequential_vmap(
-        lambda x0, params, lo, hi: _solve(functions, x0, params, lo, hi, settings)
+        lambda x0, params, lo, hi, duals: _solve(functions, x0, params, lo, hi, settings, duals)
     )
-    return one(x0, params, lo, hi)
+    return one(x0, params, lo, hi, duals)
 
 
-def _solve(functions: Functions, x0, params, lo, hi, settings: Settings) -> State:
+def dual_sizes(functions: Functions, x, params) -> tuple[int, int]:
+    """``(m_eq, m_G)``: the lengths of :class:`Duals` ``lam`` and ``z`` for one instance with
+    variables like ``x`` (n,) and ``params`` (unbatched); m_G = m_in + 2n."""
+    _, c, g = jax.eval_shape(lambda x, p: _values(functions, x, p), x, params)
+    return c.shape[0], g.shape[0] + 2 * x.shape[0]
+
+
+def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: Duals | None) -> State:
     """:func:`solve` of one instance: x0, lo, hi (n,) arrays of one dtype."""
     n = x0.shape[0]
     has_lo = lo > -NO_BOUND
@@ -381,15 +425,21 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings) -> Stat
 
     first0 = first_order(x0)
     f0, _, c0, G0, _, _ = first0
-    mu0 = jnp.asarray(settings.barrier_init, x0.dtype)
-    s0 = jnp.maximum(-G0, 1e-2)
+    if duals is None:
+        zero = jnp.zeros((), x0.dtype)
+        duals = Duals(jnp.zeros_like(c0), jnp.zeros_like(G0), zero, zero)
+    warm = duals.barrier > 0.0
+    mu0 = jnp.where(warm, duals.barrier, settings.barrier_init).astype(x0.dtype)
+    z_warm = jnp.where(warm, duals.z, 0.0)
+    s0 = jnp.maximum(-G0, jnp.where(warm, jnp.minimum(1e-2, mu0 / jnp.maximum(z_warm, mu0)), 1e-2))
+    z0 = jnp.maximum(z_warm, mu0 / s0)
     finite0 = jnp.all(jnp.asarray([jnp.all(jnp.isfinite(a)) for a in first0])) & jnp.all(jnp.isfinite(x0))
     initial = State(
         x=x0,
-        lam=jnp.zeros_like(c0),
-        z=mu0 / s0,
+        lam=jnp.where(warm, duals.lam, 0.0),
+        z=z0,
         s=s0,
-        penalty=jnp.asarray(settings.penalty_init, x0.dtype),
+        penalty=jnp.where(warm, duals.penalty, settings.penalty_init).astype(x0.dtype),
         barrier=mu0,
         objective=f0,
         violation=_violation(c0, G0),
@@ -414,18 +464,18 @@ def _devices_and_padding(batch: int, devices) -> tuple[list, int]:
 
 
 def _pad(args, pad):
-    """``(x0, params, lo, hi)`` (NumPy) with ``pad`` copies of the first instance appended, their
+    """``(x0, params, lo, hi, duals)`` (NumPy) with ``pad`` copies of the first instance appended, their
     ``x0`` NaN: they stop before the first iteration (``non_finite``), so they cost one evaluation."""
 
     def pad_leaf(a):
         a = np.asarray(a)
         return np.concatenate([a, np.repeat(a[:1], pad, axis=0)]) if pad else a
 
-    x0, params, lo, hi = jax.tree_util.tree_map(pad_leaf, args)
+    x0, *rest = jax.tree_util.tree_map(pad_leaf, args)
     if pad:
         x0 = x0.astype(np.result_type(x0, np.float32), copy=True)
         x0[-pad:] = np.nan
-    return x0, params, lo, hi
+    return (x0, *rest)
 
 
 def _shards(args, devices) -> list:
@@ -457,32 +507,46 @@ def _gather(outs: list, devices, batch: int) -> State:
 def _batched(functions: Functions, settings: Settings):
     """``jit(vmap(solve))``: one device's shard, compiled for the device its inputs are on."""
 
-    def one(x0, params, lo, hi):
-        return solve(functions, x0, params, lo, hi, settings)
+    def one(x0, params, lo, hi, duals):
+        return solve(functions, x0, params, lo, hi, settings, duals)
 
     return jax.jit(jax.vmap(one))
+
+
+def _batch_duals(functions: Functions, x0, params, duals: Duals | None) -> Duals:
+    """``duals`` (leaves (batch, ...)), or cold ones for the batch ``x0`` (batch, n)."""
+    dtype = np.asarray(x0).dtype if np.issubdtype(np.asarray(x0).dtype, np.floating) else np.float64
+    if duals is not None:
+        return Duals(*(np.asarray(a, dtype) for a in duals))
+    first = jax.tree_util.tree_map(lambda a: a[0], params)
+    sizes = dual_sizes(functions, jnp.asarray(x0[0], dtype), first)
+    return cold_duals(*sizes, batch=(np.shape(x0)[0],), dtype=dtype)
 
 
 def compiled_batch_for(functions: Functions, settings: Settings, x0, params, lo, hi, devices=None):
     """Compile (ahead of time) the batched solve for arrays shaped like these — x0, lo, hi
     (batch, n), params leaves (batch, ...) — split over ``devices`` (default all); returns
-    ``run(x0, params, lo, hi) -> State`` (leaves (batch, ...), sharded over the devices) for such
-    batches.  The batch is padded to a multiple of the device count (``_pad``: copies of its first
-    instance that stop at once) and cut into one consecutive shard per device; each device runs
-    the single-device program of its shard (compiled once per device, the compiles concurrently),
-    the shards at the same time, and the padding is dropped from the result.  Each instance's
-    result is that of :func:`solve` alone, whatever the device count (module docstring)."""
+    ``run(x0, params, lo, hi, duals=None) -> State`` (leaves (batch, ...), sharded over the
+    devices) for such batches; ``duals`` (:class:`Duals`, leaves (batch, ...)) warm-start some or
+    all instances, the same program either way.  The batch is padded to a multiple of the device
+    count (``_pad``: copies of its first instance that stop at once) and cut into one
+    consecutive shard per device; each device runs the single-device program of its shard
+    (compiled once per device, the compiles concurrently), the shards at the same time, and the
+    padding is dropped from the result.  Each instance's result is that of :func:`solve` alone,
+    whatever the device count (module docstring)."""
     from concurrent.futures import ThreadPoolExecutor
 
     batch = int(np.shape(x0)[0])
     devices, pad = _devices_and_padding(batch, devices)
     batched = _batched(functions, settings)
-    lowered = [batched.lower(*shard) for shard in _shards(_pad((x0, params, lo, hi), pad), devices)]
+    duals = _batch_duals(functions, x0, params, None)
+    lowered = [batched.lower(*shard) for shard in _shards(_pad((x0, params, lo, hi, duals), pad), devices)]
     with ThreadPoolExecutor(len(lowered)) as pool:
         executables = list(pool.map(lambda low: low.compile(), lowered))
 
-    def run(x0, params, lo, hi):
-        shards = _shards(_pad((x0, params, lo, hi), pad), devices)
+    def run(x0, params, lo, hi, duals=None):
+        duals = _batch_duals(functions, x0, params, duals)
+        shards = _shards(_pad((x0, params, lo, hi, duals), pad), devices)
         # dispatched asynchronously: the devices solve their shards at the same time
         outs = [executable(*shard) for executable, shard in zip(executables, shards, strict=True)]
         return _gather(outs, devices, batch)
@@ -491,7 +555,14 @@ def compiled_batch_for(functions: Functions, settings: Settings, x0, params, lo,
 
 
 def solve_batch(
-    functions: Functions, x0, params, lo, hi, settings: Settings = Settings(), devices=None
+    functions: Functions,
+    x0,
+    params,
+    lo,
+    hi,
+    settings: Settings = Settings(),
+    devices=None,
+    duals: Duals | None = None,
 ) -> State:
     """Solve a batch (leading axis of ``x0``, ``params``, ``lo``, ``hi``; x0, lo, hi (batch, n))
     split over ``devices`` (default: all local devices) as in :func:`compiled_batch_for`, the
@@ -503,7 +574,8 @@ def solve_batch(
     key = (functions, settings)
     if key not in _CACHE:
         _CACHE[key] = _batched(functions, settings)
-    outs = [_CACHE[key](*shard) for shard in _shards(_pad((x0, params, lo, hi), pad), devices)]
+    duals = _batch_duals(functions, x0, params, duals)
+    outs = [_CACHE[key](*shard) for shard in _shards(_pad((x0, params, lo, hi, duals), pad), devices)]
     return _gather(outs, devices, batch)
 
 
