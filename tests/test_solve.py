@@ -111,8 +111,13 @@ def test_one_row_database(tmp_path, solved):
     db = LiftDB(path)
     assert len(db) == 3 and db.config == SMALL and db.task(2) == tasks[2]
     assert np.array_equal(db.lift(1).human_tau, results[1].human_tau)
+    stored = db.lift(1)  # the solver's final duals, for warm starts
+    assert np.array_equal(stored.eq_multipliers, results[1].eq_multipliers)
+    assert np.array_equal(stored.ineq_multipliers, results[1].ineq_multipliers)
+    assert stored.penalty == results[1].penalty >= 10.0
+    assert (stored.ineq_multipliers > 0).all()
     with h5py.File(path) as f:
-        assert f.attrs["n_lifts"] == 3 and f.attrs["schema_version"] == 2
+        assert f.attrs["n_lifts"] == 3 and f.attrs["schema_version"] == 3
         assert f["task/box_mass"][:] == pytest.approx([10.0, 6.0, 10.0])
         assert [s.decode() for s in f["status"][:]] == ["converged"] * 3
         assert f["trajectories/human_tau"].shape == (3, SMALL.n_time, 13)
