@@ -40,10 +40,12 @@ def main() -> None:
 
     import jaxlift  # noqa: F401
     from jaxlift.build import build_database
+    from jaxlift.cli import enable_compilation_cache
     from jaxlift.database import LiftDB
     from jaxlift.grid import load_grid
     from jaxlift.lift import solve_tasks, warm_start
 
+    enable_compilation_cache()
     grid = load_grid(args.grid)
     record: dict = {
         "date": time.strftime("%Y-%m-%d"),

@@ -117,7 +117,7 @@ def _dual_rows(results) -> dict[str, np.ndarray]:
     solver gave none, e.g. IPOPT), sized by its configuration's problem."""
     from jaxlift.lift import warm_start
 
-    _, duals = warm_start(results)
+    _, duals = warm_start(results, penalty_max=np.inf)
     rows = {"duals/eq": duals.lam, "duals/ineq": duals.z, "duals/penalty": duals.penalty}
     missing = duals.barrier <= 0.0
     for key in rows:

@@ -161,13 +161,20 @@ def _result(
 
 
 WARM_BARRIER = 1e-4
+WARM_PENALTY_MAX = 1e4
 
 
-def warm_start(lifts: list[LiftResult], barrier: float = WARM_BARRIER) -> tuple[np.ndarray, alm.Duals]:
+def warm_start(
+    lifts: list[LiftResult], barrier: float = WARM_BARRIER, penalty_max: float = WARM_PENALTY_MAX
+) -> tuple[np.ndarray, alm.Duals]:
     """``(x0, duals)`` for :func:`solve_tasks` that start each task from the corresponding
     solved ``lifts`` (e.g. the nearest stored ones): their variables and, where they have them
-    (batched solver), their multipliers and penalty, with the barrier μ starting at ``barrier``
-    (default ``WARM_BARRIER``); a lift without multipliers starts its duals cold."""
+    (batched solver), their multipliers and penalty ρ (at most ``penalty_max``), with the
+    barrier μ starting at ``barrier``; a lift without multipliers starts its duals cold.
+
+    The defaults (μ = 10⁻⁴, ρ ≤ 10⁴) did best on held-out tasks of the 64-lift benchmark grid
+    (``experiments/README.md``, "Warm starts"): a neighbour's full ρ (up to 10⁸) turns the new
+    task's first steps into a penalty method, which failed on 2 of 16 tasks."""
     x0 = np.stack([np.asarray(lift.x, np.float64) for lift in lifts])
     problem = _problem(lifts[0].config)
     duals = alm.cold_duals(problem.n_eq, problem.n_ineq + 2 * problem.n_variables, (len(lifts),))
@@ -175,7 +182,7 @@ def warm_start(lifts: list[LiftResult], barrier: float = WARM_BARRIER) -> tuple[
         if lift.eq_multipliers is not None and np.isfinite(lift.penalty) and lift.penalty > 0:
             duals.lam[i] = lift.eq_multipliers
             duals.z[i] = lift.ineq_multipliers
-            duals.penalty[i] = lift.penalty
+            duals.penalty[i] = min(lift.penalty, penalty_max)
             duals.barrier[i] = barrier
     return x0, duals
 
