@@ -14,6 +14,15 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 
 @pytest.fixture(scope="session")
+def built(tmp_path_factory):
+    """The tiny grid's database, built by `jaxlift build-db` killed after its first batch and run
+    again (tiny_build.killed_and_resumed_build); shared by test_build.py and test_cluster.py."""
+    from tiny_build import killed_and_resumed_build
+
+    return killed_and_resumed_build(tmp_path_factory.mktemp("build"))
+
+
+@pytest.fixture(scope="session")
 def chains():
     """The three default chains, keyed by name."""
     return {"human_arm": models.human_arm(), "sawyer": models.sawyer(), "box": models.box()}

@@ -1,71 +1,15 @@
 """`jaxlift build-db` end to end on a tiny grid: a build killed by SIGKILL part-way resumes to the
 full set with no duplicate and no recomputation; the database answers queries; `info`; grids and
-databases that do not fit are refused."""
+databases that do not fit are refused.  The build is the session fixture `built` (conftest.py)."""
 
 import json
-import os
-import signal
-import subprocess
-import sys
-import time
-from pathlib import Path
 
-import h5py
 import numpy as np
 import pytest
+from tiny_build import TINY, run
 
 from jaxlift.database import LiftDB, temporary_files
 from jaxlift.grid import load_grid
-
-TINY = """
-[problem]
-n_ctrl = 6
-n_time = 5
-
-[axes]
-box_mass = [6.0, 12.0]
-box_goal_z = [0.6, 0.7]
-"""
-CACHE = Path(os.environ.get("JAXLIFT_TEST_CACHE", Path(__file__).resolve().parents[1] / ".jax_cache"))
-
-
-def jaxlift(*args, **kwargs):
-    env = os.environ | {"JAXLIFT_CACHE_DIR": str(CACHE)}
-    return subprocess.Popen([sys.executable, "-m", "jaxlift.cli", *args], env=env, text=True, **kwargs)
-
-
-def run(*args):
-    proc = jaxlift(*args, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    out, err = proc.communicate(timeout=900)
-    return proc.returncode, out, err
-
-
-def stored_rows(path):
-    try:
-        with h5py.File(path, "r") as f:
-            return int(f.attrs["n_lifts"])
-    except (OSError, KeyError):
-        return 0
-
-
-@pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    """Start a build of 4 lifts in batches of 2, SIGKILL it once the first batch is stored, then
-    run the same command again."""
-    root = tmp_path_factory.mktemp("build")
-    grid, out = root / "tiny.toml", root / "db" / "lifts.h5"
-    grid.write_text(TINY)
-    command = ("build-db", "--grid", str(grid), "--out", str(out), "--batch", "2", "--quiet")
-    proc = jaxlift(*command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 900
-    while stored_rows(out) < 2 and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert stored_rows(out) == 2, "the build should have been killed after its first batch"
-    before = LiftDB(out)
-    code, stdout, stderr = run(*command)
-    return grid, out, before, (code, stdout, stderr)
 
 
 def test_killed_build_resumes_to_the_full_set(built):

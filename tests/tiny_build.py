@@ -1,0 +1,63 @@
+"""The tiny grid that the build tests share, the `jaxlift` command as a subprocess, and the
+killed-then-resumed in-process build of that grid (the `built` fixture of conftest.py), which the
+cluster tests compare their databases with."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+
+from jaxlift.database import LiftDB
+
+TINY = """
+[problem]
+n_ctrl = 6
+n_time = 5
+
+[axes]
+box_mass = [6.0, 12.0]
+box_goal_z = [0.6, 0.7]
+"""
+CACHE = Path(os.environ.get("JAXLIFT_TEST_CACHE", Path(__file__).resolve().parents[1] / ".jax_cache"))
+
+
+def jaxlift(*args, env=None, **kwargs):
+    env = os.environ | {"JAXLIFT_CACHE_DIR": str(CACHE)} | (env or {})
+    return subprocess.Popen([sys.executable, "-m", "jaxlift.cli", *args], env=env, text=True, **kwargs)
+
+
+def run(*args, env=None):
+    proc = jaxlift(*args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    out, err = proc.communicate(timeout=900)
+    return proc.returncode, out, err
+
+
+def stored_rows(path):
+    try:
+        with h5py.File(path, "r") as f:
+            return int(f.attrs["n_lifts"])
+    except (OSError, KeyError):
+        return 0
+
+
+def killed_and_resumed_build(root: Path):
+    """Start a build of TINY's 4 lifts in batches of 2, SIGKILL it once the first batch is stored,
+    then run the same command again: (grid file, database, the database before the resume,
+    (exit code, stdout, stderr) of the resume)."""
+    grid, out = root / "tiny.toml", root / "db" / "lifts.h5"
+    grid.write_text(TINY)
+    command = ("build-db", "--grid", str(grid), "--out", str(out), "--batch", "2", "--quiet")
+    proc = jaxlift(*command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 900
+    while stored_rows(out) < 2 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert stored_rows(out) == 2, "the build should have been killed after its first batch"
+    before = LiftDB(out)
+    code, stdout, stderr = run(*command)
+    return grid, out, before, (code, stdout, stderr)
