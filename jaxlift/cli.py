@@ -257,19 +257,50 @@ def cmd_build_db(args) -> int:
     from jaxlift.build import build_database, plan_build
     from jaxlift.grid import load_grid
 
+    on_cluster = args.scheduler is not None or args.workers is not None
+    if on_cluster:
+        if args.workers is not None and args.workers < 1:
+            raise JaxliftError(f"--workers must be a positive integer, got {args.workers}")
+        if args.devices is not None:
+            raise JaxliftError(
+                "--devices shards a batch in this process; on a cluster each worker solves its "
+                "chunks on one device: start more workers instead"
+            )
+        if args.connect_timeout <= 0:
+            raise JaxliftError(f"--connect-timeout must be positive, got {args.connect_timeout:g}")
+        from jaxlift import cluster  # one-line error when distributed is not installed
     grid = load_grid(args.grid)
     if args.batch < 1:
         raise JaxliftError(f"--batch must be a positive integer, got {args.batch}")
     tasks, todo = plan_build(grid, args.out, solver=args.solver)
     source = args.grid or "the built-in default grid"
     axes = " x ".join(f"{n} {name}" for (name, _), n in zip(grid.axes, grid.shape, strict=True))
+    if args.scheduler is not None:
+        where = f"the Dask cluster at {args.scheduler}"
+    elif args.workers is not None:
+        where = f"a local Dask cluster of {args.workers} worker process(es)"
+    else:
+        where = f"{_device_count()} CPU device(s)"
     print(
         f"grid {source}: {len(grid)} lifts ({axes or 'one task'}), n_ctrl={grid.config.n_ctrl}, "
         f"n_time={grid.config.n_time}; {len(tasks) - len(todo)} stored in {args.out}, {len(todo)} to solve "
-        f"in batches of {args.batch} on {_device_count()} CPU device(s)",
+        f"in batches of {args.batch} on {where}",
         flush=True,
     )
-    report = build_database(grid, args.out, batch=args.batch, solver=args.solver, progress=not args.quiet)
+    if on_cluster:
+        report = cluster.build_database_on_cluster(
+            grid,
+            args.out,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            batch=args.batch,
+            solver=args.solver,
+            progress=not args.quiet,
+            cache_dir=CACHE_DIR if args.workers is not None else None,
+            connect_timeout_s=args.connect_timeout,
+        )
+    else:
+        report = build_database(grid, args.out, batch=args.batch, solver=args.solver, progress=not args.quiet)
     failed = report.n_lifts - report.n_converged
     print(
         f"{report.path}: {report.n_lifts} lifts ({report.n_converged} converged, {failed} not); "
@@ -500,6 +531,25 @@ def build_parser() -> argparse.ArgumentParser:
         "--devices", type=int, metavar="N", help="CPU devices to shard each batch over (default: 1)"
     )
     build.add_argument("--solver", choices=["alm", "ipopt"], default="alm", help="default: alm (batched)")
+    where = build.add_mutually_exclusive_group()
+    where.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="solve the batches on this running Dask cluster (needs jaxlift[dask]; see the README)",
+    )
+    where.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="solve the batches on a local Dask cluster of N worker processes (needs jaxlift[dask])",
+    )
+    build.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="seconds to wait for --scheduler to answer (default 10)",
+    )
     build.add_argument("--quiet", action="store_true", help="no progress bar")
     build.set_defaults(func=cmd_build_db)
 
