@@ -32,12 +32,18 @@ SAMPLE_HUMAN_POSTURE_DEG = {
 
 
 def enable_compilation_cache(directory: Path = CACHE_DIR) -> None:
-    """Turn on JAX's persistent compilation cache in ``directory``."""
+    """Turn on JAX's persistent compilation cache in ``directory``.
+
+    XLA's extra (GPU) caches stay off: JAX would put their paths, inside ``directory``, into the
+    compile options that the cache key hashes, so that two processes naming the cache by different
+    paths (Dask workers on other machines, a copied cache) would never share an entry.
+    """
     import jax
 
     directory.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(directory))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_enable_xla_caches", "none")
 
 
 def human_sample_posture(chain) -> np.ndarray:
