@@ -11,6 +11,16 @@ from jaxlift import models
 CACHE = Path(os.environ.get("JAXLIFT_TEST_CACHE", Path(__file__).resolve().parents[1] / ".jax_cache"))
 jax.config.update("jax_compilation_cache_dir", str(CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+jax.config.update("jax_persistent_cache_enable_xla_caches", "none")  # as jaxlift.cli: keys path-free
+
+
+@pytest.fixture(scope="session")
+def built(tmp_path_factory):
+    """The tiny grid's database, built by `jaxlift build-db` killed after its first batch and run
+    again (tiny_build.killed_and_resumed_build); shared by test_build.py and test_cluster.py."""
+    from tiny_build import killed_and_resumed_build
+
+    return killed_and_resumed_build(tmp_path_factory.mktemp("build"))
 
 
 @pytest.fixture(scope="session")
