@@ -180,3 +180,35 @@ def test_paper_claims_are_decided_by_their_criteria(built):
     robot = next(c for c in claims if "right_j1" in c.claim)
     peaks = np.abs(lift.robot_tau[:, 3:]).max(axis=0)
     assert robot.holds == (set(np.argsort(-peaks)[:2]) == {1, 3})
+
+
+def test_solve_warm_started_from_the_database(built):
+    """`jaxlift solve --warm-start DB`: the nearest stored lift's variables and duals start a
+    nearby task, in the database's configuration; it converges in fewer iterations than the cold
+    solve of the same task and problem."""
+    from jaxlift.lift import solve_task
+
+    _, out, _, _ = built
+    db = LiftDB(out)
+    stored = db.task(3)
+    task = stored.replace(
+        box_mass=stored.box_mass - 0.5, box_goal=(*stored.box_goal[:2], stored.box_goal[2] - 0.01)
+    )
+    code, stdout, stderr = run(
+        "solve",
+        "--warm-start",
+        str(out),
+        "--mass",
+        str(task.box_mass),
+        "--goal",
+        ",".join(map(str, task.box_goal)),
+        "--json",
+    )
+    assert code == 0, stderr
+    summary = json.loads(stdout)
+    assert summary["warm_start"]["lift"] == 3 and summary["warm_start"]["distance"] > 0
+    assert summary["status"] == "converged" and summary["max_violation"] <= 1e-6
+    assert summary["n_variables"] == len(db.lift(3).x)  # the database's configuration
+    cold = solve_task(task, db.config)
+    assert cold.converged
+    assert summary["iterations"] < cold.iterations
