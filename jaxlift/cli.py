@@ -195,7 +195,7 @@ def cmd_solve(args) -> int:
         config = db.config
         (x0,), duals = warm_start([warm[2]])
         duals = None if args.solver == "ipopt" else type(duals)(*(a[0] for a in duals))
-    result = solve_task(task, config, solver=args.solver, x0=x0, duals=duals)
+    result = solve_task(task, config, solver=args.solver, x0=x0, duals=duals, **_restarts(args))
     problem = LiftProblem(config)
     counts = problem.counts()
     human = models.human_arm(task.human_height, task.human_mass, task.human_sex)
@@ -462,6 +462,15 @@ def cmd_export(args) -> int:
     return 0
 
 
+def _restarts(args) -> dict:
+    """``restarts=`` for solve_task from ``--restarts`` (batched solver only)."""
+    if args.restarts < 0:
+        raise JaxliftError(f"--restarts must be a non-negative integer, got {args.restarts}")
+    if args.restarts and args.solver != "alm":
+        raise JaxliftError("--restarts is for --solver alm (IPOPT runs once)")
+    return {"restarts": args.restarts} if args.solver == "alm" else {}
+
+
 def cmd_paper(args) -> int:
     """Solve the paper's task, write its figures and a Markdown reproduction report."""
     from jaxlift.database import write_lifts
@@ -472,7 +481,7 @@ def cmd_paper(args) -> int:
     from jaxlift.task import paper_task
 
     out = Path(args.out)
-    lift = solve_task(paper_task(), ProblemConfig(), solver=args.solver)
+    lift = solve_task(paper_task(), ProblemConfig(), solver=args.solver, **_restarts(args))
     write_lifts(out / "paper_lift.h5", [lift])
     figures = lift_figures(lift, out)
     report = write_report(lift, out / "report.md", figures)
@@ -529,6 +538,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--warm-start",
         metavar="DB",
         help="start from the nearest converged lift of a database (and solve in its configuration)",
+    )
+    solve.add_argument(
+        "--restarts",
+        type=int,
+        default=0,
+        metavar="N",
+        help="solve again this many times from the best point so far, keeping the lowest objective "
+        "(batched solver; each about one more solve; default 0)",
     )
     solve.set_defaults(func=cmd_solve)
 
@@ -598,6 +615,14 @@ def build_parser() -> argparse.ArgumentParser:
     paper = sub.add_parser("paper", help="solve the paper's lift; figures and a reproduction report")
     paper.add_argument("--out", default="paper", metavar="DIR", help="default: paper")
     paper.add_argument("--solver", choices=["alm", "ipopt"], default="alm", help="default: alm")
+    paper.add_argument(
+        "--restarts",
+        type=int,
+        default=0,
+        metavar="N",
+        help="solve again this many times from the best point so far, keeping the lowest objective "
+        "(batched solver; each about one more solve; default 0)",
+    )
     paper.set_defaults(func=cmd_paper)
 
     info = sub.add_parser("info", help="describe a database")

@@ -198,6 +198,7 @@ def solve_tasks(
     settings: alm.Settings = alm.Settings(),
     x0: np.ndarray | None = None,
     duals: alm.Duals | None = None,
+    restarts: int = 0,
     devices=None,
 ) -> list[LiftResult]:
     """Solve ``tasks`` (one compiled batched call for ``solver="alm"``, sharded over ``devices``
@@ -206,10 +207,17 @@ def solve_tasks(
     x0: (len(tasks), n_variables) starting points; default :meth:`LiftProblem.initial_guess`.
     duals: the batched solver's starting multipliers (:class:`~jaxlift.solvers.alm.Duals`,
     leaves (len(tasks), ...)); default cold.  :func:`warm_start` makes both from solved lifts.
+    restarts: after the solve, solve again this many times from each task's best point so far
+    (cold duals: the barrier re-centres the iterate) and keep a result that converged to a lower
+    objective (batched solver only; the same compiled program).  Each restart costs about one
+    more solve and brings the objective nearer IPOPT's (``experiments/README.md``, "Restarts");
+    ``iterations`` and ``solve_time_s`` count every round.
     The compile time is reported on the first result of a fresh shape (0 when cached).
     """
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    if int(restarts) != restarts or restarts < 0:
+        raise ValueError(f"restarts must be a non-negative integer, got {restarts!r}")
     problem, initial_guess, evaluate = _jitted(config)
     params = [make_params(t) for t in tasks]
     batch = stack_params(params)
@@ -255,9 +263,19 @@ def solve_tasks(
         compile_s = time.perf_counter() - t0
     functions, run = _COMPILED[key]
     t0 = time.perf_counter()
-    states = jax.block_until_ready(run(x0, batch, lo, hi, duals))
+    states = jax.tree_util.tree_map(np.asarray, run(x0, batch, lo, hi, duals))
+    for _ in range(restarts):
+        again = jax.tree_util.tree_map(np.asarray, run(states.x, batch, lo, hi))
+        done, redone = states.status == alm.CONVERGED, again.status == alm.CONVERGED
+        better = redone & (~done | (again.objective < states.objective))
+        iterations = states.iterations + again.iterations
+        states = jax.tree_util.tree_map(
+            lambda old, new, keep=better: np.where(keep.reshape(-1, *[1] * (old.ndim - 1)), new, old),
+            states,
+            again,
+        )
+        states = states._replace(iterations=iterations)
     solve_s = time.perf_counter() - t0
-    states = jax.tree_util.tree_map(np.asarray, states)
     results = []
     for i, (task, ev) in enumerate(zip(tasks, evaluations(states.x), strict=True)):
         results.append(

@@ -41,18 +41,20 @@ def test_batched_solver_converges_and_the_physics_holds(solved):
         assert vertical[[0, -1]] == pytest.approx([weight, weight], rel=1e-3)  # static start and end
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known gap (issue 3, open): the batched solver converges to a different local solution, "
-    "~20 % above IPOPT's objective on the same NLP and start",
-)
 def test_ipopt_on_the_same_nlp_agrees_with_the_batched_solver(solved):
+    """The batched solver stops at other local solutions than IPOPT (here +23 % on the paper's
+    task); two restarts from its own solution (``restarts``) bring it within 1 % of IPOPT."""
     pytest.importorskip("cyipopt")
     tasks, results = solved
     reference = solve_tasks(tasks[:1], SMALL, solver="ipopt")[0]
     assert reference.status == "converged"
-    # both are local solutions of a non-convex NLP; on this small configuration they coincide
-    assert results[0].objective == pytest.approx(reference.objective, rel=0.01)
+    assert results[0].objective > 1.05 * reference.objective  # the gap restarts close
+    again = solve_tasks(tasks, SMALL, restarts=2)  # its first round is the fixture's solve
+    for before, after in zip(results, again, strict=True):
+        assert after.converged and after.max_violation <= 1e-6
+        assert after.objective <= before.objective  # restarts keep the better result
+        assert after.iterations > before.iterations  # and count their iterations
+    assert again[0].objective == pytest.approx(reference.objective, rel=0.01)
 
 
 # the solved fixture's tasks on 2 devices, in a fresh interpreter (the device count must be set
