@@ -47,12 +47,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxlift import models
+from jaxlift.arrays import namespace
 from jaxlift.bspline import basis, basis_at, static_map
 from jaxlift.dynamics import GRAVITY, Wrench, inverse_dynamics_with_frames, weighted_inverse_dynamics
 from jaxlift.errors import JaxliftError
 from jaxlift.kinematics import forward_kinematics, forward_kinematics_compiled, geometric_jacobian
 from jaxlift.models.chain import Chain
-from jaxlift.task import LiftTask
+from jaxlift.task import LiftTask, grasp_points
 
 FORCE_SCALE = 100.0
 MOMENT_SCALE = 10.0
@@ -238,26 +239,35 @@ class Evaluation(NamedTuple):
     robot_wrench: jax.Array  # (n_time, 6)
 
 
-def make_params(task: LiftTask) -> LiftParams:
-    """The arrays of ``task``: its three chains, poses and grasp points."""
+def make_params(task: LiftTask, overrides: dict | None = None) -> LiftParams:
+    """The arrays of ``task``: its three chains, poses and grasp points.
+
+    overrides: task fields (name → value) that replace ``task``'s, e.g. JAX tracers of the
+    continuous ones: the params as a traceable function of task parameters, by the same code
+    (:mod:`jaxlift.arrays`; :func:`jaxlift.sensitivity.params_of`).  The values are not
+    validated — ``task`` is.
+    """
+    v = task.to_dict() if not overrides else {**task.to_dict(), **overrides}
+    xp = namespace(v)
     human = models.human_arm(
-        task.human_height, task.human_mass, task.human_sex, position=task.human_position, yaw=0.0
+        v["human_height"], v["human_mass"], v["human_sex"], position=v["human_position"], yaw=0.0
     )
-    robot = models.sawyer(position=task.robot_position, yaw=np.pi, pedestal_height=task.robot_base_height)
-    box = models.box(task.box_mass, task.box_size)
+    robot = models.sawyer(position=v["robot_position"], yaw=np.pi, pedestal_height=v["robot_base_height"])
+    box = models.box(v["box_mass"], v["box_size"])
     # grasp points in the box's last DH frame: at zero rotation that frame is turned w.r.t. the world
-    R0 = np.asarray(forward_kinematics_compiled(box, np.zeros(box.n)))[-1, :3, :3]
+    R0 = xp.asarray(forward_kinematics_compiled(box, np.zeros(box.n)))[-1, :3, :3]
+    human_grasp, robot_grasp = grasp_points(xp.asarray(v["box_size"], dtype=float))
     return LiftParams(
         human=human,
         robot=robot,
         box=box,
-        box_start=np.asarray(task.box_start),
-        box_goal=np.asarray(task.box_goal),
-        duration=np.asarray(task.duration),
-        human_grasp=R0.T @ task.human_grasp,
-        robot_grasp=R0.T @ task.robot_grasp,
-        feet=np.asarray(task.human_position),
-        box_depth=np.asarray(task.box_size[1]),
+        box_start=xp.asarray(v["box_start"], dtype=float),
+        box_goal=xp.asarray(v["box_goal"], dtype=float),
+        duration=xp.asarray(v["duration"], dtype=float),
+        human_grasp=R0.T @ human_grasp,
+        robot_grasp=R0.T @ robot_grasp,
+        feet=xp.asarray(v["human_position"], dtype=float),
+        box_depth=xp.asarray(v["box_size"][1], dtype=float),
     )
 
 

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from jaxlift.arrays import namespace
 from jaxlift.errors import JaxliftError
 from jaxlift.files import read_structured
 from jaxlift.models.human import HEIGHT_RANGE, MASS_RANGE, SEXES
@@ -118,20 +119,28 @@ class LiftTask:
     def human_grasp(self) -> np.ndarray:
         """Where the hand holds the box, in box coordinates: the middle of the bottom edge nearest
         the human (3,), m."""
-        width, depth, height = self.box_size
-        return np.array([-depth / 2, 0.0, -height / 2])
+        return grasp_points(self.box_size)[0]
 
     @property
     def robot_grasp(self) -> np.ndarray:
         """Where the flange holds the box, in box coordinates: the middle of the far bottom edge."""
-        width, depth, height = self.box_size
-        return np.array([depth / 2, 0.0, -height / 2])
+        return grasp_points(self.box_size)[1]
 
     def replace(self, **changes) -> LiftTask:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+def grasp_points(box_size) -> tuple:
+    """The hand's and the flange's grasp points in box coordinates, (3,) each, m: the middle of
+    the bottom edge nearest the human and of the far one, for ``box_size`` = (width, depth,
+    height) — numbers, or JAX tracers (:mod:`jaxlift.arrays`)."""
+    xp = namespace(box_size)
+    width, depth, height = box_size
+    zero = 0.0 * depth
+    return xp.stack([-depth / 2, zero, -height / 2]), xp.stack([depth / 2, zero, -height / 2])
 
 
 def paper_task() -> LiftTask:

@@ -8,13 +8,15 @@ import math
 import operator
 from importlib import resources
 
+from jaxlift.arrays import as_float
 from jaxlift.errors import JaxliftError
 
 _OPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv}
 
 
 def evaluate(expression: str | float | None, names: dict[str, float]) -> float | None:
-    """Value of an arithmetic ``expression`` over ``names`` and ``pi`` (``None`` stays ``None``)."""
+    """Value of an arithmetic ``expression`` over ``names`` and ``pi`` (``None`` stays ``None``);
+    a name may stand for a JAX tracer (then so does the value)."""
     if expression is None or isinstance(expression, (int, float)):
         return expression
 
@@ -27,7 +29,7 @@ def evaluate(expression: str | float | None, names: dict[str, float]) -> float |
             if node.id == "pi":
                 return math.pi
             if node.id in names:
-                return float(names[node.id])
+                return as_float(names[node.id])
             raise JaxliftError(f"unknown name {node.id!r} in expression {expression!r}")
         if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
             value = walk(node.operand)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxlift.arrays import as_float, is_traced, namespace, with_entry
 from jaxlift.errors import JaxliftError
 from jaxlift.models._template import read_json
 from jaxlift.models.chain import Chain, chain_from_dict
@@ -25,28 +26,28 @@ DEFAULT_SIZE = (0.40, 0.30, 0.20)
 
 def box(mass: float = 10.0, size=DEFAULT_SIZE) -> Chain:
     """The 6-DOF box of ``mass`` (kg) and ``size`` = (width, depth, height) (m, see
-    :data:`DEFAULT_SIZE`): inertia of a uniform solid cuboid about its centre."""
-    mass = float(mass)
-    if not (np.isfinite(mass) and mass > 0):
+    :data:`DEFAULT_SIZE`): inertia of a uniform solid cuboid about its centre.  ``mass`` and
+    ``size`` may be JAX tracers (:mod:`jaxlift.arrays`)."""
+    xp = namespace(mass, size)
+    mass = as_float(mass)
+    if not is_traced(mass) and not (np.isfinite(mass) and mass > 0):
         raise JaxliftError(f"box mass must be a positive number of kg, got {mass}")
-    size = np.asarray(size, dtype=float)
-    if size.shape != (3,) or not (np.isfinite(size).all() and (size > 0).all()):
+    size = xp.asarray(size, dtype=float)
+    if size.shape != (3,) or not (is_traced(size) or (np.isfinite(size).all() and (size > 0).all())):
         raise JaxliftError(f"box size must be three positive lengths (m), got {size.tolist()}")
     skeleton = chain_from_dict(read_json("box.json"), source="box.json").replace(base=PAPER_TO_WORLD)
     width, depth, height = size
-    extent_world = np.array([depth, width, height])  # along world x, y, z
-    inertia_world = mass / 12.0 * np.diag([
+    extent_world = xp.stack([depth, width, height])  # along world x, y, z
+    inertia_world = mass / 12.0 * xp.diag(xp.stack([
         extent_world[1] ** 2 + extent_world[2] ** 2,
         extent_world[0] ** 2 + extent_world[2] ** 2,
         extent_world[0] ** 2 + extent_world[1] ** 2,
-    ])
+    ]))
     from jaxlift.kinematics import forward_kinematics_compiled as forward_kinematics
 
     R = np.asarray(forward_kinematics(skeleton, np.zeros(skeleton.n)))[-1, :3, :3]
     n = skeleton.n
-    masses = np.zeros(n)
-    masses[-1] = mass
-    inertia = np.zeros((n, 3, 3))
-    inertia[-1] = R.T @ inertia_world @ R
+    masses = with_entry(np.zeros(n), -1, mass)
+    inertia = with_entry(np.zeros((n, 3, 3)), -1, R.T @ inertia_world @ R)
     return skeleton.replace(mass=masses, com=np.zeros((n, 3)), inertia=inertia)
 

@@ -20,8 +20,10 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
+from jaxlift.arrays import is_traced, namespace
 from jaxlift.errors import JaxliftError
 
 REVOLUTE = "revolute"
@@ -104,6 +106,13 @@ jax.tree_util.register_dataclass(
 
 
 def _array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
+    """``value`` as a read-only float64 array of ``shape`` (a JAX array where it holds tracers:
+    then only its shape is checked)."""
+    if is_traced(value):
+        arr = jnp.asarray(value, dtype=jnp.float64)
+        if arr.shape != shape:
+            raise JaxliftError(f"chain field {name!r} has shape {arr.shape}, expected {shape}")
+        return arr
     try:
         arr = np.array(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -134,7 +143,8 @@ def make_chain(
     ``tau_min`` defaults to ``-tau_max``, ``qd_max`` to ``inf`` and ``base`` to the identity.
     Raises :class:`~jaxlift.errors.JaxliftError` on any inconsistency: wrong shapes, NaN, negative
     mass, a non-physical inertia, ``q_lower > q_upper``, an empty torque range, or a base that is
-    not a rigid transform.
+    not a rigid transform.  Fields that hold JAX tracers (a chain as a function of task parameters,
+    :mod:`jaxlift.arrays`) become JAX arrays and only their shapes are checked.
     """
     joint_names = tuple(str(s) for s in joint_names)
     joint_types = tuple(str(s) for s in joint_types)
@@ -149,23 +159,39 @@ def make_chain(
         if jt not in JOINT_TYPES:
             raise JaxliftError(f"joint {jn!r} has type {jt!r}; expected one of {JOINT_TYPES}")
     vec = {k: _array(k, v, (n,)) for k, v in dict(theta0=theta0, d=d, a=a, alpha=alpha).items()}
-    for k, v in vec.items():
-        if not np.isfinite(v).all():
-            raise JaxliftError(f"chain field {k!r} must be finite")
     mass = _array("mass", mass, (n,))
     com = _array("com", com, (n, 3))
     inertia = _array("inertia", inertia, (n, 3, 3))
+    q_lower = _array("q_lower", q_lower, (n,))
+    q_upper = _array("q_upper", q_upper, (n,))
+    tau_max = _array("tau_max", tau_max, (n,))
+    tau_min = -tau_max if tau_min is None else _array("tau_min", tau_min, (n,))
+    qd_max = np.full(n, np.inf) if qd_max is None else _array("qd_max", qd_max, (n,))
+    base = np.eye(4) if base is None else _array("base", base, (4, 4))
+    fields = (*vec.values(), mass, com, inertia, q_lower, q_upper, tau_max, tau_min, qd_max, base)
+    if not is_traced(fields):
+        _check_values(name, joint_names, vec, mass, com, inertia, q_lower, q_upper, tau_min, tau_max, qd_max)
+        _check_transform("base", base)
+        for arr in (tau_min, qd_max, base):
+            arr.setflags(write=False)
+    return Chain(
+        name=str(name), joint_names=joint_names, joint_types=joint_types, **vec,
+        mass=mass, com=com, inertia=inertia, q_lower=q_lower, q_upper=q_upper,
+        tau_min=tau_min, tau_max=tau_max, qd_max=qd_max, base=base,
+    )
+
+
+def _check_values(name, joint_names, vec, mass, com, inertia, q_lower, q_upper, tau_min, tau_max, qd_max):
+    """The checks of :func:`make_chain` that need concrete numbers."""
+    for k, v in vec.items():
+        if not np.isfinite(v).all():
+            raise JaxliftError(f"chain field {k!r} must be finite")
     if not (np.isfinite(mass).all() and np.isfinite(com).all() and np.isfinite(inertia).all()):
         raise JaxliftError(f"chain {name!r}: mass, com and inertia must be finite")
     for i, jn in enumerate(joint_names):
         if mass[i] < 0:
             raise JaxliftError(f"link {jn!r} has negative mass {mass[i]} kg")
         _check_inertia(jn, inertia[i])
-    q_lower = _array("q_lower", q_lower, (n,))
-    q_upper = _array("q_upper", q_upper, (n,))
-    tau_max = _array("tau_max", tau_max, (n,))
-    tau_min = -tau_max if tau_min is None else _array("tau_min", tau_min, (n,))
-    qd_max = np.full(n, np.inf) if qd_max is None else _array("qd_max", qd_max, (n,))
     for i, jn in enumerate(joint_names):
         if not q_lower[i] <= q_upper[i]:
             raise JaxliftError(f"joint {jn!r}: lower limit {q_lower[i]} > upper limit {q_upper[i]}")
@@ -173,15 +199,6 @@ def make_chain(
             raise JaxliftError(f"joint {jn!r}: torque range [{tau_min[i]}, {tau_max[i]}] is empty")
         if not qd_max[i] > 0:
             raise JaxliftError(f"joint {jn!r}: speed limit must be positive, got {qd_max[i]}")
-    base = np.eye(4) if base is None else _array("base", base, (4, 4))
-    _check_transform("base", base)
-    for arr in (tau_min, qd_max, base):
-        arr.setflags(write=False)
-    return Chain(
-        name=str(name), joint_names=joint_names, joint_types=joint_types, **vec,
-        mass=mass, com=com, inertia=inertia, q_lower=q_lower, q_upper=q_upper,
-        tau_min=tau_min, tau_max=tau_max, qd_max=qd_max, base=base,
-    )
 
 
 def _check_inertia(link: str, inertia: np.ndarray) -> None:
@@ -288,14 +305,16 @@ def save_chain(chain: Chain, path: str | Path) -> None:
 
 
 def combine_inertials(masses, coms, inertias):
-    """Lump rigidly attached bodies (all in one frame) into one: total mass, CoM, inertia about it."""
-    masses = np.asarray(masses, float)
-    coms = np.asarray(coms, float)
-    inertias = np.asarray(inertias, float)
+    """Lump rigidly attached bodies (all in one frame) into one: total mass, CoM, inertia about it
+    (NumPy, or JAX for traced inputs)."""
+    xp = namespace(masses, coms, inertias)
+    masses = xp.asarray(masses, float)
+    coms = xp.asarray(coms, float)
+    inertias = xp.asarray(inertias, float)
     m = masses.sum()
     c = (masses[:, None] * coms).sum(0) / m
-    inertia = np.zeros((3, 3))
+    inertia = xp.zeros((3, 3))
     for mi, ci, Ii in zip(masses, coms, inertias, strict=True):
         r = ci - c
-        inertia += Ii + mi * (r @ r * np.eye(3) - np.outer(r, r))
+        inertia = inertia + (Ii + mi * (r @ r * xp.eye(3) - xp.outer(r, r)))
     return m, c, inertia

@@ -40,6 +40,7 @@ import io
 
 import numpy as np
 
+from jaxlift.arrays import as_float, is_traced, namespace, with_entry
 from jaxlift.errors import JaxliftError
 from jaxlift.models._template import evaluate, read_data, read_json
 from jaxlift.models.chain import Chain, combine_inertials, make_chain
@@ -83,12 +84,13 @@ def human_arm(height: float = 1.75, mass: float = 75.0, sex: str = "male", *,
 
     ``position`` (m) is the point on the floor below the hip centre (between the feet) and ``yaw``
     (rad) the direction the human faces (0 = world +x).  Lengths, inertials and limits: see the
-    module docstring.
+    module docstring.  ``height``, ``mass`` and ``position`` may be JAX tracers (the chain as a
+    function of them, for :mod:`jaxlift.sensitivity`; :mod:`jaxlift.arrays`).
     """
-    height, mass = float(height), float(mass)
-    if not HEIGHT_RANGE[0] <= height <= HEIGHT_RANGE[1]:
+    height, mass = as_float(height), as_float(mass)
+    if not is_traced(height) and not HEIGHT_RANGE[0] <= height <= HEIGHT_RANGE[1]:
         raise JaxliftError(f"human height must be within {HEIGHT_RANGE} m, got {height}")
-    if not MASS_RANGE[0] <= mass <= MASS_RANGE[1]:
+    if not is_traced(mass) and not MASS_RANGE[0] <= mass <= MASS_RANGE[1]:
         raise JaxliftError(f"human mass must be within {MASS_RANGE} kg, got {mass}")
     if sex not in SEXES:
         raise JaxliftError(f"sex must be one of {SEXES}, got {sex!r}")
@@ -127,16 +129,18 @@ def _segment_inertials(skeleton: Chain, lengths, height, mass, sex, table) -> di
     """
     from jaxlift.kinematics import forward_kinematics_compiled as forward_kinematics
 
-    frames = np.asarray(forward_kinematics(skeleton, np.zeros(skeleton.n)))
+    xp = namespace(skeleton, lengths, height, mass)
+    frames = xp.asarray(forward_kinematics(skeleton, np.zeros(skeleton.n)))
     origin = frames[:, :3, 3]
     hip = origin[skeleton.index("global_z") + 1]
     shoulder = origin[skeleton.index("trunk_rotation") + 1]
     elbow = origin[skeleton.index("shoulder_internal_rotation") + 1]
     wrist = origin[skeleton.index("forearm_pronation") + 1]
     grasp = origin[-1]
-    mid_shoulder = hip + np.array([0.0, 0.0, lengths["L2"]])
+    up = np.array([0.0, 0.0, 1.0])
+    mid_shoulder = hip + up * lengths["L2"]
     head_length = table[("head", "male")]["length_over_stature"] * height
-    vertex = mid_shoulder + np.array([0.0, 0.0, head_length])
+    vertex = mid_shoulder + up * head_length
     segments = [  # (de Leva segment, proximal end, distal end, link joint)
         ("trunk", mid_shoulder, hip, "trunk_rotation"),
         ("head", vertex, mid_shoulder, "trunk_rotation"),
@@ -147,18 +151,18 @@ def _segment_inertials(skeleton: Chain, lengths, height, mass, sex, table) -> di
     per_link: dict[int, list] = {}
     for name, proximal, distal, joint in segments:
         row = table[(name, "male" if name == "head" else sex)]
-        length = np.linalg.norm(distal - proximal)
+        length = xp.linalg.norm(distal - proximal)
         m = row["mass_frac"] * mass
         com = proximal + row["com_frac"] * (distal - proximal)
         radii = np.array([row["r_sag"], row["r_trans"], row["r_long"]]) * length
-        per_link.setdefault(skeleton.index(joint) + 1, []).append((m, com, np.diag(m * radii**2)))
+        per_link.setdefault(skeleton.index(joint) + 1, []).append((m, com, xp.diag(m * radii**2)))
     n = skeleton.n
     out = dict(mass=np.zeros(n), com=np.zeros((n, 3)), inertia=np.zeros((n, 3, 3)))
     for frame_index, parts in per_link.items():
         m, com, inertia = combine_inertials(*zip(*parts, strict=True))
         R, o = frames[frame_index, :3, :3], frames[frame_index, :3, 3]
         k = frame_index - 1
-        out["mass"][k] = m
-        out["com"][k] = R.T @ (com - o)
-        out["inertia"][k] = R.T @ inertia @ R
+        out["mass"] = with_entry(out["mass"], k, m)
+        out["com"] = with_entry(out["com"], k, R.T @ (com - o))
+        out["inertia"] = with_entry(out["inertia"], k, R.T @ inertia @ R)
     return out

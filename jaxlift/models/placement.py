@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxlift.arrays import is_traced, namespace, with_entry
 from jaxlift.errors import JaxliftError
 
 PAPER_TO_WORLD = np.array([
@@ -30,12 +31,12 @@ def rot_z(angle: float) -> np.ndarray:
 
 def placement(position=(0.0, 0.0, 0.0), yaw: float = 0.0) -> np.ndarray:
     """Base (4x4) of a chain whose DH frame 0 is the paper's, standing at ``position`` (m, world)
-    and turned by ``yaw`` (rad) about world z: yaw 0 faces +x, yaw π faces −x."""
-    position = np.asarray(position, dtype=float)
-    if position.shape != (3,) or not np.isfinite(position).all():
+    and turned by ``yaw`` (rad) about world z: yaw 0 faces +x, yaw π faces −x.  ``position`` may
+    hold JAX tracers (then so does the base; :mod:`jaxlift.arrays`)."""
+    position = namespace(position).asarray(position, dtype=float)
+    if position.shape != (3,) or not (is_traced(position) or np.isfinite(position).all()):
         raise JaxliftError(f"position must be three finite numbers (m), got {position.tolist()}")
     if not np.isfinite(yaw):
         raise JaxliftError(f"yaw must be finite, got {yaw}")
     T = rot_z(float(yaw)) @ PAPER_TO_WORLD
-    T[:3, 3] = position
-    return T
+    return with_entry(T, (slice(0, 3), 3), position)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxlift.arrays import is_traced, with_entry
 from jaxlift.errors import JaxliftError
 from jaxlift.models._template import read_json
 from jaxlift.models.chain import Chain, chain_from_dict
@@ -34,12 +35,13 @@ def sawyer(position=DEFAULT_POSITION, yaw: float = np.pi, pedestal_height: float
            ) -> Chain:
     """The 10-DOF Sawyer standing with its pedestal at ``position`` (m, on the floor), turned by
     ``yaw`` (rad; π faces −x, toward a human at the origin), with ``right_arm_base_link``
-    ``pedestal_height`` (m) above the floor."""
-    if not (np.isfinite(pedestal_height) and 0.0 <= pedestal_height <= 3.0):
+    ``pedestal_height`` (m) above the floor.  ``position`` and ``pedestal_height`` may be JAX
+    tracers (:mod:`jaxlift.arrays`)."""
+    concrete = not is_traced(pedestal_height)
+    if concrete and not (np.isfinite(pedestal_height) and 0.0 <= pedestal_height <= 3.0):
         raise JaxliftError(f"pedestal height must be within [0, 3] m, got {pedestal_height}")
     chain = chain_from_dict(read_json("sawyer.json"), source="sawyer.json")
-    d = np.array(chain.d)
-    d[chain.index("global_z")] = pedestal_height
+    d = with_entry(chain.d, chain.index("global_z"), pedestal_height)
     return chain.replace(d=d, base=placement(position, yaw))
 
 
