@@ -446,6 +446,155 @@ def cmd_paper(args) -> int:
     return 0 if lift.converged else 1
 
 
+def cmd_sensitivity(args) -> int:
+    """Derivatives of an optimal lift w.r.t. its task parameters (a table), or a first-order
+    prediction of a new lift from the nearest stored one; exit 1 when a solve did not converge."""
+    import json
+
+    from jaxlift import sensitivity as sens
+    from jaxlift.lift import solve_task
+    from jaxlift.problem import ProblemConfig
+
+    if args.tol is not None and not (np.isfinite(args.tol) and args.tol > 0):
+        raise JaxliftError(f"--tol must be a positive number, got {args.tol}")
+    settings = sens.TIGHT
+    if args.tol is not None:
+        settings = settings._replace(tol_violation=args.tol, tol_stationarity=args.tol)
+    task_flags = args.task or any(getattr(args, f) is not None for f in ("mass", "duration", "start", "goal"))
+    if args.db is None and (args.lift is not None or args.predict):
+        raise JaxliftError("--lift and --predict need --db DB")
+    if args.solve and not args.predict:
+        raise JaxliftError("--solve goes with --predict")
+    if args.db is not None and (args.n_ctrl is not None or args.n_time is not None):
+        raise JaxliftError("a database has its own configuration: drop --n-ctrl / --n-time with --db")
+    if args.db is not None and not args.predict and task_flags:
+        raise JaxliftError("with --db, the task flags go with --predict (--lift I picks a stored lift)")
+    if args.predict and args.lift is not None:
+        raise JaxliftError("--predict uses the nearest stored lift; drop --lift")
+    names = None if args.param is None else sens.parameter_names(args.param)
+    if args.predict:
+        return _sensitivity_predict(args, sens, names, settings)
+    names = names or sens.DEFAULT_PARAMETERS
+    if args.db is not None:
+        from jaxlift.database import LiftDB
+
+        db = LiftDB(args.db)
+        index = 0 if args.lift is None else args.lift
+        stored = db.lift(index)
+        if stored.status != "converged":
+            raise JaxliftError(f"{args.db}: lift {index} did not converge ({stored.status})")
+        result = sens.solve_stored(stored, settings)
+        source = f"lift {index} of {args.db}, re-solved from its x"
+    else:
+        defaults = ProblemConfig()
+        config = ProblemConfig(
+            n_ctrl=defaults.n_ctrl if args.n_ctrl is None else args.n_ctrl,
+            n_time=defaults.n_time if args.n_time is None else args.n_time,
+        )
+        result, source = solve_task(task_from_args(args), config, settings=settings), "solved"
+    if not result.converged:
+        print(
+            f"jaxlift: the lift did not converge to {settings.tol_violation:g} ({result.status} after "
+            f"{result.iterations} iterations); try a looser --tol",
+            file=sys.stderr,
+        )
+        return 1
+    s = sens.sensitivities(result, names)
+    quantities = None
+    if args.quantities:
+        quantities = [q.strip() for q in args.quantities.split(",") if q.strip()]
+        unknown = [q for q in quantities if q not in s.quantities]
+        if unknown or not quantities:
+            raise JaxliftError(f"unknown quantities {unknown}; known: {', '.join(s.quantities)}")
+    if args.json:
+        solve = {
+            "status": result.status,
+            "iterations": result.iterations,
+            "max_violation": result.max_violation,
+            "solve_time_s": result.solve_time_s,
+            "settings": settings._asdict(),
+        }
+        print(json.dumps(s.to_dict() | {"source": source, "solve": solve}))
+        return 0
+    task = result.task
+    print(
+        f"sensitivities of the lift of a {task.box_mass:g} kg box in {task.duration:g} s, "
+        f"{task.box_start} -> {task.box_goal} m ({source}: {result.status} after {result.iterations} "
+        f"iterations, n_ctrl={result.config.n_ctrl}, n_time={result.config.n_time})"
+    )
+    d = s.diagnostics
+    print(
+        f"KKT system: relative residual {d['kkt_residual']:.1e}, dual residual {d['dual_residual']:.1e}; "
+        f"{d['n_active_inequalities']} active inequalities, {d['n_active_bounds']} active bounds, "
+        f"{d['n_ambiguous']} ambiguous; {d['n_negative_eigenvalues']} negative eigenvalues for "
+        f"{d['n_constraints_active']} active constraints"
+    )
+    print("rows: quantity (unit); columns: d / d parameter (unit), in quantity unit per parameter unit")
+    print(s.table(quantities))
+    return 0
+
+
+def _sensitivity_predict(args, sens, names, settings) -> int:
+    """``jaxlift sensitivity --db DB --predict``: the nearest stored lift stepped along its
+    sensitivities; with ``--solve`` also the full solves from that prediction and from the default
+    guess (default solver settings, as a database build)."""
+    import json
+
+    from jaxlift.database import LiftDB
+    from jaxlift.lift import solve_tasks
+
+    db = LiftDB(args.db)
+    task = task_from_args(args)
+    p = sens.predict_from_database(db, task, names, settings=settings)
+    units = p.base.quantity_units
+    rows = {
+        q: {"unit": u, "stored": float(a), "first_order": float(b), "at_predicted_x": float(c)}
+        for q, u, a, b, c in zip(p.quantities, units, p.stored, p.first_order, p.evaluated, strict=True)
+    }
+    out = {
+        "task": task.to_dict(),
+        "nearest": {"lift": p.lift, "distance": p.distance, "task": db.task(p.lift).to_dict()},
+        "step": {n: float(d) for n, d in zip(p.parameters, p.delta, strict=True)},
+        "predicted_max_violation": p.max_violation,
+        "quantities": rows,
+    }
+    status = 0
+    if args.solve:
+        warm = solve_tasks([task], db.config, x0=p.x[None])[0]
+        cold = solve_tasks([task], db.config)[0]
+        for name, r in (("from_prediction", warm), ("cold", cold)):
+            out[f"solve_{name}"] = {"status": r.status, "iterations": r.iterations, "objective": r.objective}
+        solved, _ = sens.evaluate_quantities(db.config, task, warm.x)
+        for q, v in zip(p.quantities, solved, strict=True):
+            rows[q]["solved"] = float(v)
+        status = 0 if warm.converged else 1
+    if args.json:
+        print(json.dumps(out))
+        return status
+    step = ", ".join(
+        f"{n} {d:+.4g} {sens.PARAMETERS[n].unit}" for n, d in zip(p.parameters, p.delta, strict=True)
+    )
+    print(
+        f"prediction for a {task.box_mass:g} kg box in {task.duration:g} s, {task.box_start} -> "
+        f"{task.box_goal} m from lift {p.lift} of {args.db} (distance {p.distance:.3g}); step {step}"
+    )
+    print(f"max constraint violation of the predicted lift: {p.max_violation:.2e} (scaled)")
+    head = f"{'quantity (unit)':36s} {'stored':>11s} {'1st order':>11s} {'at pred. x':>11s}"
+    print(head + (f" {'solved':>11s}" if args.solve else ""))
+    for q, row in rows.items():
+        line = f"{q + ' (' + row['unit'] + ')':36s} {row['stored']:>11.5g} {row['first_order']:>11.5g}"
+        line += f" {row['at_predicted_x']:>11.5g}"
+        print(line + (f" {row['solved']:>11.5g}" if args.solve else ""))
+    if args.solve:
+        w, c = out["solve_from_prediction"], out["solve_cold"]
+        print(
+            f"solve from the prediction: {w['status']} in {w['iterations']} iterations, objective "
+            f"{w['objective']:.6g}; from the default guess: {c['status']} in {c['iterations']} iterations, "
+            f"objective {c['objective']:.6g}"
+        )
+    return status
+
+
 def _add_task_flags(parser) -> None:
     parser.add_argument(
         "--task", metavar="FILE.toml", help="a task file (LiftTask fields); flags override it"
@@ -540,6 +689,40 @@ def build_parser() -> argparse.ArgumentParser:
     paper.add_argument("--out", default="paper", metavar="DIR", help="default: paper")
     paper.add_argument("--solver", choices=["alm", "ipopt"], default="alm", help="default: alm")
     paper.set_defaults(func=cmd_paper)
+
+    sens = sub.add_parser(
+        "sensitivity",
+        help="derivatives of an optimal lift w.r.t. its task parameters; first-order prediction",
+        description="Solve a lift to tight tolerances (or re-solve a stored one) and print the derivatives "
+        "of its objective, peak joint torques and peak grasp forces with respect to task parameters, by "
+        "implicit differentiation of the KKT conditions; or (--predict) predict a new lift from the "
+        "nearest stored one and its sensitivities.",
+    )
+    _add_task_flags(sens)
+    sens.add_argument(
+        "--param",
+        metavar="NAMES",
+        help="comma-separated task parameters, or 'all' (default: box_mass, box_start_x, box_start_z, "
+        "box_goal_x, box_goal_z, duration, human_height, human_mass, robot_position_x, robot_base_height)",
+    )
+    sens.add_argument("--quantities", metavar="NAMES", help="comma-separated table rows (default: all)")
+    sens.add_argument("--db", metavar="DB", help="a lift database: with --lift I, differentiate its lift I")
+    sens.add_argument("--lift", type=int, metavar="I", help="the stored lift to differentiate (default 0)")
+    sens.add_argument(
+        "--predict",
+        action="store_true",
+        help="predict the task of the flags from the nearest converged lift of --db and its sensitivities",
+    )
+    sens.add_argument(
+        "--solve", action="store_true", help="with --predict: also solve the task (from the prediction, cold)"
+    )
+    sens.add_argument("--n-ctrl", type=int, metavar="N", help="control points per DOF (default 8)")
+    sens.add_argument("--n-time", type=int, metavar="N", help="time points (default 11)")
+    sens.add_argument(
+        "--tol", type=float, metavar="TOL", help="solver tolerance on violation and KKT error (default 1e-9)"
+    )
+    sens.add_argument("--json", action="store_true", help="print one JSON object")
+    sens.set_defaults(func=cmd_sensitivity)
 
     info = sub.add_parser("info", help="describe a database")
     info.add_argument("database", metavar="DB", help="a database file (.h5)")

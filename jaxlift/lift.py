@@ -31,6 +31,10 @@ class LiftResult:
     human_tau (n_time, 13), robot_tau (n_time, 10): N·m (N for prismatic DOFs).  box_residual
     (n_time, 6): the box's Newton-Euler residual.  human_wrench, robot_wrench (n_time, 6): force
     (N) and couple (N·m) each agent applies on the box, world frame.  x: the solver's variables.
+    state: the batched solver's final :class:`~jaxlift.solvers.alm.State` of this lift (NumPy
+    leaves: x, the multipliers lam and z, the slacks s, penalty, barrier) — what
+    :mod:`jaxlift.sensitivity` differentiates the KKT conditions with; None for IPOPT and for
+    lifts read from a database.
     """
 
     task: LiftTask
@@ -61,6 +65,7 @@ class LiftResult:
     robot_wrench: np.ndarray
     hand_error: np.ndarray
     flange_error: np.ndarray
+    state: alm.State | None = dataclasses.field(default=None, repr=False, compare=False)
 
     @property
     def converged(self) -> bool:
@@ -106,6 +111,7 @@ def _result(
     iterations,
     solve_s,
     compile_s,
+    state=None,
 ):
     """The :class:`LiftResult` of one task from its (unbatched, NumPy) evaluation ``ev``."""
     eq = ev.eq.reshape(problem.config.n_time, 2, 3)
@@ -139,6 +145,7 @@ def _result(
         robot_wrench=ev.robot_wrench,
         hand_error=eq[:, 0],
         flange_error=eq[:, 1],
+        state=state,
     )
 
 
@@ -225,6 +232,7 @@ def solve_tasks(
                 iterations=states.iterations[i],
                 solve_s=solve_s / len(tasks),
                 compile_s=compile_s if i == 0 else 0.0,
+                state=jax.tree_util.tree_map(lambda a, i=i: a[i], states),
             )
         )
     return results

@@ -1,0 +1,230 @@
+"""Sensitivities of optimal lifts (jaxlift.sensitivity): the task parameters as a traceable input
+of the NLP, implicit derivatives against central finite differences of tight re-solves, the
+differentiable x*(θ), first-order prediction and warm start, and `jaxlift sensitivity`.
+
+Compiles: one tight solve of one task, one tight batch of the finite-difference tasks, the
+sensitivity program, the quantity evaluation and the differentiable x*(θ) (forward and reverse)."""
+
+import contextlib
+import io
+import json
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxlift import JaxliftError
+from jaxlift import sensitivity as sens
+from jaxlift.lift import solve_tasks
+from jaxlift.problem import LiftProblem, ProblemConfig, make_params
+from jaxlift.task import paper_task
+
+SMALL = ProblemConfig(n_ctrl=6, n_time=5)
+SETTINGS = sens.TIGHT  # the one solver setting of this file (KKT conditions to 1e-9)
+STEPS = {"box_mass": 0.05, "box_goal_z": 0.002, "box_start_x": 0.002, "duration": 0.005}
+"""Central-difference steps (kg, m, m, s): small enough that no constraint changes its activity,
+large enough that the 1e-9 solves do not show."""
+NEW_TASK = paper_task().replace(box_mass=11.0, box_goal=(0.425, -0.23, 0.72))
+
+
+@pytest.fixture(scope="module")
+def base():
+    result = solve_tasks([paper_task()], SMALL, settings=SETTINGS)[0]
+    assert result.status == "converged", (result.status, result.iterations)
+    return result, sens.sensitivities(result)
+
+
+@pytest.fixture(scope="module")
+def resolved():
+    """Re-solves at θ ± h for each parameter of STEPS, and the new task, in one batch."""
+    base_task = paper_task()
+    tasks = []
+    for name, h in STEPS.items():
+        value = sens.task_values(base_task, [name])[0]
+        tasks += [
+            sens.task_with(base_task, [name], [value + h]),
+            sens.task_with(base_task, [name], [value - h]),
+        ]
+    results = solve_tasks([*tasks, NEW_TASK], SMALL, settings=SETTINGS)
+    assert all(r.status == "converged" for r in results), [r.status for r in results]
+    return {name: (results[2 * k], results[2 * k + 1]) for k, name in enumerate(STEPS)}, results[-1]
+
+
+def test_task_parameters_and_bad_names():
+    assert len(sens.ALL_PARAMETERS) == 20 and "human_sex" not in sens.ALL_PARAMETERS
+    task = paper_task()
+    assert sens.task_with(task, sens.ALL_PARAMETERS, sens.task_values(task)) == task
+    moved = sens.task_with(task, ["box_goal_z", "box_mass"], [0.65, 12.0])
+    assert moved.box_goal == (0.425, -0.23, 0.65) and moved.box_mass == 12.0
+    for bad, message in (
+        ("box_mas", "unknown task parameters"),
+        ("box_mass,box_mass", "repeated"),
+        ("", "no task"),
+    ):
+        with pytest.raises(JaxliftError, match=message):
+            sens.parameter_names(bad)
+    with pytest.raises(JaxliftError, match="box_mass must be positive"):
+        sens.task_with(task, ["box_mass"], [-1.0])
+
+
+def test_params_are_a_traceable_function_of_the_task_parameters():
+    """params_of runs make_params itself on tracers: its Jacobian equals central differences of
+    the NumPy make_params, and at θ₀ it gives the NumPy values."""
+    task = paper_task()
+    names = (
+        "box_mass",
+        "box_size_y",
+        "box_start_x",
+        "duration",
+        "human_height",
+        "human_mass",
+        "robot_base_height",
+    )
+    theta0 = sens.task_values(task, names)
+    J = jax.jacfwd(lambda th: sens.params_of(th, task, names))(jnp.asarray(theta0))
+    same = jax.tree_util.tree_map(np.asarray, sens.params_of(jnp.asarray(theta0), task, names))
+    for a, b in zip(
+        jax.tree_util.tree_leaves(same), jax.tree_util.tree_leaves(make_params(task)), strict=True
+    ):
+        assert np.array_equal(np.nan_to_num(a), np.nan_to_num(np.asarray(b)))
+    for k, name in enumerate(names):
+        h = 1e-6 * max(1.0, abs(theta0[k]))
+        up, down = (make_params(sens.task_with(task, [name], [theta0[k] + s * h])) for s in (1, -1))
+        fd = jax.tree_util.tree_map(lambda a, b, h=h: (np.asarray(a) - np.asarray(b)) / (2 * h), up, down)
+        for jk, f in zip(jax.tree_util.tree_leaves(J), jax.tree_util.tree_leaves(fd), strict=True):
+            finite = np.isfinite(f)
+            assert np.allclose(np.asarray(jk)[..., k][finite], f[finite], rtol=1e-6, atol=1e-6), name
+    # the mass moves the human's elbow strength and inertials, the height its lengths; nothing moves limits
+    assert np.abs(np.asarray(J.human.tau_max)[:, names.index("human_mass")]).max() > 0.5
+    assert np.abs(np.asarray(J.human.d)[:, names.index("human_height")]).max() > 0.1
+    assert np.abs(np.asarray(J.human.q_lower)).max() == 0.0
+
+
+def test_kkt_system_at_the_tight_solution(base):
+    result, s = base
+    d = s.diagnostics
+    assert d["dual_residual"] < 1e-7  # the multipliers fit the solution
+    assert d["kkt_residual"] < 1e-8  # the least-squares solve is consistent
+    assert d["n_active_inequalities"] + d["n_active_bounds"] > 0
+    # second-order condition: as many negative eigenvalues as independent active constraints
+    assert d["n_negative_eigenvalues"] <= d["n_constraints_active"]
+    assert s.dx.shape == (LiftProblem(SMALL).n_variables, len(sens.DEFAULT_PARAMETERS))
+    assert s.quantities[2:4] == ("peak_torque.trunk_lateral_bending", "peak_torque.trunk_flexion")
+
+
+@pytest.mark.parametrize(
+    "quantity, parameter",
+    [
+        ("objective", "box_mass"),
+        ("objective_physical", "box_goal_z"),
+        ("peak_torque.shoulder_flexion", "box_goal_z"),
+        ("peak_torque.elbow_flexion", "box_mass"),
+        ("peak_grasp_force.human", "box_mass"),
+        ("objective", "duration"),
+    ],
+)
+def test_quantity_derivatives_match_finite_differences(base, resolved, quantity, parameter):
+    result, s = base
+    (plus, minus), _ = resolved
+    h = STEPS[parameter]
+    i = s.quantities.index(quantity)
+    q_plus, q_minus = (sens.evaluate_quantities(SMALL, r.task, r.x)[0][i] for r in (plus, minus))
+    fd = (q_plus - q_minus) / (2 * h)
+    implicit = s.derivative(quantity, parameter)
+    assert abs(fd) > 1e-3 * abs(s.values[i]), "pick a quantity that moves"
+    assert implicit == pytest.approx(fd, rel=0.01), (implicit, fd)
+
+
+def test_control_point_derivatives_match_finite_differences(base, resolved):
+    result, s = base
+    (plus, minus), _ = resolved["box_start_x"]
+    fd = (plus.x - minus.x) / (2 * STEPS["box_start_x"])
+    dx = s.dx[:, s.parameters.index("box_start_x")]
+    # the control points (not wrenches) that move most with the start: within 1 % each
+    n_profile = LiftProblem(SMALL).slices["wrench"].start
+    top = np.argsort(-np.abs(fd[:n_profile]))[:5]
+    assert np.abs(fd[top]).min() > 0.1  # rad (or m) per m
+    assert dx[top] == pytest.approx(fd[top], rel=0.01)
+    assert np.linalg.norm(dx - fd) <= 0.01 * np.linalg.norm(fd)
+
+
+def test_differentiable_optimal_x_forward_and_reverse(base):
+    """optimal_x_at: jax.jacfwd gives the table's dx, jax.grad of a quantity through it (reverse
+    mode over the custom JVP) gives the table's row."""
+    result, s = base
+    names = s.parameters
+    x_of = sens.optimal_x_at(result, names)
+    theta0 = jnp.asarray(s.theta)
+    assert np.allclose(jax.jit(jax.jacfwd(x_of))(theta0), s.dx, rtol=1e-9, atol=1e-9)
+    problem = LiftProblem(SMALL)
+    i = s.quantities.index("peak_torque.shoulder_flexion")
+
+    def peak(theta):
+        return sens.lift_quantities(problem, x_of(theta), sens.params_of(theta, result.task, names))[i]
+
+    assert np.allclose(jax.jit(jax.grad(peak))(theta0), s.jacobian[i], rtol=1e-8, atol=1e-10)
+
+
+def test_first_order_prediction_and_warm_start(base, resolved):
+    result, s = base
+    _, full = resolved
+    p = sens.predict(NEW_TASK, s)
+    assert p.parameters == s.parameters and p.delta[s.parameters.index("box_mass")] == pytest.approx(1.0)
+    i = s.quantities.index("objective_physical")
+    solved = sens.evaluate_quantities(SMALL, NEW_TASK, full.x)[0]
+    # first order beats the stored lift (zeroth order) for the objective and in x
+    assert abs(p.first_order[i] - solved[i]) < 0.25 * abs(s.values[i] - solved[i])
+    assert np.linalg.norm(p.x - full.x) < np.linalg.norm(result.x - full.x)
+    # and the predicted lift is closer to feasible than the stored one
+    _, stored_violation = sens.evaluate_quantities(SMALL, NEW_TASK, result.x)
+    assert p.max_violation < 0.5 * stored_violation
+    warm = solve_tasks([NEW_TASK], SMALL, settings=SETTINGS, x0=p.x[None])[0]
+    assert warm.status == "converged"
+    assert warm.objective == pytest.approx(full.objective, rel=1e-3)
+    with pytest.raises(JaxliftError, match="human_height"):
+        s.first_order(NEW_TASK.replace(human_height=1.8))
+
+
+def test_cli_sensitivity_json_and_table(base, monkeypatch):
+    from jaxlift import cli
+
+    result, s = base
+    monkeypatch.setattr(cli, "enable_compilation_cache", lambda *a, **k: None)  # keep the tests' cache
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert cli.main(["sensitivity", "--n-ctrl", "6", "--n-time", "5", "--json"]) == 0
+    data = json.loads(out.getvalue())
+    assert data["parameters"]["box_mass"]["unit"] == "kg"
+    row = data["quantities"]["peak_torque.shoulder_flexion"]
+    assert row["unit"] == "N·m"
+    assert row["derivatives"]["box_mass"] == pytest.approx(
+        s.derivative("peak_torque.shoulder_flexion", "box_mass")
+    )
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        cli.main(["sensitivity", "--n-ctrl", "6", "--n-time", "5", "--quantities", "objective_physical"])
+    text = out.getvalue()
+    assert "/box_mass (kg)" in text and "objective_physical (N²·m²·s)" in text
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--param", "nope"], "unknown task parameters"),
+        (["--lift", "2"], "need --db"),
+        (["--mass", "-2"], "box_mass must be positive"),
+        (["--tol", "0"], "--tol"),
+    ],
+)
+def test_cli_sensitivity_bad_input_is_one_line(args, message):
+    run = subprocess.run(
+        [sys.executable, "-m", "jaxlift.cli", "sensitivity", *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert run.returncode == 2, run.stderr
+    assert run.stderr.strip().count("\n") == 0 and message in run.stderr
