@@ -446,6 +446,12 @@ def cmd_paper(args) -> int:
     return 0 if lift.converged else 1
 
 
+SENSITIVITY_ROBOT_WEIGHT = 0.01
+"""``jaxlift sensitivity``'s default robot torque weight: with 0 (the paper's objective) the
+robot's redundant joints are undetermined and x*(θ) is not differentiable
+(:mod:`jaxlift.sensitivity`)."""
+
+
 def cmd_sensitivity(args) -> int:
     """Derivatives of an optimal lift w.r.t. its task parameters (a table), or a first-order
     prediction of a new lift from the nearest stored one; exit 1 when a solve did not converge."""
@@ -455,25 +461,25 @@ def cmd_sensitivity(args) -> int:
     from jaxlift.lift import solve_task
     from jaxlift.problem import ProblemConfig
 
-    if args.tol is not None and not (np.isfinite(args.tol) and args.tol > 0):
-        raise JaxliftError(f"--tol must be a positive number, got {args.tol}")
-    settings = sens.TIGHT
-    if args.tol is not None:
-        settings = settings._replace(tol_violation=args.tol, tol_stationarity=args.tol)
     task_flags = args.task or any(getattr(args, f) is not None for f in ("mass", "duration", "start", "goal"))
     if args.db is None and (args.lift is not None or args.predict):
         raise JaxliftError("--lift and --predict need --db DB")
     if args.solve and not args.predict:
         raise JaxliftError("--solve goes with --predict")
-    if args.db is not None and (args.n_ctrl is not None or args.n_time is not None):
-        raise JaxliftError("a database has its own configuration: drop --n-ctrl / --n-time with --db")
+    own_config = (args.n_ctrl, args.n_time, args.robot_weight)
+    if args.db is not None and any(v is not None for v in own_config):
+        raise JaxliftError("a database has its own configuration: drop --n-ctrl / --n-time / --robot-weight")
     if args.db is not None and not args.predict and task_flags:
         raise JaxliftError("with --db, the task flags go with --predict (--lift I picks a stored lift)")
     if args.predict and args.lift is not None:
         raise JaxliftError("--predict uses the nearest stored lift; drop --lift")
+    if args.robot_weight is not None and not (np.isfinite(args.robot_weight) and args.robot_weight >= 0):
+        raise JaxliftError(f"--robot-weight must be a non-negative number, got {args.robot_weight}")
     names = None if args.param is None else sens.parameter_names(args.param)
+    if args.solver == "ipopt":
+        sens.require_ipopt()
     if args.predict:
-        return _sensitivity_predict(args, sens, names, settings)
+        return _sensitivity_predict(args, sens, names)
     names = names or sens.DEFAULT_PARAMETERS
     if args.db is not None:
         from jaxlift.database import LiftDB
@@ -483,19 +489,28 @@ def cmd_sensitivity(args) -> int:
         stored = db.lift(index)
         if stored.status != "converged":
             raise JaxliftError(f"{args.db}: lift {index} did not converge ({stored.status})")
-        result = sens.solve_stored(stored, settings)
-        source = f"lift {index} of {args.db}, re-solved from its x"
+        if args.solver == "ipopt":
+            result = sens.solve_stored(stored)
+        else:
+            result = solve_task(stored.task, stored.config, settings=sens.TIGHT, x0=stored.x)
+        source = f"lift {index} of {args.db}, re-solved from its x by {args.solver}"
     else:
         defaults = ProblemConfig()
         config = ProblemConfig(
             n_ctrl=defaults.n_ctrl if args.n_ctrl is None else args.n_ctrl,
             n_time=defaults.n_time if args.n_time is None else args.n_time,
+            robot_weight=SENSITIVITY_ROBOT_WEIGHT if args.robot_weight is None else args.robot_weight,
         )
-        result, source = solve_task(task_from_args(args), config, settings=settings), "solved"
+        task = task_from_args(args)
+        if args.solver == "ipopt":
+            result = sens.solve(task, config)
+        else:
+            result = solve_task(task, config, settings=sens.TIGHT)
+        source = f"solved by {args.solver}"
     if not result.converged:
         print(
-            f"jaxlift: the lift did not converge to {settings.tol_violation:g} ({result.status} after "
-            f"{result.iterations} iterations); try a looser --tol",
+            f"jaxlift: the lift did not converge to tight tolerances ({result.status} after "
+            f"{result.iterations} iterations)",
             file=sys.stderr,
         )
         return 1
@@ -508,36 +523,42 @@ def cmd_sensitivity(args) -> int:
             raise JaxliftError(f"unknown quantities {unknown}; known: {', '.join(s.quantities)}")
     if args.json:
         solve = {
+            "solver": args.solver,
             "status": result.status,
             "iterations": result.iterations,
             "max_violation": result.max_violation,
             "solve_time_s": result.solve_time_s,
-            "settings": settings._asdict(),
         }
-        print(json.dumps(s.to_dict() | {"source": source, "solve": solve}))
+        print(json.dumps(s.to_dict() | {"source": source, "solve": solve, "well_posed": s.well_posed}))
         return 0
-    task = result.task
+    task, c = result.task, result.config
     print(
         f"sensitivities of the lift of a {task.box_mass:g} kg box in {task.duration:g} s, "
         f"{task.box_start} -> {task.box_goal} m ({source}: {result.status} after {result.iterations} "
-        f"iterations, n_ctrl={result.config.n_ctrl}, n_time={result.config.n_time})"
+        f"iterations; n_ctrl={c.n_ctrl}, n_time={c.n_time}, robot_weight={c.robot_weight:g})"
     )
     d = s.diagnostics
     print(
-        f"KKT system: relative residual {d['kkt_residual']:.1e}, dual residual {d['dual_residual']:.1e}; "
-        f"{d['n_active_inequalities']} active inequalities, {d['n_active_bounds']} active bounds, "
-        f"{d['n_ambiguous']} ambiguous; {d['n_negative_eigenvalues']} negative eigenvalues for "
-        f"{d['n_constraints_active']} active constraints"
+        f"KKT system: dual residual {d['dual_residual']:.1e}, solve residual {d['kkt_residual']:.1e}, "
+        f"consistency {d['consistency']:.1e}; {d['n_active_inequalities']} active inequalities, "
+        f"{d['n_active_bounds']} active bounds, {d['n_ambiguous']} weakly active"
     )
+    if not s.well_posed:
+        print(
+            "warning: dx is not reliable here (no accurate KKT point, or x* not unique: with "
+            "robot_weight = 0 the robot's redundant joints are free); only the objective rows "
+            "(envelope theorem) are",
+            file=sys.stderr,
+        )
     print("rows: quantity (unit); columns: d / d parameter (unit), in quantity unit per parameter unit")
     print(s.table(quantities))
     return 0
 
 
-def _sensitivity_predict(args, sens, names, settings) -> int:
+def _sensitivity_predict(args, sens, names) -> int:
     """``jaxlift sensitivity --db DB --predict``: the nearest stored lift stepped along its
-    sensitivities; with ``--solve`` also the full solves from that prediction and from the default
-    guess (default solver settings, as a database build)."""
+    sensitivities; with ``--solve`` also the full solves (the batched solver, default settings, as
+    a database build) from that prediction and from the default guess."""
     import json
 
     from jaxlift.database import LiftDB
@@ -545,7 +566,7 @@ def _sensitivity_predict(args, sens, names, settings) -> int:
 
     db = LiftDB(args.db)
     task = task_from_args(args)
-    p = sens.predict_from_database(db, task, names, settings=settings)
+    p = sens.predict_from_database(db, task, names)
     units = p.base.quantity_units
     rows = {
         q: {"unit": u, "stored": float(a), "first_order": float(b), "at_predicted_x": float(c)}
@@ -716,11 +737,21 @@ def build_parser() -> argparse.ArgumentParser:
     sens.add_argument(
         "--solve", action="store_true", help="with --predict: also solve the task (from the prediction, cold)"
     )
+    sens.add_argument(
+        "--solver",
+        choices=["ipopt", "alm"],
+        default="ipopt",
+        help="the solver whose KKT point is differentiated (default ipopt: accurate multipliers)",
+    )
+    sens.add_argument(
+        "--robot-weight",
+        type=float,
+        metavar="W",
+        help=f"weight of the robot's torques in the objective (default {SENSITIVITY_ROBOT_WEIGHT}: "
+        "makes the optimal lift unique)",
+    )
     sens.add_argument("--n-ctrl", type=int, metavar="N", help="control points per DOF (default 8)")
     sens.add_argument("--n-time", type=int, metavar="N", help="time points (default 11)")
-    sens.add_argument(
-        "--tol", type=float, metavar="TOL", help="solver tolerance on violation and KKT error (default 1e-9)"
-    )
     sens.add_argument("--json", action="store_true", help="print one JSON object")
     sens.set_defaults(func=cmd_sensitivity)
 

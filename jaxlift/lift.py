@@ -31,10 +31,10 @@ class LiftResult:
     human_tau (n_time, 13), robot_tau (n_time, 10): N·m (N for prismatic DOFs).  box_residual
     (n_time, 6): the box's Newton-Euler residual.  human_wrench, robot_wrench (n_time, 6): force
     (N) and couple (N·m) each agent applies on the box, world frame.  x: the solver's variables.
-    state: the batched solver's final :class:`~jaxlift.solvers.alm.State` of this lift (NumPy
-    leaves: x, the multipliers lam and z, the slacks s, penalty, barrier) — what
-    :mod:`jaxlift.sensitivity` differentiates the KKT conditions with; None for IPOPT and for
-    lifts read from a database.
+    state: the solver's final :class:`~jaxlift.solvers.alm.State` of this lift (NumPy leaves: x,
+    the multipliers lam and z, the slacks s, penalty, barrier; for IPOPT its multipliers in that
+    layout with penalty 0, :func:`ipopt_state`) — what :mod:`jaxlift.sensitivity` differentiates
+    the KKT conditions with; None for lifts read from a database.
     """
 
     task: LiftTask
@@ -160,11 +160,14 @@ def solve_tasks(
     settings: alm.Settings = alm.Settings(),
     x0: np.ndarray | None = None,
     devices=None,
+    ipopt_options: dict | None = None,
 ) -> list[LiftResult]:
     """Solve ``tasks`` (one compiled batched call for ``solver="alm"``, sharded over ``devices``
     — default all JAX devices; one IPOPT run per task for ``"ipopt"``).
 
     x0: (len(tasks), n_variables) warm starts; default :meth:`LiftProblem.initial_guess`.
+    ipopt_options: keyword arguments of :func:`jaxlift.solvers.ipopt.solve_ipopt` (``tol``,
+    ``constr_viol_tol``, ``options``, ...) for ``solver="ipopt"``.
     The compile time is reported on the first result of a fresh shape (0 when cached).
     """
     if solver not in SOLVERS:
@@ -183,9 +186,11 @@ def solve_tasks(
     if solver == "ipopt":
         from jaxlift.solvers.ipopt import solve_ipopt
 
-        runs = [solve_ipopt(problem, p, x_start) for p, x_start in zip(params, x0, strict=True)]
+        options = ipopt_options or {}
+        runs = [solve_ipopt(problem, p, x_start, **options) for p, x_start in zip(params, x0, strict=True)]
+        evs = evaluations(np.stack([r.x for r in runs]))
         results = []
-        for task, r, ev in zip(tasks, runs, evaluations(np.stack([r.x for r in runs])), strict=True):
+        for task, r, ev, b in zip(tasks, runs, evs, bounds, strict=True):
             results.append(
                 _result(
                     problem,
@@ -199,6 +204,7 @@ def solve_tasks(
                     iterations=r.iterations,
                     solve_s=r.solve_time_s,
                     compile_s=r.compile_time_s,
+                    state=ipopt_state(r, ev, *b),
                 )
             )
         return results
@@ -236,6 +242,37 @@ def solve_tasks(
             )
         )
     return results
+
+
+def ipopt_state(run, ev, lo, hi) -> alm.State:
+    """An IPOPT run (:class:`~jaxlift.solvers.ipopt.IpoptResult`) as the batched solver's
+    :class:`~jaxlift.solvers.alm.State` at its solution ``ev`` (its evaluation): ``lam`` the
+    equality multipliers (penalty 0, so the KKT multipliers are ``lam``), ``z`` the multipliers
+    of ``G = [g, lo − x, x − hi]`` and ``s = max(−G, 0)`` (1 for a missing bound, as the batched
+    solver's constant row)."""
+    m_eq = ev.eq.shape[0]
+    x = np.asarray(run.x)
+    has_lo, has_hi = lo > -alm.NO_BOUND, hi < alm.NO_BOUND
+    G = np.concatenate([ev.ineq, np.where(has_lo, lo - x, -1.0), np.where(has_hi, x - hi, -1.0)])
+    z_lo, z_hi = run.bound_multipliers
+    nan = np.asarray(np.nan)
+    return alm.State(
+        x=x,
+        lam=np.asarray(run.multipliers[:m_eq]),
+        z=np.concatenate([run.multipliers[m_eq:], np.where(has_lo, z_lo, 0.0), np.where(has_hi, z_hi, 0.0)]),
+        s=np.maximum(-G, 0.0),
+        penalty=np.asarray(0.0),
+        barrier=np.asarray(0.0),
+        objective=np.asarray(run.objective),
+        violation=np.asarray(run.max_violation),
+        kkt_error=nan,
+        outer=np.asarray(0),
+        iterations=np.asarray(run.iterations),
+        status=np.asarray(alm.CONVERGED if run.status == "converged" else alm.ITERATION_LIMIT),
+        eq_violation_last=nan,
+        regularization=np.asarray(0.0),
+        theta_init=nan,
+    )
 
 
 def solve_task(task: LiftTask, config: ProblemConfig = ProblemConfig(), **kwargs) -> LiftResult:

@@ -255,7 +255,8 @@ def make_params(task: LiftTask, overrides: dict | None = None) -> LiftParams:
     robot = models.sawyer(position=v["robot_position"], yaw=np.pi, pedestal_height=v["robot_base_height"])
     box = models.box(v["box_mass"], v["box_size"])
     # grasp points in the box's last DH frame: at zero rotation that frame is turned w.r.t. the world
-    R0 = xp.asarray(forward_kinematics_compiled(box, np.zeros(box.n)))[-1, :3, :3]
+    with jax.ensure_compile_time_eval():  # concrete for a concrete box, also inside a trace
+        R0 = xp.asarray(forward_kinematics_compiled(box, np.zeros(box.n)))[-1, :3, :3]
     human_grasp, robot_grasp = grasp_points(xp.asarray(v["box_size"], dtype=float))
     return LiftParams(
         human=human,

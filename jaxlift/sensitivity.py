@@ -32,12 +32,25 @@ per unit of each parameter (per kg, per m, per s).  Quantities (:func:`lift_quan
 physical units (objective_physical N²·m²·s, torques N·m, forces N); their derivatives are in
 those units per parameter unit.
 
-**Accuracy limits.**  The derivative is that of the local solution the solver found, with its
-active set held: it is exact for a small step only while no constraint enters or leaves the
-active set (``n_ambiguous`` counts constraints with z and s within a factor 100 of each other,
-where that may happen within a small step) and it inherits the solve's tolerances (use tight
-ones: :data:`TIGHT`).  The NLP has many local solutions; a re-solve from another start may land
-on another one, with other derivatives.
+**Where the KKT point comes from.**  The derivative is only as good as the multipliers.  IPOPT
+(:func:`solve`, tolerances :data:`TIGHT_IPOPT`) gives KKT points whose Lagrangian gradient
+vanishes to ~1e-12; the batched solver's "converged" lifts do not: its stationarity test divides
+the dual residual by the mean |z|, which the box's always-zero "progress" rows (q̇ = 0 at both
+ends: g ≡ 0 with a zero gradient) drive to ~1e9, so it stops with ‖∇ₓL‖∞ ~ 0.1 (measured,
+``experiments/README.md``).  ``diagnostics["dual_residual"]`` shows which kind a lift is.
+
+**Well-posedness.**  With the paper's objective (human torques only, ``robot_weight = 0``) the
+robot's redundant joints are not determined: any robot posture that reaches the grasp within its
+limits is optimal, the reduced Hessian has (near-)zero eigenvalues in robot directions, several
+robot constraints are weakly active, and x*(θ) is neither unique nor differentiable (central
+differences of re-solves do not converge as the step shrinks).  The optimal *value*'s derivative
+still exists and is computed by the envelope theorem, ``d f*/dθ = ∂L/∂θ`` (the ``objective``
+rows); ``diagnostics["consistency"]`` compares it with the chain rule through dx (small only
+where dx is meaningful).  A small robot torque weight (``ProblemConfig(robot_weight=0.01)``:
+about 1 % of the objective) makes the NLP well-posed; there the derivatives agree with re-solves
+to 4e-4 (``tests/test_sensitivity.py``).  ``n_ambiguous`` counts constraints with z and s within a
+factor 100 of each other (weakly active: the active set may change within a small step).  The
+NLP has many local solutions; a re-solve from another start may land on another one.
 """
 
 from __future__ import annotations
@@ -101,9 +114,13 @@ DEFAULT_PARAMETERS = (
 """The parameters a sensitivity table shows by default (``"all"``: :data:`ALL_PARAMETERS`)."""
 
 TIGHT = alm.Settings(tol_violation=1e-9, tol_stationarity=1e-9, barrier_min=1e-12, max_iterations=1000)
-"""Solver settings for lifts to differentiate: KKT conditions to 1e-9 (the defaults stop at 1e-6)."""
+"""Batched-solver settings for lifts to differentiate (KKT conditions to 1e-9; the batched solver
+rarely meets them on the lifting NLP: see the module docstring)."""
 
-RCOND = 1e-12
+TIGHT_IPOPT = {"tol": 1e-10, "constr_viol_tol": 1e-10}
+"""IPOPT options (:func:`jaxlift.solvers.ipopt.solve_ipopt`) of :func:`solve`."""
+
+RCOND = 1e-10
 """Eigenvalues of the KKT matrix below this fraction of the largest are dropped (pseudo-inverse)."""
 
 _FIELDS = tuple(dict.fromkeys(p.field for p in PARAMETERS.values()))
@@ -304,9 +321,10 @@ def _factor(problem: LiftProblem, point: KKTPoint, params, active_ratio: float, 
     return _System(K, w, V, inverse, free, active, ambiguous)
 
 
-def _rhs(problem: LiftProblem, point: KKTPoint, human_sex: str, values, dvalues, system: _System):
-    """The right-hand side (N,) of the KKT system for a tangent ``dvalues`` (20,) of all the
-    continuous task values: −[∂(∇ₓL)/∂θ; ∂c/∂θ; ∂g_A/∂θ] · dθ (masked)."""
+def _pieces(problem: LiftProblem, point: KKTPoint, human_sex: str, values, dvalues):
+    """Derivatives along ``dvalues`` (20,) of all the continuous task values, at fixed (x, ν, z):
+    ``(∂(∇ₓL)/∂θ, ∂c/∂θ, ∂g/∂θ, ∂L/∂θ) · dθ`` with ``L = f + νᵀc + z_gᵀg`` (the bounds do not
+    depend on θ).  The last is the optimal value's derivative (envelope theorem)."""
     x, nu, z, _ = point
     zg = z[: problem.n_ineq]
 
@@ -318,19 +336,28 @@ def _rhs(problem: LiftProblem, point: KKTPoint, human_sex: str, values, dvalues,
             return ev.objective + nu @ ev.eq + zg @ ev.ineq
 
         ev = problem.evaluate(x, params)
-        return jax.grad(lagrangian)(x), ev.eq, ev.ineq
+        value, gradient = jax.value_and_grad(lagrangian)(x)
+        return gradient, ev.eq, ev.ineq, value
 
-    _, (d_grad, d_eq, d_ineq) = jax.jvp(pieces, (values,), (dvalues,))
+    return jax.jvp(pieces, (values,), (dvalues,))[1]
+
+
+def _rhs(system: _System, pieces):
+    """The right-hand side (N,) of the KKT system: −[∂(∇ₓL)/∂θ; ∂c/∂θ; ∂g_A/∂θ] · dθ (masked)."""
+    d_grad, d_eq, d_ineq, _ = pieces
     return -jnp.concatenate([system.free * d_grad, d_eq, system.active * d_ineq])
 
 
 def _solve(system: _System, rhs):
-    return system.V @ (system.inverse * (system.V.T @ rhs))
+    """The pseudo-inverse solution of ``K d = rhs`` (rhs (N,) or (N, k))."""
+    coefficients = system.V.T @ rhs
+    scale = system.inverse if rhs.ndim == 1 else system.inverse[:, None]
+    return system.V @ (scale * coefficients)
 
 
 def _tangent(problem, point, human_sex, values, dvalues, system):
     """dx (n,) along ``dvalues``."""
-    d = _solve(system, _rhs(problem, point, human_sex, values, dvalues, system))
+    d = _solve(system, _rhs(system, _pieces(problem, point, human_sex, values, dvalues)))
     return d[: point.x.shape[0]] * system.free
 
 
@@ -363,6 +390,7 @@ def optimal_x(
     config: ProblemConfig = ProblemConfig(),
     parameters: Sequence[str] | None = None,
     *,
+    solver: str = "ipopt",
     settings: alm.Settings = TIGHT,
     x0=None,
     active_ratio: float = 1.0,
@@ -371,29 +399,59 @@ def optimal_x(
     """θ ↦ x*(θ): the optimal lift's variables (n,) as a JAX function of the task parameters
     ``parameters`` (k,) around ``task`` (the others stay ``task``'s).
 
-    The forward pass solves the NLP with :func:`jaxlift.solvers.alm.solve` (pure JAX) from ``x0``
-    (default :meth:`LiftProblem.initial_guess`); where it does not converge, x is NaN.  The
-    derivative (``jax.jvp``, ``jax.jacobian``, ``jax.grad`` of a function of x) solves the KKT
-    system at the solution (module docstring).  ``jit`` and ``vmap`` it (over θ: one solve per
-    instance)."""
+    The forward pass solves the NLP from ``x0`` (default :meth:`LiftProblem.initial_guess`):
+    ``solver="ipopt"`` (default) runs :func:`solve` on the host through ``jax.pure_callback``
+    (under ``vmap`` one task after another); ``"alm"`` runs :func:`jaxlift.solvers.alm.solve`
+    inside the program with ``settings`` (pure JAX, but its points are not accurate KKT points:
+    module docstring).  Where the solve does not converge, x is NaN.  The derivative
+    (``jax.jvp``, ``jax.jacobian``, ``jax.grad`` of a function of x) solves the KKT system at the
+    solution.  ``jit`` and ``vmap`` it over θ."""
     names = parameter_names(parameters)
+    if solver not in ("ipopt", "alm"):
+        raise JaxliftError(f"solver must be 'ipopt' or 'alm', got {solver!r}")
     problem = LiftProblem(config)
-    params0 = make_params(task)
-    lo, hi = problem.bounds(params0)
-    functions = problem.solver_functions()
     base, idx = jnp.asarray(task_values(task)), _indices(names)
+    start = None if x0 is None else np.asarray(x0, dtype=float)
+    if solver == "ipopt":
+        require_ipopt()
+        forward = _ipopt_forward(problem, task, start)
+    else:
+        lo, hi = problem.bounds(make_params(task))
+        functions = problem.solver_functions()
 
-    def forward(values, start):
-        params = _params(values, task.human_sex)
-        guess = problem.initial_guess(params) if start is None else start
-        state = alm.solve(functions, guess, params, lo, hi, settings)
-        point = kkt_point(problem, state, params)
-        ok = state.status == alm.CONVERGED
-        return point._replace(x=jnp.where(ok, point.x, jnp.nan))
+        def forward(values, aux):
+            params = _params(values, task.human_sex)
+            guess = problem.initial_guess(params) if start is None else jnp.asarray(start)
+            state = alm.solve(functions, guess, params, lo, hi, settings)
+            point = kkt_point(problem, state, params)
+            return point._replace(x=jnp.where(state.status == alm.CONVERGED, point.x, jnp.nan))
 
     f = _differentiable(problem, task.human_sex, forward, active_ratio, rcond)
-    start = None if x0 is None else jnp.asarray(x0)
-    return lambda theta: f(base.at[idx].set(theta), start)
+    return lambda theta: f(base.at[idx].set(theta), None)
+
+
+def _ipopt_forward(problem: LiftProblem, task: LiftTask, start):
+    """``forward(values, aux) -> KKTPoint`` solving with IPOPT on the host (pure_callback)."""
+    n, m_eq, m_g = problem.n_variables, problem.n_eq, problem.n_ineq + 2 * problem.n_variables
+    dtype = jnp.float64
+
+    def host(values):
+        result = solve(task_with(task, ALL_PARAMETERS, np.asarray(values)), problem.config, x0=start)
+        ok = result.converged
+        st = result.state
+        return (
+            np.where(ok, st.x, np.nan).astype(np.float64),
+            np.asarray(st.lam, np.float64),
+            np.asarray(st.z, np.float64),
+            np.asarray(st.s, np.float64),
+        )
+
+    shapes = tuple(jax.ShapeDtypeStruct(shape, dtype) for shape in ((n,), (m_eq,), (m_g,), (m_g,)))
+
+    def forward(values, aux):
+        return KKTPoint(*jax.pure_callback(host, shapes, values, vmap_method="sequential"))
+
+    return forward
 
 
 def optimal_x_at(
@@ -452,11 +510,24 @@ class Sensitivities:
     quantities (m,), quantity_units (m,), values (m,): :func:`lift_quantities` at the lift.
     jacobian (m, k): d quantity / d parameter (quantity unit per parameter unit).  dx (n, k): d x /
     d parameter (x scaled, :class:`~jaxlift.problem.LiftProblem`'s layout).  x (n,): the lift.
+    The ``objective`` and ``objective_physical`` rows come from the envelope theorem (exact even
+    where dx is not unique), the others from the chain rule through dx.
     diagnostics: ``kkt_residual`` (relative residual of the least-squares KKT solve, worst
-    column), ``dual_residual`` (‖∇ₓL‖∞ at the multipliers), ``n_active_inequalities``,
-    ``n_active_bounds``, ``n_ambiguous`` (z / s within [0.01, 100]), ``n_negative_eigenvalues``,
-    ``n_constraints_active`` (equalities + active inequalities: the inertia should match it).
+    column), ``dual_residual`` (‖∇ₓL‖∞ at the multipliers: ~1e-12 for an IPOPT point),
+    ``consistency`` (the objective's derivatives through dx against the envelope's, relative:
+    small where dx is meaningful), ``n_active_inequalities``, ``n_active_bounds``,
+    ``n_ambiguous`` (z / s within [0.01, 100]), ``n_negative_eigenvalues`` and
+    ``n_constraints_active`` (equalities + active inequalities: at a strict local minimum with
+    independent active constraints the two are equal), ``n_dropped_eigenvalues`` (below
+    :data:`RCOND`), ``smallest_eigenvalue_ratio`` (the smallest kept |eigenvalue| over the
+    largest).
     """
+
+    @property
+    def well_posed(self) -> bool:
+        """Whether dx (and the rows through it) can be trusted: a KKT point (dual residual below
+        1e-7) where the chain rule reproduces the envelope derivative to 1e-3."""
+        return self.diagnostics["dual_residual"] < 1e-7 and self.diagnostics["consistency"] < 1e-3
 
     task: LiftTask
     config: ProblemConfig
@@ -559,7 +630,8 @@ def _sensitivity_function(config: ProblemConfig, human_sex: str, names: tuple[st
     def one(point: KKTPoint, values):
         params = _params(values, human_sex)
         system = _factor(problem, point, params, active_ratio, rcond)
-        rhs = jax.vmap(lambda dv: _rhs(problem, point, human_sex, values, dv, system))(basis).T  # (N, k)
+        pieces = jax.vmap(lambda dv: _pieces(problem, point, human_sex, values, dv))(basis)
+        rhs = jax.vmap(lambda p: _rhs(system, p))(pieces).T  # (N, k)
         d = _solve(system, rhs)
         dx = d[: point.x.shape[0]] * system.free[:, None]
         residual = jnp.linalg.norm(system.K @ d - rhs, axis=0) / jnp.maximum(
@@ -571,17 +643,28 @@ def _sensitivity_function(config: ProblemConfig, human_sex: str, names: tuple[st
 
         theta = values[idx]
         q = q_of(point.x, theta)
-        jacobian = jax.jacrev(q_of, argnums=0)(point.x, theta) @ dx + jax.jacfwd(q_of, argnums=1)(
-            point.x, theta
-        )
+        q_theta = jax.jacfwd(q_of, argnums=1)(point.x, theta)  # (m, k) at fixed x
+        chain = jax.jacrev(q_of, argnums=0)(point.x, theta) @ dx + q_theta
+        # the objective by the envelope theorem, d f*/dθ = ∂L/∂θ; objective_physical = ref(θ) f with
+        # ref = physical / scaled independent of x
+        envelope = pieces[3]
+        ref = q[1] / q[0]
+        d_ref = (q_theta[1] - ref * q_theta[0]) / q[0]
+        jacobian = chain.at[0].set(envelope).at[1].set(d_ref * q[0] + ref * envelope)
+        kept = system.inverse != 0.0
         diagnostics = {
             "kkt_residual": jnp.max(residual),
             "dual_residual": jnp.max(jnp.abs(_dual_residual(problem, point.x, point.nu, point.z, params))),
+            "consistency": jnp.max(jnp.abs(chain[0] - envelope))
+            / jnp.maximum(jnp.max(jnp.abs(envelope)), 1e-300),
             "n_active_inequalities": jnp.sum(system.active).astype(int),
             "n_active_bounds": jnp.sum(1.0 - system.free).astype(int),
             "n_ambiguous": system.ambiguous.astype(int),
             "n_negative_eigenvalues": jnp.sum(system.w < 0).astype(int),
             "n_constraints_active": (problem.n_eq + jnp.sum(system.active)).astype(int),
+            "n_dropped_eigenvalues": jnp.sum(~kept).astype(int),
+            "smallest_eigenvalue_ratio": jnp.min(jnp.where(kept, jnp.abs(system.w), jnp.inf))
+            / jnp.max(jnp.abs(system.w)),
         }
         return dx, jacobian, q, diagnostics
 
@@ -592,12 +675,14 @@ def _sensitivity_function(config: ProblemConfig, human_sex: str, names: tuple[st
 def sensitivities(
     results, parameters: str | Sequence[str] | None = None, *, active_ratio: float = 1.0, rcond: float = RCOND
 ):
-    """The :class:`Sensitivities` of solved lifts (a :class:`~jaxlift.lift.LiftResult` of the
-    batched solver, or a list of them: one compiled, vmapped call per configuration and sex).
+    """The :class:`Sensitivities` of solved lifts (a :class:`~jaxlift.lift.LiftResult`, or a
+    list of them: one compiled, vmapped call per configuration and sex).
 
     parameters: names (:func:`parameter_names`; default :data:`DEFAULT_PARAMETERS`).  The lifts
-    must have converged and carry their solver state (:func:`jaxlift.lift.solve_tasks`; for a
-    stored lift, :func:`solve_stored`)."""
+    must have converged and carry their solver state: solve them with :func:`solve` (IPOPT, tight:
+    true KKT points), or :func:`jaxlift.lift.solve_tasks` (the batched solver's points are not
+    KKT points to better than ~0.1: see the module docstring and ``diagnostics``); a stored lift
+    with :func:`solve_stored`."""
     single = not isinstance(results, (list, tuple))
     results = [results] if single else list(results)
     names = parameter_names(parameters)
@@ -629,13 +714,38 @@ def sensitivities(
     return out[0] if single else out
 
 
-def solve_stored(lift, settings: alm.Settings = TIGHT):
-    """Re-solve a stored lift (a :class:`~jaxlift.lift.LiftResult` read from a database, which has
-    x but no multipliers) from its own x with ``settings``: the result carries the solver state
-    that :func:`sensitivities` needs (it costs one solve)."""
+def require_ipopt() -> None:
+    try:
+        import cyipopt  # noqa: F401
+    except ImportError:
+        raise JaxliftError(
+            "sensitivities need IPOPT's KKT points: pip install 'jaxlift[ipopt]' (cyipopt)"
+        ) from None
+
+
+def solve(tasks, config: ProblemConfig = ProblemConfig(), *, x0=None):
+    """Solve ``tasks`` (a :class:`LiftTask` or a list) with IPOPT to :data:`TIGHT_IPOPT`, one by
+    one: lifts that carry their KKT point (``result.state``) for :func:`sensitivities`.  x0: (n,)
+    or (len(tasks), n) starts (default :meth:`LiftProblem.initial_guess`)."""
     from jaxlift.lift import solve_tasks
 
-    return solve_tasks([lift.task], lift.config, settings=settings, x0=np.asarray(lift.x)[None])[0]
+    require_ipopt()
+    single = isinstance(tasks, LiftTask)
+    tasks = [tasks] if single else list(tasks)
+    if x0 is not None:
+        x0 = np.asarray(x0, dtype=float)
+        x0 = np.broadcast_to(x0, (len(tasks), x0.shape[-1])) if x0.ndim == 1 else x0
+    results = solve_tasks(tasks, config, solver="ipopt", x0=x0, ipopt_options=TIGHT_IPOPT)
+    return results[0] if single else results
+
+
+def solve_stored(lifts):
+    """Re-solve stored lifts (:class:`~jaxlift.lift.LiftResult` read from a database: x but no
+    multipliers) with :func:`solve`, each from its own x, in its own configuration."""
+    single = not isinstance(lifts, (list, tuple))
+    lifts = [lifts] if single else list(lifts)
+    out = [solve(lift.task, lift.config, x0=lift.x) for lift in lifts]
+    return out[0] if single else out
 
 
 # --------------------------------------------------------------------------------------------
@@ -753,22 +863,18 @@ def predict(tasks, base: Sensitivities | Sequence[Sensitivities], rows=None, dis
     return out[0] if single else out
 
 
-def predict_from_database(db, tasks, parameters: str | Sequence[str] | None = None, *, settings=TIGHT):
+def predict_from_database(db, tasks, parameters: str | Sequence[str] | None = None):
     """Predict ``tasks`` (one or a list) from the nearest converged lifts of ``db`` (a
     :class:`~jaxlift.database.LiftDB`): each nearest lift is re-solved from its stored x
     (:func:`solve_stored`, for its multipliers), differentiated in ``parameters`` (default: the
     parameters in which the tasks differ from their lifts) and stepped along (:func:`predict`)."""
-    from jaxlift.lift import solve_tasks
-
     single = isinstance(tasks, LiftTask)
     tasks = [tasks] if single else list(tasks)
     indices, distances = db.nearest(tasks, k=1)
     rows, distances = indices[:, 0], distances[:, 0]
     unique = sorted(set(int(r) for r in rows))
     stored = [db.lift(r) for r in unique]
-    polished = solve_tasks(
-        [s.task for s in stored], db.config, settings=settings, x0=np.stack([s.x for s in stored])
-    )
+    polished = solve_stored(stored)
     for r, p in zip(unique, polished, strict=True):
         if not p.converged:
             raise JaxliftError(f"{db.path}: lift {r} did not re-converge ({p.status}) to tight tolerances")

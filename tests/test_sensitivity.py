@@ -1,9 +1,11 @@
 """Sensitivities of optimal lifts (jaxlift.sensitivity): the task parameters as a traceable input
-of the NLP, implicit derivatives against central finite differences of tight re-solves, the
+of the NLP, implicit derivatives against central finite differences of tight IPOPT re-solves, the
 differentiable x*(θ), first-order prediction and warm start, and `jaxlift sensitivity`.
 
-Compiles: one tight solve of one task, one tight batch of the finite-difference tasks, the
-sensitivity program, the quantity evaluation and the differentiable x*(θ) (forward and reverse)."""
+The configuration is the small one with a robot torque weight of 0.01: with the paper's objective
+(robot_weight = 0) the robot's redundant joints are undetermined and x*(θ) has no derivative
+(the module docstring).  Compiles: IPOPT's functions, the sensitivity program, the quantity
+evaluation and the differentiable x*(θ) (forward through IPOPT, and reverse)."""
 
 import contextlib
 import io
@@ -18,37 +20,34 @@ import pytest
 
 from jaxlift import JaxliftError
 from jaxlift import sensitivity as sens
-from jaxlift.lift import solve_tasks
 from jaxlift.problem import LiftProblem, ProblemConfig, make_params
 from jaxlift.task import paper_task
 
-SMALL = ProblemConfig(n_ctrl=6, n_time=5)
-SETTINGS = sens.TIGHT  # the one solver setting of this file (KKT conditions to 1e-9)
+SMALL = ProblemConfig(n_ctrl=6, n_time=5, robot_weight=0.01)
 STEPS = {"box_mass": 0.05, "box_goal_z": 0.002, "box_start_x": 0.002, "duration": 0.005}
-"""Central-difference steps (kg, m, m, s): small enough that no constraint changes its activity,
-large enough that the 1e-9 solves do not show."""
+"""Central-difference steps (kg, m, m, s): small enough for the O(h²) error to stay below 1e-3,
+large enough that the 1e-10 solves do not show."""
 NEW_TASK = paper_task().replace(box_mass=11.0, box_goal=(0.425, -0.23, 0.72))
 
 
 @pytest.fixture(scope="module")
 def base():
-    result = solve_tasks([paper_task()], SMALL, settings=SETTINGS)[0]
+    pytest.importorskip("cyipopt")
+    result = sens.solve(paper_task(), SMALL)
     assert result.status == "converged", (result.status, result.iterations)
     return result, sens.sensitivities(result)
 
 
 @pytest.fixture(scope="module")
-def resolved():
-    """Re-solves at θ ± h for each parameter of STEPS, and the new task, in one batch."""
-    base_task = paper_task()
+def resolved(base):
+    """IPOPT re-solves at θ ± h for each parameter of STEPS, and of the new task, all from the
+    base lift's x (the same local solution)."""
+    result, _ = base
     tasks = []
     for name, h in STEPS.items():
-        value = sens.task_values(base_task, [name])[0]
-        tasks += [
-            sens.task_with(base_task, [name], [value + h]),
-            sens.task_with(base_task, [name], [value - h]),
-        ]
-    results = solve_tasks([*tasks, NEW_TASK], SMALL, settings=SETTINGS)
+        value = sens.task_values(result.task, [name])[0]
+        tasks += [sens.task_with(result.task, [name], [value + sign * h]) for sign in (1, -1)]
+    results = sens.solve([*tasks, NEW_TASK], SMALL, x0=result.x)
     assert all(r.status == "converged" for r in results), [r.status for r in results]
     return {name: (results[2 * k], results[2 * k + 1]) for k, name in enumerate(STEPS)}, results[-1]
 
@@ -106,10 +105,11 @@ def test_params_are_a_traceable_function_of_the_task_parameters():
 def test_kkt_system_at_the_tight_solution(base):
     result, s = base
     d = s.diagnostics
-    assert d["dual_residual"] < 1e-7  # the multipliers fit the solution
+    assert d["dual_residual"] < 1e-9  # IPOPT's multipliers fit the solution
     assert d["kkt_residual"] < 1e-8  # the least-squares solve is consistent
+    assert d["consistency"] < 1e-4 and s.well_posed  # the chain rule through dx gives the envelope's
     assert d["n_active_inequalities"] + d["n_active_bounds"] > 0
-    # second-order condition: as many negative eigenvalues as independent active constraints
+    # second-order condition: no more negative eigenvalues than active constraints
     assert d["n_negative_eigenvalues"] <= d["n_constraints_active"]
     assert s.dx.shape == (LiftProblem(SMALL).n_variables, len(sens.DEFAULT_PARAMETERS))
     assert s.quantities[2:4] == ("peak_torque.trunk_lateral_bending", "peak_torque.trunk_flexion")
@@ -148,24 +148,38 @@ def test_control_point_derivatives_match_finite_differences(base, resolved):
     top = np.argsort(-np.abs(fd[:n_profile]))[:5]
     assert np.abs(fd[top]).min() > 0.1  # rad (or m) per m
     assert dx[top] == pytest.approx(fd[top], rel=0.01)
-    assert np.linalg.norm(dx - fd) <= 0.01 * np.linalg.norm(fd)
+    for name, h in STEPS.items():  # and all of x, every parameter
+        plus, minus = resolved[0][name]
+        fd = (plus.x - minus.x) / (2 * h)
+        assert np.linalg.norm(s.dx[:, s.parameters.index(name)] - fd) <= 0.01 * np.linalg.norm(fd), name
 
 
-def test_differentiable_optimal_x_forward_and_reverse(base):
-    """optimal_x_at: jax.jacfwd gives the table's dx, jax.grad of a quantity through it (reverse
-    mode over the custom JVP) gives the table's row."""
+def test_differentiable_optimal_x_forward_and_reverse(base, resolved):
+    """optimal_x (its forward pass solves with IPOPT, vmapped over θ) under jax.jacfwd gives the
+    table's dx at θ₀ and the re-solve's x at θ₀ + h; jax.grad of a quantity through optimal_x_at
+    (reverse mode over the custom JVP) gives the table's row."""
     result, s = base
-    names = s.parameters
-    x_of = sens.optimal_x_at(result, names)
-    theta0 = jnp.asarray(s.theta)
-    assert np.allclose(jax.jit(jax.jacfwd(x_of))(theta0), s.dx, rtol=1e-9, atol=1e-9)
+    names = ("box_mass", "box_goal_z")
+    theta0 = jnp.asarray(sens.task_values(result.task, names))
+    thetas = jnp.stack([theta0, theta0.at[0].add(STEPS["box_mass"])])
+    x_of = sens.optimal_x(result.task, SMALL, names, x0=result.x)
+    xs, J = jax.jit(jax.vmap(lambda th: (x_of(th), jax.jacfwd(x_of)(th))))(thetas)
+    columns = [s.parameters.index(n) for n in names]
+    # θ₀ + h: the same IPOPT run as the re-solve; θ₀: IPOPT again from its own solution
+    assert np.array_equal(xs[1], resolved[0]["box_mass"][0].x)
+    assert np.allclose(xs[0], result.x, atol=1e-5)
+    dx = s.dx[:, columns]
+    assert np.allclose(J[0], dx, rtol=1e-3, atol=1e-3 * np.abs(dx).max())
+
     problem = LiftProblem(SMALL)
+    x_at = sens.optimal_x_at(result, s.parameters)
     i = s.quantities.index("peak_torque.shoulder_flexion")
 
     def peak(theta):
-        return sens.lift_quantities(problem, x_of(theta), sens.params_of(theta, result.task, names))[i]
+        return sens.lift_quantities(problem, x_at(theta), sens.params_of(theta, result.task, s.parameters))[i]
 
-    assert np.allclose(jax.jit(jax.grad(peak))(theta0), s.jacobian[i], rtol=1e-8, atol=1e-10)
+    grad = jax.jit(jax.grad(peak))(jnp.asarray(s.theta))
+    assert np.allclose(grad, s.jacobian[i], rtol=1e-8, atol=1e-10)
 
 
 def test_first_order_prediction_and_warm_start(base, resolved):
@@ -177,13 +191,13 @@ def test_first_order_prediction_and_warm_start(base, resolved):
     solved = sens.evaluate_quantities(SMALL, NEW_TASK, full.x)[0]
     # first order beats the stored lift (zeroth order) for the objective and in x
     assert abs(p.first_order[i] - solved[i]) < 0.25 * abs(s.values[i] - solved[i])
-    assert np.linalg.norm(p.x - full.x) < np.linalg.norm(result.x - full.x)
+    assert np.linalg.norm(p.x - full.x) < 0.5 * np.linalg.norm(result.x - full.x)
     # and the predicted lift is closer to feasible than the stored one
     _, stored_violation = sens.evaluate_quantities(SMALL, NEW_TASK, result.x)
     assert p.max_violation < 0.5 * stored_violation
-    warm = solve_tasks([NEW_TASK], SMALL, settings=SETTINGS, x0=p.x[None])[0]
+    warm = sens.solve(NEW_TASK, SMALL, x0=p.x)
     assert warm.status == "converged"
-    assert warm.objective == pytest.approx(full.objective, rel=1e-3)
+    assert warm.objective == pytest.approx(full.objective, rel=1e-6)
     with pytest.raises(JaxliftError, match="human_height"):
         s.first_order(NEW_TASK.replace(human_height=1.8))
 
@@ -216,7 +230,7 @@ def test_cli_sensitivity_json_and_table(base, monkeypatch):
         (["--param", "nope"], "unknown task parameters"),
         (["--lift", "2"], "need --db"),
         (["--mass", "-2"], "box_mass must be positive"),
-        (["--tol", "0"], "--tol"),
+        (["--robot-weight", "-1"], "--robot-weight"),
     ],
 )
 def test_cli_sensitivity_bad_input_is_one_line(args, message):

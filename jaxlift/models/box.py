@@ -11,6 +11,7 @@ equations and a feasible lift makes them zero (its torque limits are therefore u
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 
 from jaxlift.arrays import as_float, is_traced, namespace, with_entry
@@ -45,7 +46,8 @@ def box(mass: float = 10.0, size=DEFAULT_SIZE) -> Chain:
     ]))
     from jaxlift.kinematics import forward_kinematics_compiled as forward_kinematics
 
-    R = np.asarray(forward_kinematics(skeleton, np.zeros(skeleton.n)))[-1, :3, :3]
+    with jax.ensure_compile_time_eval():  # the skeleton is constant, also inside a trace
+        R = np.asarray(forward_kinematics(skeleton, np.zeros(skeleton.n)))[-1, :3, :3]
     n = skeleton.n
     masses = with_entry(np.zeros(n), -1, mass)
     inertia = with_entry(np.zeros((n, 3, 3)), -1, R.T @ inertia_world @ R)

@@ -38,6 +38,7 @@ from __future__ import annotations
 import csv
 import io
 
+import jax
 import numpy as np
 
 from jaxlift.arrays import as_float, is_traced, namespace, with_entry
@@ -130,7 +131,8 @@ def _segment_inertials(skeleton: Chain, lengths, height, mass, sex, table) -> di
     from jaxlift.kinematics import forward_kinematics_compiled as forward_kinematics
 
     xp = namespace(skeleton, lengths, height, mass)
-    frames = xp.asarray(forward_kinematics(skeleton, np.zeros(skeleton.n)))
+    with jax.ensure_compile_time_eval():  # a constant skeleton stays concrete inside a trace
+        frames = xp.asarray(forward_kinematics(skeleton, np.zeros(skeleton.n)))
     origin = frames[:, :3, 3]
     hip = origin[skeleton.index("global_z") + 1]
     shoulder = origin[skeleton.index("trunk_rotation") + 1]

@@ -38,7 +38,8 @@ class IpoptResult(NamedTuple):
     objective: scaled f(x).  iterations: IPOPT's iteration count.  solve_time_s,
     compile_time_s: wall-clock seconds of the IPOPT run and of jitting and warming up the
     derivatives (0 when they came from the cache).  max_violation: max of |c_eq|, max(c_in, 0)
-    and the bound violation at ``x``.
+    and the bound violation at ``x``.  multipliers: (m,) IPOPT's multipliers of ``c = [c_eq,
+    c_in]`` (``∇f + Jᵀ λ − z_L + z_U = 0``); bound_multipliers: (z_L, z_U), (n,) each.
     """
 
     x: np.ndarray
@@ -48,6 +49,8 @@ class IpoptResult(NamedTuple):
     solve_time_s: float
     compile_time_s: float
     max_violation: float
+    multipliers: np.ndarray | None = None
+    bound_multipliers: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def _compiled(problem, hessian: bool):
@@ -212,4 +215,6 @@ def solve_ipopt(
         solve_time_s=solve_time,
         compile_time_s=compile_time,
         max_violation=violation,
+        multipliers=np.asarray(info["mult_g"]),
+        bound_multipliers=(np.asarray(info["mult_x_L"]), np.asarray(info["mult_x_U"])),
     )
