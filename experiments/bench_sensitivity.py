@@ -1,19 +1,21 @@
 """Sensitivities: their cost beside a solve, and first-order prediction from a small database.
 
-    python experiments/bench_sensitivity.py --grid jaxlift/grids/default.toml --held-out 12 \
-        --out experiments/results/sensitivity.json
+    python experiments/bench_sensitivity.py --grid experiments/grids/sensitivity12.toml \
+        --held-out 12 --out experiments/results/sensitivity.json
 
 1. **Cost** (the paper's task in the grid's configuration, one task per call, everything compiled
-   first): a solve to tight tolerances (``jaxlift.sensitivity.TIGHT``), ``sensitivities`` of that
-   lift for the 10 default parameters and for all 20, and a solve with the default settings (what
-   a database build does), ``--repeats`` rounds interleaved; medians.
-2. **Prediction**: builds the grid into a fresh database (default settings; ``--db`` reuses one),
-   re-solves every stored lift tightly from its own x (``solve_stored``: the database keeps no
-   multipliers) and differentiates it w.r.t. the parameters the grid varies; draws ``--held-out``
-   tasks uniformly within the grid's ranges (seed 0), predicts each from its nearest stored lift
-   (``LiftDB.nearest``) to first order, and solves each three ways, one batch each (default
-   settings): from the default guess (cold), from the nearest lift's x, from the predicted x.
-   Records the predicted quantities against the solves, x errors, violations and iterations.
+   first): IPOPT to ``jaxlift.sensitivity.TIGHT_IPOPT`` (the KKT point the sensitivities need),
+   the batched solver with its default settings (what a database build spends per lift), and
+   ``sensitivities`` of the lift for the 10 default parameters and for all 20, ``--repeats``
+   rounds interleaved; medians.
+2. **Prediction**: builds the grid into a fresh database with the batched solver (``--db`` reuses
+   one), re-solves every stored lift with IPOPT from its own x (``solve_stored``: the database
+   keeps no multipliers) and differentiates it w.r.t. the parameters the grid varies; draws
+   ``--held-out`` tasks uniformly within the grid's ranges (seed 0) and predicts each from its
+   nearest stored lift (``LiftDB.nearest``) to first order.  Each held-out task is then solved
+   from the default guess (cold), from the nearest lift's x and from the predicted x, by IPOPT
+   (tight) and by the batched solver (default settings, one batch per start).  The IPOPT solve
+   from the prediction is the reference (the same local solution as the stored lift's branch).
 """
 
 from __future__ import annotations
@@ -41,50 +43,54 @@ def _median(values):
 
 
 def cost(config, repeats: int) -> dict:
-    """Compiled wall times (s) of a tight solve, sensitivities (10 and 20 parameters) and a
-    default solve of the paper's task, ``repeats`` interleaved rounds."""
+    """Wall times (s, everything compiled first) of the paper's task: IPOPT to TIGHT_IPOPT (the
+    KKT point the sensitivities need), the batched solver with default settings (one task, what a
+    database build does per lift), and ``sensitivities`` for 10 and 20 parameters; ``repeats``
+    interleaved rounds."""
     from jaxlift import sensitivity as sens
     from jaxlift.lift import solve_tasks
     from jaxlift.task import paper_task
 
     task = paper_task()
-    out: dict = {"compile_s": {}}
+    out: dict = {"first_call_s": {}}
     t0 = time.perf_counter()
-    tight = solve_tasks([task], config, settings=sens.TIGHT)[0]
-    out["compile_s"]["tight_solve_incl_first_run"] = time.perf_counter() - t0
+    tight = sens.solve(task, config)
+    out["first_call_s"]["ipopt_tight_solve"] = time.perf_counter() - t0
     if not tight.converged:
         raise SystemExit(f"the tight solve of the paper's task did not converge: {tight.status}")
     for label, names in (("sensitivities_10", sens.DEFAULT_PARAMETERS), ("sensitivities_20", "all")):
         t0 = time.perf_counter()
         sens.sensitivities(tight, names)
-        out["compile_s"][f"{label}_incl_first_run"] = time.perf_counter() - t0
+        out["first_call_s"][label] = time.perf_counter() - t0
     t0 = time.perf_counter()
     solve_tasks([task], config)
-    out["compile_s"]["default_solve_incl_first_run"] = time.perf_counter() - t0
-    times: dict = {k: [] for k in ("tight_solve", "sensitivities_10", "sensitivities_20", "default_solve")}
-    iterations: dict = {"tight_solve": [], "default_solve": []}
+    out["first_call_s"]["alm_default_solve"] = time.perf_counter() - t0
+    times: dict = {
+        k: [] for k in ("ipopt_tight_solve", "alm_default_solve", "sensitivities_10", "sensitivities_20")
+    }
+    iterations: dict = {"ipopt_tight_solve": [], "alm_default_solve": []}
     for _ in range(repeats):
         t0 = time.perf_counter()
-        r = solve_tasks([task], config, settings=sens.TIGHT)[0]
-        times["tight_solve"].append(time.perf_counter() - t0)
-        iterations["tight_solve"].append(r.iterations)
+        r = sens.solve(task, config)
+        times["ipopt_tight_solve"].append(time.perf_counter() - t0)
+        iterations["ipopt_tight_solve"].append(r.iterations)
         for label, names in (("sensitivities_10", sens.DEFAULT_PARAMETERS), ("sensitivities_20", "all")):
             t0 = time.perf_counter()
             s = sens.sensitivities(r, names)
             times[label].append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        r = solve_tasks([task], config)[0]
-        times["default_solve"].append(time.perf_counter() - t0)
-        iterations["default_solve"].append(r.iterations)
+        a = solve_tasks([task], config)[0]
+        times["alm_default_solve"].append(time.perf_counter() - t0)
+        iterations["alm_default_solve"].append(a.iterations)
     out["wall_s"] = times
     out["median_s"] = {k: _median(v) for k, v in times.items()}
     out["iterations"] = iterations
-    out["sensitivities_over_tight_solve"] = (
-        out["median_s"]["sensitivities_10"] / out["median_s"]["tight_solve"]
-    )
-    out["sensitivities_over_default_solve"] = (
-        out["median_s"]["sensitivities_10"] / out["median_s"]["default_solve"]
-    )
+    m = out["median_s"]
+    out["ratios"] = {
+        "sensitivities_10 / ipopt_tight_solve": m["sensitivities_10"] / m["ipopt_tight_solve"],
+        "sensitivities_10 / alm_default_solve": m["sensitivities_10"] / m["alm_default_solve"],
+        "sensitivities_20 / sensitivities_10": m["sensitivities_20"] / m["sensitivities_10"],
+    }
     out["diagnostics"] = s.diagnostics
     return out
 
@@ -111,12 +117,15 @@ def prediction(grid, db_path: Path | None, held_out: int, tmp: Path) -> dict:
     values = np.stack([sens.task_values(t) for t in tasks])
     names = tuple(n for n, col in zip(sens.ALL_PARAMETERS, values.T, strict=True) if np.ptp(col) > 0)
     out["parameters"] = names
+    # the database's lifts carry no multipliers: re-solve each with IPOPT from its own x
     t0 = time.perf_counter()
-    polished = solve_tasks(tasks, db.config, settings=sens.TIGHT, x0=np.stack([s.x for s in stored]))
+    polished = sens.solve_stored(stored)
     out["polish_s"] = time.perf_counter() - t0
     out["polish_iterations"] = [p.iterations for p in polished]
     out["polish_status"] = [p.status for p in polished]
-    out["polish_x_change"] = [float(np.abs(p.x - s.x).max()) for p, s in zip(polished, stored, strict=True)]
+    out["polish_objective_change"] = [
+        (p.objective - s.objective) / s.objective for p, s in zip(polished, stored, strict=True)
+    ]
     ok = [k for k, p in enumerate(polished) if p.converged]
     t0 = time.perf_counter()
     base = dict(
@@ -135,26 +144,34 @@ def prediction(grid, db_path: Path | None, held_out: int, tmp: Path) -> dict:
     if missing:
         raise SystemExit(f"nearest lifts {missing} did not re-converge tightly")
     preds = sens.predict(new, [base[int(r)] for r in nearest], nearest, distance)
+    starts = {
+        "cold": None,
+        "from_nearest": np.stack([base[int(r)].x for r in nearest]),
+        "from_prediction": np.stack([p.x for p in preds]),
+    }
     runs = {}
-    for label, x0 in (
-        ("cold", None),
-        ("from_nearest", np.stack([db.lift(int(r)).x for r in nearest])),
-        ("from_prediction", np.stack([p.x for p in preds])),
-    ):
-        t0 = time.perf_counter()
-        results = solve_tasks(new, db.config, x0=x0)
-        runs[label] = {
-            "wall_s": time.perf_counter() - t0,
-            "status": [r.status for r in results],
-            "iterations": [r.iterations for r in results],
-            "objective": [r.objective for r in results],
-            "results": results,
-        }
+    for label, x0 in starts.items():
+        for solver in ("ipopt", "alm"):
+            t0 = time.perf_counter()
+            if solver == "ipopt":
+                results = [
+                    sens.solve(t, db.config, x0=None if x0 is None else x0[k]) for k, t in enumerate(new)
+                ]
+            else:
+                results = solve_tasks(new, db.config, x0=x0)
+            runs[f"{solver}_{label}"] = {
+                "wall_s": time.perf_counter() - t0,
+                "status": [r.status for r in results],
+                "iterations": [r.iterations for r in results],
+                "objective": [r.objective for r in results],
+                "results": results,
+            }
     qnames = preds[0].quantities
     per_task = []
     for k, p in enumerate(preds):
-        near_x = db.lift(int(nearest[k])).x
-        _, near_violation = sens.evaluate_quantities(db.config, new[k], near_x)
+        b = base[int(nearest[k])]
+        _, near_violation = sens.evaluate_quantities(db.config, new[k], b.x)
+        truth = runs["ipopt_from_prediction"]["results"][k]
         row = {
             "task": {n: float(v) for n, v in zip(names, sens.task_values(new[k], names), strict=True)},
             "nearest": int(nearest[k]),
@@ -162,25 +179,22 @@ def prediction(grid, db_path: Path | None, held_out: int, tmp: Path) -> dict:
             "step": {n: float(d) for n, d in zip(p.parameters, p.delta, strict=True)},
             "violation_nearest_x": near_violation,
             "violation_predicted_x": p.max_violation,
-            "iterations": {label: runs[label]["iterations"][k] for label in runs},
-            "status": {label: runs[label]["status"][k] for label in runs},
+            "x_error_nearest": float(np.linalg.norm(b.x - truth.x) / np.linalg.norm(truth.x)),
+            "x_error_predicted": float(np.linalg.norm(p.x - truth.x) / np.linalg.norm(truth.x)),
+            "iterations": {label: run["iterations"][k] for label, run in runs.items()},
+            "status": {label: run["status"][k] for label, run in runs.items()},
+            "objective": {label: run["objective"][k] for label, run in runs.items()},
             "quantities": {},
         }
-        for label in ("from_prediction", "cold"):
-            r = runs[label]["results"][k]
-            solved, _ = sens.evaluate_quantities(db.config, new[k], r.x)
-            row[f"x_error_ratio_vs_{label}"] = float(np.linalg.norm(p.x - r.x) / np.linalg.norm(near_x - r.x))
-            for q in KEY_QUANTITIES:
-                i = qnames.index(q)
-                entry = row["quantities"].setdefault(
-                    q,
-                    {
-                        "stored": float(p.stored[i]),
-                        "first_order": float(p.first_order[i]),
-                        "at_predicted_x": float(p.evaluated[i]),
-                    },
-                )
-                entry[f"solved_{label}"] = float(solved[i])
+        solved, _ = sens.evaluate_quantities(db.config, new[k], truth.x)
+        for q in KEY_QUANTITIES:
+            i = qnames.index(q)
+            row["quantities"][q] = {
+                "stored": float(p.stored[i]),
+                "first_order": float(p.first_order[i]),
+                "at_predicted_x": float(p.evaluated[i]),
+                "solved": float(solved[i]),
+            }
         per_task.append(row)
     out["held_out"] = per_task
     out["solves"] = {label: {k: v for k, v in run.items() if k != "results"} for label, run in runs.items()}
@@ -189,7 +203,8 @@ def prediction(grid, db_path: Path | None, held_out: int, tmp: Path) -> dict:
 
 def summarise(pred: dict) -> dict:
     """Median relative errors of the stored (zeroth-order) and first-order quantities against the
-    solve from the prediction, by distance to the nearest lift (two halves)."""
+    IPOPT solve from the prediction, by distance to the nearest lift (two halves), and median
+    iterations per start."""
     import numpy as np
 
     rows = sorted(pred["held_out"], key=lambda r: r["distance"])
@@ -200,20 +215,15 @@ def summarise(pred: dict) -> dict:
         for q in KEY_QUANTITIES:
             for kind in ("stored", "first_order", "at_predicted_x"):
                 errors = [
-                    abs(r["quantities"][q][kind] - r["quantities"][q]["solved_from_prediction"])
-                    / abs(r["quantities"][q]["solved_from_prediction"])
+                    abs(r["quantities"][q][kind] - r["quantities"][q]["solved"])
+                    / abs(r["quantities"][q]["solved"])
                     for r in group
                 ]
                 entry[f"{q} {kind}"] = float(np.median(errors))
-        entry["x_error_ratio"] = float(np.median([r["x_error_ratio_vs_from_prediction"] for r in group]))
-        entry["violation nearest / predicted"] = [
-            float(np.median([r["violation_nearest_x"] for r in group])),
-            float(np.median([r["violation_predicted_x"] for r in group])),
-        ]
-        entry["iterations cold / nearest / predicted"] = [
-            float(np.median([r["iterations"][k] for r in group]))
-            for k in ("cold", "from_nearest", "from_prediction")
-        ]
+        for key in ("x_error_nearest", "x_error_predicted", "violation_nearest_x", "violation_predicted_x"):
+            entry[key] = float(np.median([r[key] for r in group]))
+        for run in group[0]["iterations"]:
+            entry[f"iterations {run}"] = float(np.median([r["iterations"][run] for r in group]))
         out[label] = entry
     return out
 
@@ -222,7 +232,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--grid", default="jaxlift/grids/default.toml")
+    parser.add_argument("--grid", default="experiments/grids/sensitivity12.toml")
     parser.add_argument(
         "--db", type=Path, help="reuse this database (built from --grid) instead of building one"
     )

@@ -27,7 +27,8 @@ SMALL = ProblemConfig(n_ctrl=6, n_time=5, robot_weight=0.01)
 STEPS = {"box_mass": 0.05, "box_goal_z": 0.002, "box_start_x": 0.002, "duration": 0.005}
 """Central-difference steps (kg, m, m, s): small enough for the O(h²) error to stay below 1e-3,
 large enough that the 1e-10 solves do not show."""
-NEW_TASK = paper_task().replace(box_mass=11.0, box_goal=(0.425, -0.23, 0.72))
+NEW_TASK = paper_task().replace(box_mass=10.5, box_goal=(0.425, -0.23, 0.705))
+"""A task 0.5 kg heavier with a goal 5 mm higher, to predict."""
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +93,8 @@ def test_params_are_a_traceable_function_of_the_task_parameters():
     for k, name in enumerate(names):
         h = 1e-6 * max(1.0, abs(theta0[k]))
         up, down = (make_params(sens.task_with(task, [name], [theta0[k] + s * h])) for s in (1, -1))
-        fd = jax.tree_util.tree_map(lambda a, b, h=h: (np.asarray(a) - np.asarray(b)) / (2 * h), up, down)
+        with np.errstate(invalid="ignore"):  # inf − inf of the unlimited joints
+            fd = jax.tree_util.tree_map(lambda a, b, h=h: (np.asarray(a) - np.asarray(b)) / (2 * h), up, down)
         for jk, f in zip(jax.tree_util.tree_leaves(J), jax.tree_util.tree_leaves(fd), strict=True):
             finite = np.isfinite(f)
             assert np.allclose(np.asarray(jk)[..., k][finite], f[finite], rtol=1e-6, atol=1e-6), name
@@ -128,7 +130,7 @@ def test_kkt_system_at_the_tight_solution(base):
 )
 def test_quantity_derivatives_match_finite_differences(base, resolved, quantity, parameter):
     result, s = base
-    (plus, minus), _ = resolved
+    plus, minus = resolved[0][parameter]
     h = STEPS[parameter]
     i = s.quantities.index(quantity)
     q_plus, q_minus = (sens.evaluate_quantities(SMALL, r.task, r.x)[0][i] for r in (plus, minus))
@@ -140,7 +142,7 @@ def test_quantity_derivatives_match_finite_differences(base, resolved, quantity,
 
 def test_control_point_derivatives_match_finite_differences(base, resolved):
     result, s = base
-    (plus, minus), _ = resolved["box_start_x"]
+    plus, minus = resolved[0]["box_start_x"]
     fd = (plus.x - minus.x) / (2 * STEPS["box_start_x"])
     dx = s.dx[:, s.parameters.index("box_start_x")]
     # the control points (not wrenches) that move most with the start: within 1 % each
@@ -183,23 +185,25 @@ def test_differentiable_optimal_x_forward_and_reverse(base, resolved):
 
 
 def test_first_order_prediction_and_warm_start(base, resolved):
+    """The first-order prediction of NEW_TASK against its IPOPT solve started from the prediction
+    (the stored lift's branch): 10x closer in the objective than the stored lift, 2x in x, 10x
+    closer to feasible; and the warm start saves iterations over starting from the stored x."""
     result, s = base
-    _, full = resolved
+    _, from_stored = resolved
     p = sens.predict(NEW_TASK, s)
-    assert p.parameters == s.parameters and p.delta[s.parameters.index("box_mass")] == pytest.approx(1.0)
-    i = s.quantities.index("objective_physical")
-    solved = sens.evaluate_quantities(SMALL, NEW_TASK, full.x)[0]
-    # first order beats the stored lift (zeroth order) for the objective and in x
-    assert abs(p.first_order[i] - solved[i]) < 0.25 * abs(s.values[i] - solved[i])
-    assert np.linalg.norm(p.x - full.x) < 0.5 * np.linalg.norm(result.x - full.x)
-    # and the predicted lift is closer to feasible than the stored one
-    _, stored_violation = sens.evaluate_quantities(SMALL, NEW_TASK, result.x)
-    assert p.max_violation < 0.5 * stored_violation
+    assert p.parameters == s.parameters and p.delta[s.parameters.index("box_mass")] == pytest.approx(0.5)
     warm = sens.solve(NEW_TASK, SMALL, x0=p.x)
     assert warm.status == "converged"
-    assert warm.objective == pytest.approx(full.objective, rel=1e-6)
-    with pytest.raises(JaxliftError, match="human_height"):
-        s.first_order(NEW_TASK.replace(human_height=1.8))
+    i = s.quantities.index("objective_physical")
+    solved = sens.evaluate_quantities(SMALL, NEW_TASK, warm.x)[0]
+    assert abs(p.first_order[i] - solved[i]) < 0.1 * abs(s.values[i] - solved[i])
+    assert np.linalg.norm(p.x - warm.x) < 0.5 * np.linalg.norm(result.x - warm.x)
+    _, stored_violation = sens.evaluate_quantities(SMALL, NEW_TASK, result.x)
+    assert p.max_violation < 0.1 * stored_violation
+    assert warm.objective == pytest.approx(from_stored.objective, rel=1e-6)  # the same local solution
+    assert warm.iterations < from_stored.iterations
+    with pytest.raises(JaxliftError, match="box_size_x"):  # not among the parameters differentiated
+        s.first_order(NEW_TASK.replace(box_size=(0.45, 0.25, 0.2)))
 
 
 def test_cli_sensitivity_json_and_table(base, monkeypatch):
