@@ -198,7 +198,60 @@ def prediction(grid, db_path: Path | None, held_out: int, tmp: Path) -> dict:
         per_task.append(row)
     out["held_out"] = per_task
     out["solves"] = {label: {k: v for k, v in run.items() if k != "results"} for label, run in runs.items()}
+    out["scan"] = scan(db, base, names, values)
     return out
+
+
+SCAN_DISTANCES = (0.02, 0.05, 0.1, 0.2, 0.4, 0.8)
+
+
+def scan(db, base: dict, names, values, lifts: int = 3) -> list:
+    """First-order prediction against distance: from each of ``lifts`` well-posed stored lifts,
+    tasks at SCAN_DISTANCES (standardised units, as LiftDB.nearest measures) along one random
+    direction per lift; reference: IPOPT from the prediction.  Also IPOPT's iterations from the
+    stored lift's x."""
+    import numpy as np
+
+    from jaxlift import sensitivity as sens
+
+    rng = np.random.default_rng(1)
+    vary = [sens.ALL_PARAMETERS.index(n) for n in names]
+    std = values[:, vary].std(axis=0)
+    rows = []
+    chosen = [r for r, s in base.items() if s.well_posed][:lifts]
+    for r in chosen:
+        b = base[r]
+        direction = rng.normal(size=len(names))
+        direction /= np.linalg.norm(direction)
+        for distance in SCAN_DISTANCES:
+            task = sens.task_with(b.task, names, b.theta + distance * direction * std)
+            p = sens.predict(task, b)
+            ref = sens.solve(task, db.config, x0=p.x)
+            from_stored = sens.solve(task, db.config, x0=b.x)
+            solved, _ = sens.evaluate_quantities(db.config, task, ref.x)
+            _, stored_violation = sens.evaluate_quantities(db.config, task, b.x)
+            row = {
+                "lift": r,
+                "distance": distance,
+                "step": {n: float(d) for n, d in zip(names, p.delta, strict=True)},
+                "status": [ref.status, from_stored.status],
+                "same_solution": bool(abs(ref.objective - from_stored.objective) < 1e-6 * abs(ref.objective)),
+                "x_error_ratio": float(np.linalg.norm(p.x - ref.x) / np.linalg.norm(b.x - ref.x)),
+                "violation_stored_x": stored_violation,
+                "violation_predicted_x": p.max_violation,
+                "iterations_from_prediction": ref.iterations,
+                "iterations_from_stored": from_stored.iterations,
+                "errors": {},
+            }
+            for q in KEY_QUANTITIES:
+                i = p.quantities.index(q)
+                row["errors"][q] = {
+                    "stored": float(abs(p.stored[i] - solved[i]) / abs(solved[i])),
+                    "first_order": float(abs(p.first_order[i] - solved[i]) / abs(solved[i])),
+                }
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    return rows
 
 
 def summarise(pred: dict) -> dict:
@@ -225,6 +278,33 @@ def summarise(pred: dict) -> dict:
         for run in group[0]["iterations"]:
             entry[f"iterations {run}"] = float(np.median([r["iterations"][run] for r in group]))
         out[label] = entry
+    return out
+
+
+def summarise_scan(rows: list) -> dict:
+    """Medians over the scanned lifts, per distance."""
+    import numpy as np
+
+    out = {}
+    for distance in sorted({r["distance"] for r in rows}):
+        group = [r for r in rows if r["distance"] == distance]
+        entry = {
+            "x_error_ratio": float(np.median([r["x_error_ratio"] for r in group])),
+            "violation stored / predicted": [
+                float(np.median([r["violation_stored_x"] for r in group])),
+                float(np.median([r["violation_predicted_x"] for r in group])),
+            ],
+            "ipopt iterations from stored / from prediction": [
+                float(np.median([r["iterations_from_stored"] for r in group])),
+                float(np.median([r["iterations_from_prediction"] for r in group])),
+            ],
+            "same_solution": sum(r["same_solution"] for r in group),
+        }
+        for q in KEY_QUANTITIES:
+            entry[q] = [
+                float(np.median([r["errors"][q][k] for r in group])) for k in ("stored", "first_order")
+            ]
+        out[str(distance)] = entry
     return out
 
 
@@ -265,6 +345,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         record["prediction"] = prediction(grid, args.db, args.held_out, Path(tmp))
     record["summary"] = summarise(record["prediction"])
+    record["scan_summary"] = summarise_scan(record["prediction"]["scan"])
+    print(json.dumps(record["scan_summary"], indent=1))
     record["load_average_end"] = os.getloadavg()
     print(json.dumps(record["summary"], indent=1))
     if args.out:

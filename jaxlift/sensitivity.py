@@ -42,8 +42,8 @@ ends: g ≡ 0 with a zero gradient) drive to ~1e9, so it stops with ‖∇ₓL�
 **Well-posedness.**  With the paper's objective (human torques only, ``robot_weight = 0``) the
 robot's redundant joints are not determined: any robot posture that reaches the grasp within its
 limits is optimal, the reduced Hessian has (near-)zero eigenvalues in robot directions, several
-robot constraints are weakly active, and x*(θ) is neither unique nor differentiable (central
-differences of re-solves do not converge as the step shrinks).  The optimal *value*'s derivative
+robot constraints are weakly active, and x*(θ) is neither unique nor differentiable (forward and
+backward differences of re-solves disagree by 10-80 %).  The optimal *value*'s derivative
 still exists and is computed by the envelope theorem, ``d f*/dθ = ∂L/∂θ`` (the ``objective``
 rows); ``diagnostics["consistency"]`` compares it with the chain rule through dx (small only
 where dx is meaningful).  A small robot torque weight (``ProblemConfig(robot_weight=0.01)``:
@@ -258,7 +258,7 @@ def _bounds(problem: LiftProblem, params):
     return lo, hi, lo > -alm.NO_BOUND, hi < alm.NO_BOUND
 
 
-def _dual_residual(problem: LiftProblem, x, nu, z, params):
+def dual_residual(problem: LiftProblem, x, nu, z, params):
     """∇f + J_cᵀ ν + J_Gᵀ z (n,) at ``x``."""
     n, m_in = x.shape[0], problem.n_ineq
     _, has_lo, has_hi = _bounds(problem, params)[1:]
@@ -274,8 +274,8 @@ def kkt_point(problem: LiftProblem, state: alm.State, params) -> KKTPoint:
     applied that update — whichever makes the Lagrangian's gradient smaller."""
     c = problem.evaluate(state.x, params).eq
     shifted = state.lam + state.penalty * c
-    r_shifted = jnp.max(jnp.abs(_dual_residual(problem, state.x, shifted, state.z, params)))
-    r_plain = jnp.max(jnp.abs(_dual_residual(problem, state.x, state.lam, state.z, params)))
+    r_shifted = jnp.max(jnp.abs(dual_residual(problem, state.x, shifted, state.z, params)))
+    r_plain = jnp.max(jnp.abs(dual_residual(problem, state.x, state.lam, state.z, params)))
     nu = jnp.where(r_plain < r_shifted, state.lam, shifted)
     return KKTPoint(state.x, nu, state.z, state.s)
 
@@ -654,7 +654,7 @@ def _sensitivity_function(config: ProblemConfig, human_sex: str, names: tuple[st
         kept = system.inverse != 0.0
         diagnostics = {
             "kkt_residual": jnp.max(residual),
-            "dual_residual": jnp.max(jnp.abs(_dual_residual(problem, point.x, point.nu, point.z, params))),
+            "dual_residual": jnp.max(jnp.abs(dual_residual(problem, point.x, point.nu, point.z, params))),
             "consistency": jnp.max(jnp.abs(chain[0] - envelope))
             / jnp.maximum(jnp.max(jnp.abs(envelope)), 1e-300),
             "n_active_inequalities": jnp.sum(system.active).astype(int),
