@@ -35,6 +35,10 @@ class LiftResult:
     eq_multipliers (m_eq,), ineq_multipliers (m_in + 2 n_variables,), penalty: the batched
     solver's final multiplier estimates and penalty ρ (:class:`jaxlift.solvers.alm.Duals`; None
     / NaN from IPOPT), for warm starts (:func:`warm_start`).
+    state: the solver's final :class:`~jaxlift.solvers.alm.State` of this lift (NumPy leaves: x,
+    the multipliers lam and z, the slacks s, penalty, barrier; for IPOPT its multipliers in that
+    layout with penalty 0, :func:`ipopt_state`) — what :mod:`jaxlift.sensitivity` differentiates
+    the KKT conditions with; None for lifts read from a database.
     """
 
     task: LiftTask
@@ -68,6 +72,7 @@ class LiftResult:
     eq_multipliers: np.ndarray | None = None
     ineq_multipliers: np.ndarray | None = None
     penalty: float = float("nan")
+    state: alm.State | None = dataclasses.field(default=None, repr=False, compare=False)
 
     @property
     def converged(self) -> bool:
@@ -119,6 +124,7 @@ def _result(
     solve_s,
     compile_s,
     duals=None,
+    state=None,
 ):
     """The :class:`LiftResult` of one task from its (unbatched, NumPy) evaluation ``ev``."""
     eq = ev.eq.reshape(problem.config.n_time, 2, 3)
@@ -157,6 +163,7 @@ def _result(
             if duals is None
             else {"eq_multipliers": duals.lam, "ineq_multipliers": duals.z, "penalty": float(duals.penalty)}
         ),
+        state=state,
     )
 
 
@@ -200,6 +207,7 @@ def solve_tasks(
     duals: alm.Duals | None = None,
     restarts: int = 0,
     devices=None,
+    ipopt_options: dict | None = None,
 ) -> list[LiftResult]:
     """Solve ``tasks`` (one compiled batched call for ``solver="alm"``, sharded over ``devices``
     — default all JAX devices; one IPOPT run per task for ``"ipopt"``).
@@ -212,6 +220,8 @@ def solve_tasks(
     objective (batched solver only; the same compiled program).  Each restart costs about one
     more solve and brings the objective nearer IPOPT's (``experiments/README.md``, "Restarts");
     ``iterations`` and ``solve_time_s`` count every round.
+    ipopt_options: keyword arguments of :func:`jaxlift.solvers.ipopt.solve_ipopt` (``tol``,
+    ``constr_viol_tol``, ``options``, ...) for ``solver="ipopt"``.
     The compile time is reported on the first result of a fresh shape (0 when cached).
     """
     if solver not in SOLVERS:
@@ -232,9 +242,11 @@ def solve_tasks(
     if solver == "ipopt":
         from jaxlift.solvers.ipopt import solve_ipopt
 
-        runs = [solve_ipopt(problem, p, x_start) for p, x_start in zip(params, x0, strict=True)]
+        options = ipopt_options or {}
+        runs = [solve_ipopt(problem, p, x_start, **options) for p, x_start in zip(params, x0, strict=True)]
+        evs = evaluations(np.stack([r.x for r in runs]))
         results = []
-        for task, r, ev in zip(tasks, runs, evaluations(np.stack([r.x for r in runs])), strict=True):
+        for task, r, ev, b in zip(tasks, runs, evs, bounds, strict=True):
             results.append(
                 _result(
                     problem,
@@ -248,6 +260,7 @@ def solve_tasks(
                     iterations=r.iterations,
                     solve_s=r.solve_time_s,
                     compile_s=r.compile_time_s,
+                    state=ipopt_state(r, ev, *b),
                 )
             )
         return results
@@ -292,9 +305,41 @@ def solve_tasks(
                 solve_s=solve_s / len(tasks),
                 compile_s=compile_s if i == 0 else 0.0,
                 duals=alm.Duals(states.lam[i], states.z[i], states.penalty[i], states.barrier[i]),
+                state=jax.tree_util.tree_map(lambda a, i=i: a[i], states),
             )
         )
     return results
+
+
+def ipopt_state(run, ev, lo, hi) -> alm.State:
+    """An IPOPT run (:class:`~jaxlift.solvers.ipopt.IpoptResult`) as the batched solver's
+    :class:`~jaxlift.solvers.alm.State` at its solution ``ev`` (its evaluation): ``lam`` the
+    equality multipliers (penalty 0, so the KKT multipliers are ``lam``), ``z`` the multipliers
+    of ``G = [g, lo − x, x − hi]`` and ``s = max(−G, 0)`` (1 for a missing bound, as the batched
+    solver's constant row)."""
+    m_eq = ev.eq.shape[0]
+    x = np.asarray(run.x)
+    has_lo, has_hi = lo > -alm.NO_BOUND, hi < alm.NO_BOUND
+    G = np.concatenate([ev.ineq, np.where(has_lo, lo - x, -1.0), np.where(has_hi, x - hi, -1.0)])
+    z_lo, z_hi = run.bound_multipliers
+    nan = np.asarray(np.nan)
+    return alm.State(
+        x=x,
+        lam=np.asarray(run.multipliers[:m_eq]),
+        z=np.concatenate([run.multipliers[m_eq:], np.where(has_lo, z_lo, 0.0), np.where(has_hi, z_hi, 0.0)]),
+        s=np.maximum(-G, 0.0),
+        penalty=np.asarray(0.0),
+        barrier=np.asarray(0.0),
+        objective=np.asarray(run.objective),
+        violation=np.asarray(run.max_violation),
+        kkt_error=nan,
+        outer=np.asarray(0),
+        iterations=np.asarray(run.iterations),
+        status=np.asarray(alm.CONVERGED if run.status == "converged" else alm.ITERATION_LIMIT),
+        eq_violation_last=nan,
+        regularization=np.asarray(0.0),
+        theta_init=nan,
+    )
 
 
 def solve_task(task: LiftTask, config: ProblemConfig = ProblemConfig(), **kwargs) -> LiftResult:
