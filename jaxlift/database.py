@@ -403,8 +403,10 @@ class LiftDB:
             varying = scale > 0
             scale = np.where(varying, scale, 1.0)
             standard = (features[rows] - mean) / scale
+            # a database whose rows share every parameter (one lift) still gets a (zero-width) tree
+            searched = standard[:, varying] if varying.any() else np.zeros((len(rows), 1))
             self._trees[converged_only] = (
-                KDTree(standard[:, varying]),
+                KDTree(searched),
                 rows,
                 mean,
                 scale,
@@ -431,7 +433,7 @@ class LiftDB:
         columns["human_sex"] = np.array([s.encode() for s in columns["human_sex"]])
         _, features = _feature_columns(columns)
         query = (features - mean) / scale
-        distances, found = tree.query(query[:, varying], k=k)
+        distances, found = tree.query(query[:, varying] if varying.any() else np.zeros((len(tasks), 1)), k=k)
         distances, found = np.reshape(distances, (len(tasks), k)), np.reshape(found, (len(tasks), k))
         offset = np.sum((query[:, ~varying] - constant) ** 2, axis=1, keepdims=True)
         distances = np.sqrt(distances**2 + offset)

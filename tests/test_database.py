@@ -147,6 +147,16 @@ def test_nearest_finds_itself_and_the_right_neighbour(tmp_path, tasks):
     assert indices.shape == distances.shape == (4, 2) and indices[:, 0].tolist() == converged[:4].tolist()
 
 
+def test_nearest_in_a_one_lift_database(tmp_path, tasks):
+    """Every parameter is shared: the distance is in the parameters' own units (no KD-tree
+    column varies; this used to raise IndexError)."""
+    path = write_lifts(tmp_path / "one.h5", [fake_result(tasks[1], seed=2)])
+    db = LiftDB(path)
+    index, distance = db.nearest(tasks[1].replace(box_mass=tasks[1].box_mass + 2.0))
+    assert index.tolist() == [0] and distance[0] == pytest.approx(2.0)
+    assert db.nearest([tasks[1]], k=1)[1].tolist() == [[0.0]]
+
+
 @pytest.mark.parametrize("content", [b"", b"not an hdf5 file at all", None])
 def test_bad_databases_get_one_line_errors(tmp_path, content):
     path = tmp_path / "bad.h5"
