@@ -600,10 +600,11 @@ def _sensitivity_predict(args, sens, names) -> int:
         f"{task.box_goal} m from lift {p.lift} of {args.db} (distance {p.distance:.3g}); step {step}"
     )
     print(f"max constraint violation of the predicted lift: {p.max_violation:.2e} (scaled)")
-    head = f"{'quantity (unit)':36s} {'stored':>11s} {'1st order':>11s} {'at pred. x':>11s}"
-    print(head + (f" {'solved':>11s}" if args.solve else ""))
+    width = max(len(f"{q} ({row['unit']})") for q, row in rows.items())
+    head = f"{'quantity (unit)':{width}s} {'stored':>11s} {'1st order':>11s} {'at pred. x':>11s}"
+    print(head + (f" {'solved':>11s}" if args.solve else ""))  # solved: the batched solver
     for q, row in rows.items():
-        line = f"{q + ' (' + row['unit'] + ')':36s} {row['stored']:>11.5g} {row['first_order']:>11.5g}"
+        line = f"{q + ' (' + row['unit'] + ')':{width}s} {row['stored']:>11.5g} {row['first_order']:>11.5g}"
         line += f" {row['at_predicted_x']:>11.5g}"
         print(line + (f" {row['solved']:>11.5g}" if args.solve else ""))
     if args.solve:
