@@ -462,6 +462,17 @@ def cmd_export(args) -> int:
     return 0
 
 
+def _add_restarts_flag(parser) -> None:
+    parser.add_argument(
+        "--restarts",
+        type=int,
+        default=0,
+        metavar="N",
+        help="solve again this many times from the best point so far, keeping the lowest objective "
+        "(batched solver; each about one more solve; default 0)",
+    )
+
+
 def _restarts(args) -> dict:
     """``restarts=`` for solve_task from ``--restarts`` (batched solver only)."""
     if args.restarts < 0:
@@ -710,14 +721,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DB",
         help="start from the nearest converged lift of a database (and solve in its configuration)",
     )
-    solve.add_argument(
-        "--restarts",
-        type=int,
-        default=0,
-        metavar="N",
-        help="solve again this many times from the best point so far, keeping the lowest objective "
-        "(batched solver; each about one more solve; default 0)",
-    )
+    _add_restarts_flag(solve)
     solve.set_defaults(func=cmd_solve)
 
     build = sub.add_parser("build-db", help="solve a grid of lifts into a database (resumes a partial one)")
@@ -786,14 +790,7 @@ def build_parser() -> argparse.ArgumentParser:
     paper = sub.add_parser("paper", help="solve the paper's lift; figures and a reproduction report")
     paper.add_argument("--out", default="paper", metavar="DIR", help="default: paper")
     paper.add_argument("--solver", choices=["alm", "ipopt"], default="alm", help="default: alm")
-    paper.add_argument(
-        "--restarts",
-        type=int,
-        default=0,
-        metavar="N",
-        help="solve again this many times from the best point so far, keeping the lowest objective "
-        "(batched solver; each about one more solve; default 0)",
-    )
+    _add_restarts_flag(paper)
     paper.set_defaults(func=cmd_paper)
 
     sens = sub.add_parser(
