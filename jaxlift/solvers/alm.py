@@ -544,8 +544,10 @@ def compiled_batch_for(functions: Functions, settings: Settings, x0, params, lo,
     with ThreadPoolExecutor(len(lowered)) as pool:
         executables = list(pool.map(lambda low: low.compile(), lowered))
 
+    cold = duals  # the shapes are fixed by the compile: no re-tracing per batch
+
     def run(x0, params, lo, hi, duals=None):
-        duals = _batch_duals(functions, x0, params, duals)
+        duals = cold if duals is None else _batch_duals(functions, x0, params, duals)
         shards = _shards(_pad((x0, params, lo, hi, duals), pad), devices)
         # dispatched asynchronously: the devices solve their shards at the same time
         outs = [executable(*shard) for executable, shard in zip(executables, shards, strict=True)]
