@@ -34,6 +34,7 @@ def constraint_names(problem) -> list[str]:
         ):
             names += [f"t{t} {kind}[{j}]" for j in range(count)]
         names += [f"t{t} box_progress", f"t{t} box_front"]
+    names = [names[i] for i in problem.ineq_rows]  # the NLP leaves out the rows that are always 0
     n = problem.n_variables
     return names + [f"x[{i}] >= lo" for i in range(n)] + [f"x[{i}] <= hi" for i in range(n)]
 

@@ -339,6 +339,7 @@ def ipopt_state(run, ev, lo, hi) -> alm.State:
         eq_violation_last=nan,
         regularization=np.asarray(0.0),
         theta_init=nan,
+        acceptable_count=np.asarray(0),
     )
 
 

@@ -23,8 +23,9 @@
 * Static start and end (ix): ``q̇ = q̈ = 0`` at both ends for every DOF (built into the profiles);
   so the box is in equilibrium at t = 0 and T and the vertical grasp forces carry its weight.
 * Box "forward" (iv) and range of motion (v): the box centre never moves backwards along the
-  start→goal direction; its near face stays ``toe_clearance`` in front of the human's feet; its
-  roll, pitch and yaw stay within ``box_tilt`` (bounds on its control points).
+  start→goal direction (at the interior time points: at t = 0 and T it is at rest by (ix)); its
+  near face stays ``toe_clearance`` in front of the human's feet; its roll, pitch and yaw stay
+  within ``box_tilt`` (bounds on its control points).
 * Joint limits (i): bounds on the control points (the convex-hull property makes them hold at
   every instant).  Torque limits (ii): ``tau_min ≤ τ ≤ tau_max`` for the human's 10 physical
   joints and the robot's 7 at every time point.
@@ -60,6 +61,7 @@ MOMENT_SCALE = 10.0
 HUMAN_PHYSICAL = slice(3, 13)
 ROBOT_ARM = slice(3, 10)
 PAPER_COUNTS = {"n_variables": 224, "n_constraints": 894}
+PROGRESS_ROW = 40  # the box's progress row among a time point's inequalities (_outputs)
 HUMAN_FREE = slice(2, 13)  # the human DOFs the variables move: global_z and the 10 physical joints
 _N_HUMAN, _N_ROBOT, _N_BOX = 11, 7, 6  # DOFs the variables move (the robot's: ROBOT_ARM)
 _N_AGENT = _N_HUMAN + _N_ROBOT
@@ -303,7 +305,14 @@ class LiftProblem:
         nt = config.n_time
         self.n_eq = 6 * nt
         self.n_ineq_per_time = 20 + 14 + 6 + 2
-        self.n_ineq = self.n_ineq_per_time * nt
+        # the box's progress row (index 40 of a time point) is identically 0 at t = 0 and T (q̇ = 0
+        # there): a constraint that is always active with a zero gradient.  Left in, its slack
+        # goes to 0 and its multiplier to ~1e11, which skews the solver's scaled KKT test (it
+        # passed points with ‖∇L‖ ~ 0.1, experiments/README.md "What a KKT point is worth"); so
+        # the NLP leaves those two rows out.
+        dropped = [PROGRESS_ROW, (nt - 1) * self.n_ineq_per_time + PROGRESS_ROW]
+        self.ineq_rows = np.setdiff1d(np.arange(self.n_ineq_per_time * nt), dropped)
+        self.n_ineq = int(self.ineq_rows.size)
 
     # ---------------------------------------------------------------- variables <-> profiles
     def unpack(self, x, params: LiftParams):
@@ -499,7 +508,7 @@ class LiftProblem:
             residuals=residuals,
             objective_physical=jnp.sum(pts.physical_residuals**2),
             eq=pts.eq.ravel(),
-            ineq=pts.ineq.ravel(),
+            ineq=pts.ineq.ravel()[self.ineq_rows],
             profiles=Profiles(
                 tuple(parts[0:3]), tuple(parts[3:6]), tuple(parts[6:9]), params.duration * jnp.asarray(self.s)
             ),
@@ -688,15 +697,18 @@ class LiftProblem:
                 axis=2,
             ).reshape(nt * m, -1)
 
-        return (*(v.ravel() for v in values), *(chain(*J) for J in jacobians))
+        (r, c, g), (J_r, J_c, J_g) = (v.ravel() for v in values), (chain(*J) for J in jacobians)
+        rows = self.ineq_rows
+        return r, c, g[rows], J_r, J_c, J_g[rows]
 
     def lagrangian_hessian(self, x, sigma, lam_eq, lam_in, params: LiftParams):
         """∇²ₓ [σ f + λ_eqᵀ c_eq + λ_inᵀ c_in] (n_x, n_x) by the same chain rule (``lift`` is
         linear, so only the per-time-point Hessians of :meth:`pointwise` enter)."""
         U = self.lift(x, params)
         nt = self.config.n_time
+        lam_points = jnp.zeros(nt * self.n_ineq_per_time, lam_in.dtype).at[self.ineq_rows].set(lam_in)
         H = jax.vmap(lambda u, s, a, b: self._point_hessian(u, s, sigma, a, b, params))(
-            U, self._sqrt_weights(params), lam_eq.reshape(nt, -1), lam_in.reshape(nt, -1)
+            U, self._sqrt_weights(params), lam_eq.reshape(nt, -1), lam_points.reshape(nt, -1)
         )
         Ba, Bb = self._bases(params)
         na, nb = Ba.shape[2] * _N_AGENT, Bb.shape[2] * _N_BOX

@@ -34,10 +34,11 @@ those units per parameter unit.
 
 **Where the KKT point comes from.**  The derivative is only as good as the multipliers.  IPOPT
 (:func:`solve`, tolerances :data:`TIGHT_IPOPT`) gives KKT points whose Lagrangian gradient
-vanishes to ~1e-12; the batched solver's "converged" lifts do not: its stationarity test divides
-the dual residual by the mean |z|, which the box's always-zero "progress" rows (q̇ = 0 at both
-ends: g ≡ 0 with a zero gradient) drive to ~1e9, so it stops with ‖∇ₓL‖∞ ~ 0.1 (measured,
-``experiments/README.md``).  ``diagnostics["dual_residual"]`` shows which kind a lift is.
+vanishes to ~1e-12; the batched solver stops at a scaled KKT error of 1e-6 (its default
+``tol_stationarity``), so its lifts give derivatives good to about that.  (Before the NLP left out
+the box's identically-zero progress rows at t = 0 and T, its "converged" lifts had ‖∇ₓL‖∞ ~ 0.1:
+those rows drove z to ~1e9 and the stationarity test divides by the mean |z|;
+``experiments/README.md``.)  ``diagnostics["dual_residual"]`` shows how close a lift is.
 
 **Well-posedness.**  With the paper's objective (human torques only, ``robot_weight = 0``) the
 robot's redundant joints are not determined: any robot posture that reaches the grasp within its

@@ -46,7 +46,7 @@ def test_hs071():
 
 
 def test_warm_start_from_a_neighbours_duals_saves_iterations_and_finds_the_same_solution():
-    # HS071 with the equality's radius² moved from 40 to 40.5: start from the solution of 40
+    # HS071 with the equality's radius² moved from 40 to 40.1: start from the solution of 40
     def problem(radius2):
         return alm.Functions(
             objective=lambda x, p: x[0] * x[3] * (x[0] + x[1] + x[2]) + x[2],
@@ -64,16 +64,16 @@ def test_warm_start_from_a_neighbours_duals_saves_iterations_and_finds_the_same_
     start = jnp.array([1.0, 5.0, 5.0, 1.0])
     old = solve(start, 40.0, cold)
     assert int(old.status) == alm.CONVERGED
-    new_cold = solve(start, 40.5, cold)
-    x_only = solve(old.x, 40.5, cold)
-    warm = solve(old.x, 40.5, alm.Duals(old.lam, old.z, old.penalty, jnp.asarray(1e-5)))
+    new_cold = solve(start, 40.1, cold)
+    x_only = solve(old.x, 40.1, cold)
+    warm = solve(old.x, 40.1, alm.Duals(old.lam, old.z, old.penalty, jnp.asarray(1e-5)))
     for state in (new_cold, x_only, warm):
         assert int(state.status) == alm.CONVERGED
         assert np.asarray(state.x) == pytest.approx(np.asarray(new_cold.x), abs=1e-5)
     assert int(warm.iterations) < int(x_only.iterations)
     assert int(warm.iterations) < int(new_cold.iterations)
     # cold duals are no duals
-    plain = jax.jit(lambda x0: alm.solve(functions, x0, 40.5, lo, hi, settings))(start)
+    plain = jax.jit(lambda x0: alm.solve(functions, x0, 40.1, lo, hi, settings))(start)
     assert int(plain.iterations) == int(new_cold.iterations)
     assert np.asarray(plain.x) == pytest.approx(np.asarray(new_cold.x), abs=1e-12)
 

@@ -24,7 +24,8 @@ def test_counts(setup):
     counts = problem.counts()
     # agents: q̇ = 0 at the ends (8 − 2 free per DOF); box: q̇ = q̈ = 0 and fixed end poses
     assert counts["n_variables"] == 11 * 6 + 7 * 6 + 6 * 2 + 6 * 6
-    assert counts["n_constraints"] == 6 * 6 + 42 * 6
+    # 42 inequalities per time point, less the box's progress at t = 0 and T (identically 0)
+    assert counts["n_constraints"] == 6 * 6 + 42 * 6 - 2
     assert counts["paper_n_variables"] == 224 and counts["paper_n_constraints"] == 894
 
 
@@ -91,6 +92,10 @@ def test_chain_rule_jacobians_and_hessian_match_autodiff(setup):
 
     for ours, reference in zip((Jr, Jc, Jg), jax.jacfwd(stacked)(x), strict=True):
         assert np.allclose(ours, reference, atol=1e-9 * (1 + np.abs(reference).max()))
+    # no row is 0 with a zero gradient (as the box's progress at t = 0 and T would be): always
+    # active, its multiplier grows without bound and skews the solver's scaled stationarity test
+    always_zero = (np.abs(np.asarray(g)) < 1e-12) & (np.abs(np.asarray(Jg)).max(axis=1) < 1e-12)
+    assert not always_zero.any(), np.flatnonzero(always_zero)
     rng = np.random.default_rng(3)
     lam_eq, lam_in = rng.normal(size=problem.n_eq), rng.normal(size=problem.n_ineq)
     H = jax.jit(problem.lagrangian_hessian)(x, 0.7, lam_eq, lam_in, params)

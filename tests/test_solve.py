@@ -11,21 +11,17 @@ import h5py
 import numpy as np
 import pytest
 from conftest import CACHE
+from varied import varied_tasks
 
 from jaxlift.lift import solve_tasks
 from jaxlift.problem import ProblemConfig
-from jaxlift.task import paper_task
 
 SMALL = ProblemConfig(n_ctrl=6, n_time=5)
 
 
 @pytest.fixture(scope="module")
 def solved():
-    tasks = [
-        paper_task(),
-        paper_task().replace(box_mass=6.0),
-        paper_task().replace(box_goal=(0.45, -0.23, 0.6)),
-    ]
+    tasks = varied_tasks()
     return tasks, solve_tasks(tasks, SMALL)
 
 
@@ -42,22 +38,27 @@ def test_batched_solver_converges_and_the_physics_holds(solved):
 
 
 def test_ipopt_on_the_same_nlp_agrees_with_the_batched_solver(solved):
-    """The batched solver stops at other local solutions than IPOPT (here +23 % on the paper's
-    task); two restarts from its own solution (``restarts``) bring it within 1 % of IPOPT."""
+    """On the paper's task and 7 varied ones the batched solver's objective is within 1 % of
+    IPOPT's (on either side: each may stop at another local solution)."""
     pytest.importorskip("cyipopt")
     tasks, results = solved
-    reference = solve_tasks(tasks[:1], SMALL, solver="ipopt")[0]
-    assert reference.status == "converged"
-    assert results[0].objective > 1.05 * reference.objective  # the gap restarts close
-    again = solve_tasks(tasks, SMALL, restarts=2)  # its first round is the fixture's solve
+    reference = solve_tasks(tasks, SMALL, solver="ipopt")
+    assert all(r.status == "converged" for r in reference)
+    ratio = np.array([r.objective for r in results]) / [r.objective for r in reference]
+    assert np.abs(ratio - 1.0).max() <= 0.01, ratio
+
+
+def test_restarts_keep_the_better_result(solved):
+    tasks, results = solved
+    again = solve_tasks(tasks, SMALL, restarts=1)  # its first round is the fixture's solve
     for before, after in zip(results, again, strict=True):
         assert after.converged and after.max_violation <= 1e-6
-        assert after.objective <= before.objective  # restarts keep the better result
-        assert after.iterations > before.iterations  # and count their iterations
-    assert again[0].objective == pytest.approx(reference.objective, rel=0.01)
+        assert after.objective <= before.objective  # a restart keeps the better result
+        assert after.iterations > before.iterations  # and counts its iterations
+    assert any(a.objective < b.objective for a, b in zip(again, results, strict=True))
 
 
-# the solved fixture's tasks on 2 devices, in a fresh interpreter (the device count must be set
+# the solved fixture's first 4 tasks on 2 devices, in a fresh interpreter (the device count must be set
 # before JAX starts); before the fix in jaxlift/solvers/alm.py this hung (module docstring there)
 SHARDED_SCRIPT = textwrap.dedent(
     """
@@ -67,17 +68,12 @@ SHARDED_SCRIPT = textwrap.dedent(
     import numpy as np
     from jaxlift.lift import solve_tasks
     from jaxlift.problem import ProblemConfig
-    from jaxlift.task import paper_task
+    from varied import varied_tasks
 
     jax.config.update("jax_compilation_cache_dir", sys.argv[1])
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
-    tasks = [
-        paper_task(),
-        paper_task().replace(box_mass=6.0),
-        paper_task().replace(box_goal=(0.45, -0.23, 0.6)),
-    ]
     assert len(jax.devices()) == 2
-    results = solve_tasks(tasks, ProblemConfig(n_ctrl=6, n_time=5))
+    results = solve_tasks(varied_tasks()[:4], ProblemConfig(n_ctrl=6, n_time=5))
     np.save(sys.argv[2], np.stack([r.x for r in results]))
     print("iterations", [r.iterations for r in results])
     """
@@ -86,8 +82,9 @@ SHARDED_SCRIPT = textwrap.dedent(
 
 def test_sharded_solve_on_two_devices_equals_the_one_device_solve(tmp_path, solved):
     _, results = solved
-    root = str(Path(__file__).resolve().parents[1])
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
+    here = Path(__file__).resolve().parent
+    path = [str(here.parent), str(here), os.environ.get("PYTHONPATH")]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, path)))
     env.pop("XLA_FLAGS", None)
     out = tmp_path / "x.npy"
     try:
@@ -102,14 +99,14 @@ def test_sharded_solve_on_two_devices_equals_the_one_device_solve(tmp_path, solv
         pytest.fail("the sharded solve on 2 devices hung (no result in 600 s)")
     assert run.returncode == 0, run.stderr[-3000:]
     # each instance is solved alone on either device count: the same floating-point operations
-    assert np.array_equal(np.load(out), np.stack([r.x for r in results])), run.stdout
+    assert np.array_equal(np.load(out), np.stack([r.x for r in results[:4]])), run.stdout
 
 
 def test_one_row_database(tmp_path, solved):
     from jaxlift.database import LiftDB, write_lifts
 
     tasks, results = solved
-    path = write_lifts(tmp_path / "lifts.h5", results)
+    path = write_lifts(tmp_path / "lifts.h5", results[:3])
     db = LiftDB(path)
     assert len(db) == 3 and db.config == SMALL and db.task(2) == tasks[2]
     assert np.array_equal(db.lift(1).human_tau, results[1].human_tau)
@@ -120,7 +117,7 @@ def test_one_row_database(tmp_path, solved):
     assert (stored.ineq_multipliers > 0).all()
     with h5py.File(path) as f:
         assert f.attrs["n_lifts"] == 3 and f.attrs["schema_version"] == 3
-        assert f["task/box_mass"][:] == pytest.approx([10.0, 6.0, 10.0])
+        assert f["task/box_mass"][:] == pytest.approx([10.0, 5.0, 15.0])
         assert [s.decode() for s in f["status"][:]] == ["converged"] * 3
         assert f["trajectories/human_tau"].shape == (3, SMALL.n_time, 13)
         assert np.allclose(f["x"][1], results[1].x)

@@ -25,7 +25,10 @@ Levenberg-Marquardt / Newton / L-BFGS inner solves stalled at violations of ~1e-
 
 Converged: ``‖c‖∞``, ``max(G, 0)`` ≤ ``tol_violation`` and the KKT error (the Lagrangian's
 gradient with equality multipliers ``λ + ρc``, complementarity ``s z``; scaled as IPOPT does) ≤
-``tol_stationarity``, on the scaled problem.
+``tol_stationarity``, on the scaled problem — or ≤ ``tol_acceptable`` for
+``acceptable_iterations`` in a row.  The scaling divides by the mean |z| when it exceeds 100, so
+a constraint that is always active with a zero gradient (its z grows without bound) would hide
+the dual residual: the problem must not have one (:class:`jaxlift.problem.LiftProblem` has none).
 
 **Batches: one instance after another on each device.**  :func:`solve` batches with
 :func:`jax.custom_batching.sequential_vmap`: under ``vmap`` the instances are solved one after
@@ -84,6 +87,10 @@ class Settings(NamedTuple):
     barrier_kappa: the barrier problem counts as solved when its KKT error ≤ barrier_kappa · μ.
     boundary_fraction: the fraction-to-the-boundary parameter τ (at least; 1 − μ when larger).
     line_search_steps: backtracking halvings tried per iteration (evaluated together).
+    tol_acceptable, acceptable_iterations: also converged when the violation is within
+        ``tol_violation`` and the KKT error within ``tol_acceptable`` for this many iterations in
+        a row (IPOPT's "acceptable level": near a degenerate solution — the robot's redundant
+        joints — the last digits of the KKT error can take hundreds of iterations).
     """
 
     tol_violation: float = 1e-6
@@ -92,7 +99,7 @@ class Settings(NamedTuple):
     penalty_init: float = 10.0
     penalty_factor: float = 10.0
     penalty_max: float = 1e8
-    shrink: float = 0.25
+    shrink: float = 0.75
     multiplier_max: float = 1e8
     barrier_init: float = 0.1
     barrier_min: float = 1e-9
@@ -101,6 +108,8 @@ class Settings(NamedTuple):
     barrier_kappa: float = 10.0
     boundary_fraction: float = 0.99
     line_search_steps: int = 10
+    tol_acceptable: float = 1e-4
+    acceptable_iterations: int = 15
 
 
 class State(NamedTuple):
@@ -111,7 +120,8 @@ class State(NamedTuple):
     their slacks.  penalty, barrier: ρ and μ.  objective: ``f(x)``.  violation: max constraint
     violation.  kkt_error: the KKT error at μ = 0.  outer: multiplier updates.  iterations:
     Newton iterations.  eq_violation_last: ``‖c‖∞`` at the last update.  regularization: the last
-    δ.  theta_init: the first slack infeasibility.
+    δ.  theta_init: the first slack infeasibility.  acceptable_count: iterations in a row at the
+    acceptable level (``Settings.tol_acceptable``).
     """
 
     x: jax.Array
@@ -129,6 +139,7 @@ class State(NamedTuple):
     eq_violation_last: jax.Array
     regularization: jax.Array
     theta_init: jax.Array
+    acceptable_count: jax.Array
 
 
 class Duals(NamedTuple):
@@ -371,7 +382,11 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         outer = state.outer + multipliers_done
 
         finite = jnp.isfinite(f_n) & jnp.all(jnp.isfinite(x_new)) & jnp.isfinite(violation)
-        converged = (violation <= settings.tol_violation) & (error_0 <= settings.tol_stationarity)
+        feasible = violation <= settings.tol_violation
+        acceptable = jnp.where(feasible & (error_0 <= settings.tol_acceptable), state.acceptable_count + 1, 0)
+        converged = feasible & (
+            (error_0 <= settings.tol_stationarity) | (acceptable >= settings.acceptable_iterations)
+        )
         stuck = (
             (rho >= settings.penalty_max)
             & (mu <= settings.barrier_min)
@@ -420,6 +435,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
             eq_violation_last=eq_last,
             regularization=delta,
             theta_init=state.theta_init,
+            acceptable_count=acceptable,
         )
         return new_state, first_new
 
@@ -450,6 +466,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         eq_violation_last=jnp.asarray(jnp.inf, x0.dtype),
         regularization=jnp.asarray(0.0, x0.dtype),
         theta_init=jnp.sum(jnp.abs(G0 + s0)),
+        acceptable_count=jnp.asarray(0),
     )
     state, _ = jax.lax.while_loop(lambda carry: carry[0].status == RUNNING, step, (initial, first0))
     return state
