@@ -20,7 +20,7 @@ demo: $(VENV)/.installed
 	$(BIN)/jaxlift models --out figures
 
 test: $(VENV)/.installed
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2 --dist loadfile
 
 lint: $(VENV)/.installed
 	$(BIN)/ruff check jaxlift tests experiments tools
