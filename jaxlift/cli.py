@@ -178,11 +178,7 @@ def cmd_solve(args) -> int:
         raise JaxliftError(
             "--paper solves the paper's task as it is; drop --task / --mass / --duration / --start / --goal"
         )
-    if args.solver == "ipopt":
-        try:
-            import cyipopt  # noqa: F401
-        except ImportError:
-            raise JaxliftError("--solver ipopt needs cyipopt: pip install 'jaxlift[ipopt]'") from None
+    _check_solver(args.solver)
     task = task_from_args(args)
     config, x0, duals, warm = ProblemConfig(), None, None, None
     if args.warm_start:
@@ -482,6 +478,15 @@ def _restarts(args) -> dict:
     return {"restarts": args.restarts} if args.solver == "alm" else {}
 
 
+def _check_solver(solver: str) -> None:
+    """One line (JaxliftError) when ``solver`` is ``"ipopt"`` and cyipopt is not installed."""
+    if solver == "ipopt":
+        try:
+            import cyipopt  # noqa: F401
+        except ImportError:
+            raise JaxliftError("--solver ipopt needs cyipopt: pip install 'jaxlift[ipopt]'") from None
+
+
 def cmd_paper(args) -> int:
     """Solve the paper's task, write its figures and a Markdown reproduction report."""
     from jaxlift.database import write_lifts
@@ -491,6 +496,7 @@ def cmd_paper(args) -> int:
     from jaxlift.report import paper_claims, write_report
     from jaxlift.task import paper_task
 
+    _check_solver(args.solver)
     out = Path(args.out)
     lift = solve_task(paper_task(), ProblemConfig(), solver=args.solver, **_restarts(args))
     write_lifts(out / "paper_lift.h5", [lift])
@@ -789,7 +795,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     paper = sub.add_parser("paper", help="solve the paper's lift; figures and a reproduction report")
     paper.add_argument("--out", default="paper", metavar="DIR", help="default: paper")
-    paper.add_argument("--solver", choices=["alm", "ipopt"], default="alm", help="default: alm")
+    paper.add_argument(
+        "--solver",
+        choices=["alm", "ipopt"],
+        default="ipopt",
+        help="default: ipopt (the batched solver does not yet converge on the default configuration)",
+    )
     _add_restarts_flag(paper)
     paper.set_defaults(func=cmd_paper)
 
