@@ -45,6 +45,25 @@ def test_hs071():
     assert 0 < int(state.iterations) < 100
 
 
+def test_acceptable_level_stops_a_solve_that_cannot_reach_its_tolerance():
+    """With a stationarity tolerance no iterate can meet (1e-30), HS071 stops as converged once
+    its KKT error has stayed within tol_acceptable for acceptable_iterations in a row, near the
+    solution; without the acceptable level it runs into the iteration limit."""
+    x0, lo, hi = jnp.array([1.0, 5.0, 5.0, 1.0]), jnp.ones(4), 5 * jnp.ones(4)
+
+    def run(**kwargs):
+        settings = alm.Settings(tol_stationarity=1e-30, max_iterations=60, **kwargs)
+        return jax.jit(lambda x: alm.solve(hs071(), x, None, lo, hi, settings))(x0)
+
+    stopped = run(tol_acceptable=1e-6, acceptable_iterations=5)
+    assert int(stopped.status) == alm.CONVERGED
+    assert int(stopped.acceptable_count) == 5 and float(stopped.kkt_error) <= 1e-6
+    assert float(stopped.objective) == pytest.approx(17.0140173, rel=1e-6)
+    never = run(tol_acceptable=1e-6, acceptable_iterations=10**6)
+    assert int(never.status) == alm.ITERATION_LIMIT and int(never.iterations) == 60
+    assert int(stopped.iterations) < 60
+
+
 def test_warm_start_from_a_neighbours_duals_saves_iterations_and_finds_the_same_solution():
     # HS071 with the equality's radius² moved from 40 to 40.1: start from the solution of 40
     def problem(radius2):
