@@ -125,6 +125,12 @@ def _dual_rows(results) -> dict[str, np.ndarray]:
     return rows
 
 
+def _searched_columns(standard: np.ndarray, varying: np.ndarray) -> np.ndarray:
+    """The columns of ``standard`` (rows, features) the nearest-lift tree searches: those of the
+    parameters that vary among the stored lifts, or one zero column when none does (one lift)."""
+    return standard[:, varying] if varying.any() else np.zeros((len(standard), 1))
+
+
 def _chain_attrs(task: LiftTask) -> dict[str, dict]:
     params = make_params(task)
     return {
@@ -431,10 +437,8 @@ class LiftDB:
             varying = scale > 0
             scale = np.where(varying, scale, 1.0)
             standard = (features[rows] - mean) / scale
-            # a database whose rows share every parameter (one lift) still gets a (zero-width) tree
-            searched = standard[:, varying] if varying.any() else np.zeros((len(rows), 1))
             self._trees[converged_only] = (
-                KDTree(searched),
+                KDTree(_searched_columns(standard, varying)),
                 rows,
                 mean,
                 scale,
@@ -461,7 +465,7 @@ class LiftDB:
         columns["human_sex"] = np.array([s.encode() for s in columns["human_sex"]])
         _, features = _feature_columns(columns)
         query = (features - mean) / scale
-        distances, found = tree.query(query[:, varying] if varying.any() else np.zeros((len(tasks), 1)), k=k)
+        distances, found = tree.query(_searched_columns(query, varying), k=k)
         distances, found = np.reshape(distances, (len(tasks), k)), np.reshape(found, (len(tasks), k))
         offset = np.sum((query[:, ~varying] - constant) ** 2, axis=1, keepdims=True)
         distances = np.sqrt(distances**2 + offset)
