@@ -169,7 +169,7 @@ def cmd_solve(args) -> int:
     import json
 
     from jaxlift import models
-    from jaxlift.lift import solve_task
+    from jaxlift.lift import solve_tasks
     from jaxlift.problem import LiftProblem, ProblemConfig
 
     if args.paper and (
@@ -189,9 +189,9 @@ def cmd_solve(args) -> int:
         index, distance = db.nearest(task, k=1)
         warm = (int(index[0]), float(distance[0]), db.lift(int(index[0])))
         config = db.config
-        (x0,), duals = warm_start([warm[2]])
-        duals = None if args.solver == "ipopt" else type(duals)(*(a[0] for a in duals))
-    result = solve_task(task, config, solver=args.solver, x0=x0, duals=duals, **_restarts(args))
+        x0, duals = warm_start([warm[2]])  # a batch of one, as solve_tasks takes it
+        duals = None if args.solver == "ipopt" else duals
+    result = solve_tasks([task], config, solver=args.solver, x0=x0, duals=duals, **_restarts(args))[0]
     problem = LiftProblem(config)
     counts = problem.counts()
     human = models.human_arm(task.human_height, task.human_mass, task.human_sex)
