@@ -82,21 +82,28 @@ def test_solver_functions_agree_with_evaluate(setup):
 
 
 def test_chain_rule_jacobians_and_hessian_match_autodiff(setup):
+    """linearize's Jacobians and lagrangian_hessian against JAX autodiff of evaluate, probed in 3
+    random directions V: J V by forward mode, H V by forward-over-reverse (a wrong entry shows in a
+    random probe with probability 1; the full autodiff matrices cost minutes to compile and run)."""
     problem, params, x0, _ = setup
-    x = np.asarray(x0) + 0.01 * np.random.default_rng(2).normal(size=x0.shape)
+    rng = np.random.default_rng(2)
+    x = np.asarray(x0) + 0.01 * rng.normal(size=x0.shape)
     r, c, g, Jr, Jc, Jg = jax.jit(problem.linearize)(x, params)
 
     def stacked(y):
         ev = problem.evaluate(y, params)
         return ev.residuals, ev.eq, ev.ineq
 
-    for ours, reference in zip((Jr, Jc, Jg), jax.jacfwd(stacked)(x), strict=True):
-        assert np.allclose(ours, reference, atol=1e-9 * (1 + np.abs(reference).max()))
+    V = rng.normal(size=(problem.n_variables, 3))
+    values, forward = jax.jit(jax.vmap(lambda v: jax.jvp(stacked, (x,), (v,)), in_axes=1, out_axes=1))(V)
+    for value, reference in zip((r, c, g), values, strict=True):
+        assert np.allclose(value, np.asarray(reference)[:, 0], atol=1e-12)
+    for J, Jv in zip((Jr, Jc, Jg), forward, strict=True):
+        assert np.allclose(np.asarray(J) @ V, Jv, atol=1e-9 * (1 + np.abs(Jv).max()))
     # no row is 0 with a zero gradient (as the box's progress at t = 0 and T would be): always
     # active, its multiplier grows without bound and skews the solver's scaled stationarity test
     always_zero = (np.abs(np.asarray(g)) < 1e-12) & (np.abs(np.asarray(Jg)).max(axis=1) < 1e-12)
     assert not always_zero.any(), np.flatnonzero(always_zero)
-    rng = np.random.default_rng(3)
     lam_eq, lam_in = rng.normal(size=problem.n_eq), rng.normal(size=problem.n_ineq)
     H = jax.jit(problem.lagrangian_hessian)(x, 0.7, lam_eq, lam_in, params)
 
@@ -104,5 +111,6 @@ def test_chain_rule_jacobians_and_hessian_match_autodiff(setup):
         ev = problem.evaluate(y, params)
         return 0.7 * ev.objective + lam_eq @ ev.eq + lam_in @ ev.ineq
 
-    reference = jax.hessian(lagrangian)(x)
-    assert np.allclose(H, reference, atol=1e-8 * (1 + np.abs(reference).max()))
+    hvp = jax.jit(jax.vmap(lambda v: jax.jvp(jax.grad(lagrangian), (x,), (v,))[1], in_axes=1, out_axes=1))(V)
+    assert np.allclose(np.asarray(H) @ V, hvp, atol=1e-8 * (1 + np.abs(hvp).max()))
+    assert np.allclose(H, np.asarray(H).T, atol=1e-12 * (1 + np.abs(H).max()))
