@@ -37,6 +37,7 @@ def main() -> None:
     )
     import jax
     import numpy as np
+    from study_warm_start import held_out_tasks
 
     import jaxlift  # noqa: F401
     from jaxlift.build import build_database
@@ -75,21 +76,7 @@ def main() -> None:
             }
             print(json.dumps(record["build"], indent=2), flush=True)
         db = LiftDB(path)
-        rng = np.random.default_rng(1)
-        tasks = grid.tasks()
-        lo = {name: min(getattr(t, name) for t in tasks) for name in ("box_mass", "duration")}
-        hi = {name: max(getattr(t, name) for t in tasks) for name in ("box_mass", "duration")}
-        start = np.array([t.box_start for t in tasks])
-        goal = np.array([t.box_goal for t in tasks])
-        held_out = [
-            tasks[0].replace(
-                box_mass=float(rng.uniform(lo["box_mass"], hi["box_mass"])),
-                duration=float(rng.uniform(lo["duration"], hi["duration"])),
-                box_start=tuple(rng.uniform(start.min(0), start.max(0))),
-                box_goal=tuple(rng.uniform(goal.min(0), goal.max(0))),
-            )
-            for _ in range(args.held_out)
-        ]
+        held_out = held_out_tasks(grid, args.held_out, seed=1)
         indices, distances = db.nearest(held_out)
         x0, duals = warm_start([db.lift(int(i)) for i in indices[:, 0]])
         solve_tasks(held_out, grid.config)  # compile (cached for the same shape) before timing

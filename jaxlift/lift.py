@@ -167,8 +167,8 @@ def _result(
     )
 
 
-WARM_BARRIER = 1e-4
-WARM_PENALTY_MAX = 1e4
+WARM_BARRIER = 1e-6
+WARM_PENALTY_MAX = 10.0
 
 
 def warm_start(
@@ -179,9 +179,11 @@ def warm_start(
     (batched solver), their multipliers and penalty ρ (at most ``penalty_max``), with the
     barrier μ starting at ``barrier``; a lift without multipliers starts its duals cold.
 
-    The defaults (μ = 10⁻⁴, ρ ≤ 10⁴) did best on held-out tasks of the 64-lift benchmark grid
-    (``experiments/README.md``, "Warm starts"): a neighbour's full ρ (up to 10⁸) turns the new
-    task's first steps into a penalty method, which failed on 2 of 16 tasks."""
+    The defaults (μ = 10⁻⁶, ρ ≤ 10, the cold start's ρ) did best on held-out tasks of the 64-lift
+    benchmark grid (``experiments/study_warm_start.py``; ``experiments/README.md``, "Warm
+    starts"): a quarter to a third of the cold start's iterations, the same objectives within
+    1 %.  A neighbour's larger ρ turns the new task's first steps into a penalty method, and a
+    larger μ pushes the iterate off the neighbour's active set."""
     x0 = np.stack([np.asarray(lift.x, np.float64) for lift in lifts])
     problem = _problem(lifts[0].config)
     duals = alm.cold_duals(problem.n_eq, problem.n_ineq + 2 * problem.n_variables, (len(lifts),))
