@@ -86,7 +86,7 @@ class Settings(NamedTuple):
     barrier_factor, barrier_power: μ ← max(barrier_min, min(factor·μ, μ^power)).
     barrier_kappa: the barrier problem counts as solved when its KKT error ≤ barrier_kappa · μ.
     boundary_fraction: the fraction-to-the-boundary parameter τ (at least; 1 − μ when larger).
-    line_search_steps: backtracking halvings tried per iteration (evaluated together).
+    line_search_steps: backtracking halvings tried per iteration at most (one after another).
     tol_acceptable, acceptable_iterations: also converged when the violation is within
         ``tol_violation`` and the KKT error within ``tol_acceptable`` for this many iterations in
         a row (IPOPT's "acceptable level": near a degenerate solution — the robot's redundant
@@ -320,7 +320,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         alpha_p = max_step(s, ds)
         alpha_d = max_step(z, dz)
 
-        # line search, all halvings evaluated at once: accept a step that reduces the slack
+        # line search over the halvings of the step: accept one that reduces the slack
         # infeasibility θ or the barrier function φ (a filter holding only the current iterate);
         # near feasibility φ must satisfy Armijo
         def barrier_function(f, c, s):
@@ -338,15 +338,27 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
             st = s + alpha * ds
             return jnp.sum(jnp.abs(Gt + st)), barrier_function(ft, ct, st)
 
-        theta, phi = jax.vmap(trial)(alphas)
         small = theta0 <= 1e-6 * jnp.maximum(1.0, state.theta_init)
-        armijo = phi <= phi0 + 1e-4 * alphas * slope
-        filter_ok = (theta <= (1.0 - 1e-5) * theta0) | (phi <= phi0 - 1e-5 * theta0)
-        ok = jnp.where(small & (slope < 0.0), armijo, filter_ok)
-        ok = ok & jnp.isfinite(theta) & jnp.isfinite(phi) & (theta <= jnp.maximum(1e4, 10.0 * theta0))
-        index = jnp.where(jnp.any(ok), jnp.argmax(ok), settings.line_search_steps - 1)
-        finite_step = jnp.all(jnp.isfinite(dx)) & jnp.isfinite(phi[index])
-        alpha = jnp.where(finite_step, alphas[index], 0.0)
+
+        def accepted(alpha, theta, phi):
+            armijo = phi <= phi0 + 1e-4 * alpha * slope
+            filter_ok = (theta <= (1.0 - 1e-5) * theta0) | (phi <= phi0 - 1e-5 * theta0)
+            ok = jnp.where(small & (slope < 0.0), armijo, filter_ok)
+            return ok & jnp.isfinite(theta) & jnp.isfinite(phi) & (theta <= jnp.maximum(1e4, 10.0 * theta0))
+
+        def search(carry):
+            k, _, _ = carry
+            theta, phi = trial(alphas[k])
+            return k + 1, accepted(alphas[k], theta, phi), phi
+
+        # the first acceptable step of the halvings, tried one after another (the last if none is)
+        tried, _, phi_step = jax.lax.while_loop(
+            lambda carry: ~carry[1] & (carry[0] < settings.line_search_steps),
+            search,
+            (jnp.asarray(0), jnp.asarray(False), jnp.asarray(jnp.nan, x.dtype)),
+        )
+        finite_step = jnp.all(jnp.isfinite(dx)) & jnp.isfinite(phi_step)
+        alpha = jnp.where(finite_step, alphas[tried - 1], 0.0)
 
         x_new = x + alpha * dx
         s_new = s + alpha * ds
