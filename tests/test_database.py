@@ -136,9 +136,11 @@ def test_multipliers_round_trip_and_a_schema_2_file_reads_but_takes_no_rows(tmp_
     assert np.array_equal(first.eq_multipliers, with_duals.eq_multipliers)
     assert np.array_equal(first.ineq_multipliers, with_duals.ineq_multipliers) and first.penalty == 1e3
     assert second.eq_multipliers is None and np.isnan(second.penalty)
-    x0, duals = warm_start([first, second], barrier=1e-5)
+    x0, duals = warm_start([first, second], barrier=1e-5, penalty_max=1e4)
     assert np.array_equal(x0[1], second.x) and duals.lam.shape == (2, problem.n_eq)
     assert duals.barrier.tolist() == [1e-5, 0.0] and duals.penalty.tolist() == [1e3, 0.0]  # second: cold
+    _, capped = warm_start([first, second])  # the default cap (10) applies to the stored 1e3
+    assert capped.penalty.tolist() == [10.0, 0.0] and capped.barrier.tolist() == [1e-6, 0.0]
     assert np.array_equal(duals.z[0], with_duals.ineq_multipliers) and not duals.z[1].any()
     # a file of schema 2 (before duals/): read, but a build must not append schema-3 rows to it
     with h5py.File(path, "a") as f:
