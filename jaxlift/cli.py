@@ -481,10 +481,9 @@ def _restarts(args) -> dict:
 def _check_solver(solver: str) -> None:
     """One line (JaxliftError) when ``solver`` is ``"ipopt"`` and cyipopt is not installed."""
     if solver == "ipopt":
-        try:
-            import cyipopt  # noqa: F401
-        except ImportError:
-            raise JaxliftError("--solver ipopt needs cyipopt: pip install 'jaxlift[ipopt]'") from None
+        from jaxlift.solvers.ipopt import require_cyipopt
+
+        require_cyipopt("--solver ipopt needs cyipopt: pip install 'jaxlift[ipopt]'")
 
 
 def cmd_paper(args) -> int:

@@ -168,7 +168,7 @@ def _result(
 
 
 WARM_BARRIER = 1e-6
-WARM_PENALTY_MAX = 10.0
+WARM_PENALTY_MAX = alm.Settings().penalty_init  # the cold start's ρ (10)
 
 
 def warm_start(

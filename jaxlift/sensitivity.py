@@ -716,12 +716,9 @@ def sensitivities(
 
 
 def require_ipopt() -> None:
-    try:
-        import cyipopt  # noqa: F401
-    except ImportError:
-        raise JaxliftError(
-            "sensitivities need IPOPT's KKT points: pip install 'jaxlift[ipopt]' (cyipopt)"
-        ) from None
+    from jaxlift.solvers.ipopt import require_cyipopt
+
+    require_cyipopt("sensitivities need IPOPT's KKT points: pip install 'jaxlift[ipopt]' (cyipopt)")
 
 
 def solve(tasks, config: ProblemConfig = ProblemConfig(), *, x0=None):

@@ -18,6 +18,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+
+def require_cyipopt(message: str) -> None:
+    """Raise :class:`~jaxlift.errors.JaxliftError` with ``message`` (one line) when cyipopt, the
+    ``ipopt`` extra, is not installed."""
+    try:
+        import cyipopt  # noqa: F401
+    except ImportError:
+        from jaxlift.errors import JaxliftError
+
+        raise JaxliftError(message) from None
+
+
 NO_BOUND = 1e20
 STATUS = {
     0: "converged",
