@@ -262,6 +262,7 @@ def cmd_build_db(args) -> int:
     from jaxlift.build import build_database, plan_build
     from jaxlift.grid import load_grid
 
+    _check_solver(args.solver)
     on_cluster = args.scheduler is not None or args.workers is not None
     if on_cluster:
         if args.workers is not None and args.workers < 1:

@@ -32,3 +32,20 @@ def test_models_draws_every_model(tmp_path):
         for suffix in (".png", ".pdf"):
             assert (tmp_path / f"{name}{suffix}").stat().st_size > 5000
     assert "right_j6" in out.stdout and "shoulder_flexion" in out.stdout
+
+
+def test_solver_ipopt_without_cyipopt_is_one_line_and_exit_2(tmp_path):
+    """Every command that takes ``--solver ipopt`` says in one line that the extra is missing —
+    before it solves or writes anything — when cyipopt cannot be imported."""
+    blocked = "import sys; sys.modules['cyipopt'] = None; from jaxlift.cli import main; sys.exit(main(sys.argv[1:]))"
+    out_db = tmp_path / "lifts.h5"
+    for args in (
+        ["paper", "--solver", "ipopt", "--out", str(tmp_path / "paper")],
+        ["solve", "--paper", "--solver", "ipopt"],
+        ["build-db", "--solver", "ipopt", "--out", str(out_db)],
+    ):
+        out = subprocess.run([sys.executable, "-c", blocked, *args], capture_output=True, text=True)
+        assert out.returncode == 2, (args, out.stderr)
+        assert out.stderr.strip().count("\n") == 0 and "needs cyipopt" in out.stderr, out.stderr
+        assert "Traceback" not in out.stderr
+    assert not out_db.exists() and not (tmp_path / "paper").exists()
