@@ -37,7 +37,10 @@ def test_models_draws_every_model(tmp_path):
 def test_solver_ipopt_without_cyipopt_is_one_line_and_exit_2(tmp_path):
     """Every command that takes ``--solver ipopt`` says in one line that the extra is missing —
     before it solves or writes anything — when cyipopt cannot be imported."""
-    blocked = "import sys; sys.modules['cyipopt'] = None; from jaxlift.cli import main; sys.exit(main(sys.argv[1:]))"
+    blocked = (
+        "import sys; sys.modules['cyipopt'] = None; "
+        "from jaxlift.cli import main; sys.exit(main(sys.argv[1:]))"
+    )
     out_db = tmp_path / "lifts.h5"
     for args in (
         ["paper", "--solver", "ipopt", "--out", str(tmp_path / "paper")],
