@@ -188,3 +188,30 @@ def test_sharded_solve_on_two_devices_finishes_and_equals_one_device():
         pytest.fail("the sharded solve on 2 devices hung (no result in 240 s)")
     assert run.returncode == 0, run.stderr[-3000:]
     assert run.stdout.startswith("ok"), run.stdout
+
+
+def test_equality_scaling_solves_nearly_dependent_equalities():
+    """Two equalities whose Jacobian rows differ by 1e-3 (σ_min/σ_max ≈ 3e-4, like the lifting
+    NLP's flange rows): on ``c`` the penalty has to grow to 1e6 before they hold; on
+    ``L⁻¹ c`` (``equality_scaling``) ρ stays at its start, the solution is the true one, and the
+    returned ``lam + penalty · c`` are KKT multipliers of the original ``c``."""
+    a = jnp.array([1.0, 0.0, 0.5])
+    functions = alm.Functions(
+        objective=lambda x, p: jnp.sum((x - a) ** 2),
+        eq=lambda x, p: jnp.array([jnp.sum(x) - 1.0, jnp.sum(x) - 1.0 + 1e-3 * (x[0] - x[1])]),
+        ineq=lambda x, p: jnp.zeros(0),
+    )
+    lo, hi = -10 * jnp.ones(3), 10 * jnp.ones(3)
+
+    def run(scaling):
+        settings = alm.Settings(equality_scaling=scaling, max_iterations=300)
+        return jax.jit(lambda x0: alm.solve(functions, x0, None, lo, hi, settings))(jnp.zeros(3))
+
+    plain, scaled = run(None), run(1e-8)
+    assert int(plain.status) == int(scaled.status) == alm.CONVERGED
+    assert float(plain.penalty) >= 1e5 and float(scaled.penalty) == alm.Settings().penalty_init
+    assert np.asarray(scaled.x) == pytest.approx([1 / 3, 1 / 3, 1 / 3], abs=1e-5)  # x0 = x1, Σx = 1
+    c = functions.eq(scaled.x, None)
+    multipliers = scaled.lam + scaled.penalty * c
+    dual = 2 * (scaled.x - a) + jax.jacfwd(functions.eq)(scaled.x, None).T @ multipliers
+    assert float(jnp.max(jnp.abs(dual))) <= 1e-8

@@ -10,6 +10,16 @@ once an inner problem is solved to a tolerance that follows ``‖c‖`` (an inex
 value at the previous update (ALGENCAN's rule).  ``½ρ‖c‖²`` also regularises the nearly
 degenerate grasp equalities of the lifting NLP.
 
+**Equalities preconditioned.**  The penalty curves Φ by ``ρ σ²`` along a singular direction of
+J_c with singular value σ; on the lifting NLP's default configuration σ_min/σ_max ≈ 2e-6 at the
+initial guess (flange rows at the last time points, nearly dependent), so a violation along it
+costs almost nothing and the AL loop stalls at ~1e-4 (``experiments/README.md``).  With
+``Settings.equality_scaling = ε`` the solver works on ``c̃ = L⁻¹ c`` with ``L Lᵀ = J_c J_cᵀ +
+εI`` at ``x0`` (ε relative to the mean diagonal caps the amplification): the same feasible set,
+a penalty that sees every direction of J_c alike.  Off by default (it fails the small
+configuration the default solves; when to switch it on is open).  ``State.lam`` is reported for ``c`` itself (the KKT
+multipliers are ``lam + penalty · c`` as always); warm-start multipliers are mapped in by ``Lᵀ``.
+
 **Inequalities and bounds: interior point.**  ``G = [g, lo − x, x − hi] ≤ 0`` gets slacks
 ``s > 0`` (``G + s = 0``) and duals ``z > 0``; each iteration is a Newton step on the inner
 problem's KKT conditions perturbed by the barrier ``μ`` (``s z = μ``) with the exact Hessian of
@@ -91,6 +101,12 @@ class Settings(NamedTuple):
         ``tol_violation`` and the KKT error within ``tol_acceptable`` for this many iterations in
         a row (IPOPT's "acceptable level": near a degenerate solution — the robot's redundant
         joints — the last digits of the KKT error can take hundreds of iterations).
+    equality_scaling: ε of the equality preconditioner (module docstring): the solver works on
+        ``L⁻¹ c`` with ``L Lᵀ = J_c J_cᵀ + ε · mean(diag(J_c J_cᵀ)) · I`` at ``x0``, so that a
+        nearly dependent set of equalities is penalised alike in every direction; None (the
+        default): on ``c`` itself.  The violation tests use ``c``.  1e-4 solves the lifting NLP's
+        default configuration (8 control points, 11 time points), which the default does not,
+        but fails the small one (6 / 5) that the default solves (``experiments/README.md``).
     """
 
     tol_violation: float = 1e-6
@@ -110,6 +126,7 @@ class Settings(NamedTuple):
     line_search_steps: int = 10
     tol_acceptable: float = 1e-4
     acceptable_iterations: int = 15
+    equality_scaling: float | None = None
 
 
 class State(NamedTuple):
@@ -268,9 +285,30 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
     def bounds(x):
         return jnp.concatenate([jnp.where(has_lo, lo - x, -1.0), jnp.where(has_hi, x - hi, -1.0)])
 
-    def first_order(x):
+    def raw_first_order(x):
         f, grad, c, g, Jc, Jg = _first_order(functions, x, params)
         return f, grad, c, jnp.concatenate([g, bounds(x)]), Jc, jnp.concatenate([Jg, J_bounds])
+
+    # the equalities the solver works on: c̃ = L⁻¹ c (module docstring)
+    raw0 = raw_first_order(x0)
+    preconditioned = settings.equality_scaling is not None
+    L_eq = _equality_scaling(raw0[4], settings.equality_scaling)
+
+    def scaled(c):
+        return jax.scipy.linalg.solve_triangular(L_eq, c, lower=True) if preconditioned else c
+
+    def unscaled(c_scaled):
+        return L_eq @ c_scaled if preconditioned else c_scaled
+
+    def multiplier_of_c(lam_scaled):
+        """The multiplier of ``c`` that one of ``c̃`` stands for: L⁻ᵀ λ̃."""
+        if not preconditioned:
+            return lam_scaled
+        return jax.scipy.linalg.solve_triangular(L_eq, lam_scaled, lower=True, trans=1)
+
+    def first_order(x):
+        f, grad, c, G, Jc, JG = raw_first_order(x)
+        return f, grad, scaled(c), G, scaled(Jc), JG
 
     def kkt(grad, c, G, Jc, JG, lam, rho, z, s, mus):
         """The inner problem's KKT errors at each barrier value in ``mus`` (dual and
@@ -281,13 +319,13 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         return [jnp.maximum(base, jnp.max(jnp.abs(s * z - mu)) / scale) for mu in mus]
 
     def step(carry):
-        state, first = carry
+        state, first = carry[:2]
         f, grad, c, G, Jc, JG = first
         x, s, z, lam = state.x, state.s, state.z, state.lam
         rho, mu = state.penalty, state.barrier
         m_g = G.shape[0] - 2 * n
         lam_shift = lam + rho * c
-        H = _hessian(functions, x, lam_shift, z[:m_g], params) + rho * Jc.T @ Jc
+        H = _hessian(functions, x, multiplier_of_c(lam_shift), z[:m_g], params) + rho * Jc.T @ Jc
         sigma = z / s
         W = H + (JG.T * sigma) @ JG
         r_d = grad + Jc.T @ lam_shift + JG.T @ z
@@ -336,7 +374,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
             ft, ct, gt = _values(functions, xt, params)
             Gt = jnp.concatenate([gt, bounds(xt)])
             st = s + alpha * ds
-            return jnp.sum(jnp.abs(Gt + st)), barrier_function(ft, ct, st)
+            return jnp.sum(jnp.abs(Gt + st)), barrier_function(ft, scaled(ct), st)
 
         small = theta0 <= 1e-6 * jnp.maximum(1.0, state.theta_init)
 
@@ -371,7 +409,9 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
 
         # at μ, and the original problem's (μ = 0; its equality multipliers are λ + ρc)
         error_mu, error_0 = kkt(grad_n, c_n, G_n, Jc_n, JG_n, lam, rho, z_new, s_new, (mu, 0.0))
-        violation = _violation(c_n, G_n)
+        # the KKT multipliers of c this test used (before λ and ρ are updated below)
+        kkt_multipliers = multiplier_of_c(lam + rho * c_n)
+        violation = _violation(unscaled(c_n), G_n)
         iterations = state.iterations + 1
 
         # the barrier problem is solved for this μ: decrease μ
@@ -449,10 +489,10 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
             theta_init=state.theta_init,
             acceptable_count=acceptable,
         )
-        return new_state, first_new
+        return (new_state, first_new, kkt_multipliers) if preconditioned else (new_state, first_new)
 
-    first0 = first_order(x0)
-    f0, _, c0, G0, _, _ = first0
+    f0, grad0, c0, G0, Jc0, JG0 = raw0
+    first0 = (f0, grad0, scaled(c0), G0, scaled(Jc0), JG0)
     if duals is None:
         zero = jnp.zeros((), x0.dtype)
         duals = Duals(jnp.zeros_like(c0), jnp.zeros_like(G0), zero, zero)
@@ -461,10 +501,10 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
     z_warm = jnp.where(warm, duals.z, 0.0)
     s0 = jnp.maximum(-G0, jnp.where(warm, jnp.minimum(1e-2, mu0 / jnp.maximum(z_warm, mu0)), 1e-2))
     z0 = jnp.maximum(z_warm, mu0 / s0)
-    finite0 = jnp.all(jnp.asarray([jnp.all(jnp.isfinite(a)) for a in first0])) & jnp.all(jnp.isfinite(x0))
+    finite0 = jnp.all(jnp.asarray([jnp.all(jnp.isfinite(a)) for a in raw0])) & jnp.all(jnp.isfinite(x0))
     initial = State(
         x=x0,
-        lam=jnp.where(warm, duals.lam, 0.0),
+        lam=jnp.where(warm, L_eq.T @ duals.lam if preconditioned else duals.lam, 0.0),
         z=z0,
         s=s0,
         penalty=jnp.where(warm, duals.penalty, settings.penalty_init).astype(x0.dtype),
@@ -480,8 +520,26 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         theta_init=jnp.sum(jnp.abs(G0 + s0)),
         acceptable_count=jnp.asarray(0),
     )
-    state, _ = jax.lax.while_loop(lambda carry: carry[0].status == RUNNING, step, (initial, first0))
-    return state
+    carry = (initial, first0, jnp.zeros_like(c0)) if preconditioned else (initial, first0)
+    state, last, *nu = jax.lax.while_loop(lambda carry: carry[0].status == RUNNING, step, carry)
+    if not preconditioned:
+        return state
+    # lam for c itself, such that lam + penalty · c are the KKT multipliers of c the last
+    # convergence test used
+    return state._replace(lam=nu[0] - state.penalty * unscaled(last[2]))
+
+
+def _equality_scaling(Jc, eps: float | None):
+    """The lower Cholesky factor L (m_eq, m_eq) of ``J_c J_cᵀ + ε · mean(diag(J_c J_cᵀ)) · I``
+    (``Jc`` (m_eq, n) at the start); the identity when ``eps`` is None, there are no equalities
+    or the factor is not finite."""
+    m = Jc.shape[0]
+    identity = jnp.eye(m, dtype=Jc.dtype)
+    if eps is None or m == 0:
+        return identity
+    A = Jc @ Jc.T
+    L = jnp.linalg.cholesky(A + eps * jnp.trace(A) / m * identity)
+    return jnp.where(jnp.all(jnp.isfinite(L)), L, identity)
 
 
 def _devices_and_padding(batch: int, devices) -> tuple[list, int]:
