@@ -17,8 +17,9 @@ costs almost nothing and the AL loop stalls at ~1e-4 (``experiments/README.md``)
 ``Settings.equality_scaling = ε`` the solver works on ``c̃ = L⁻¹ c`` with ``L Lᵀ = J_c J_cᵀ +
 εI`` at ``x0`` (ε relative to the mean diagonal caps the amplification): the same feasible set,
 a penalty that sees every direction of J_c alike.  Off by default (it fails the small
-configuration the default solves; when to switch it on is open).  ``State.lam`` is reported for ``c`` itself (the KKT
-multipliers are ``lam + penalty · c`` as always); warm-start multipliers are mapped in by ``Lᵀ``.
+configuration the default solves; when to switch it on is open).  ``State.lam`` is reported for
+``c`` itself (the KKT multipliers are ``lam + penalty · c`` as always); warm-start multipliers
+are mapped in by ``Lᵀ``.
 
 **Inequalities and bounds: interior point.**  ``G = [g, lo − x, x − hi] ≤ 0`` gets slacks
 ``s > 0`` (``G + s = 0``) and duals ``z > 0``; each iteration is a Newton step on the inner
