@@ -52,14 +52,13 @@ from jaxlift.solvers import alm  # noqa: E402
 from jaxlift.solvers.alm import (  # noqa: E402
     CONVERGED,
     ITERATION_LIMIT,
-    NO_BOUND,
     NON_FINITE,
     RUNNING,
     State,
-    _first_order,
     _hessian,
     _values,
     _violation,
+    _with_bounds,
 )
 
 # the study's knobs (set from the command line)
@@ -76,17 +75,8 @@ ZETA = 0.0
 
 def _solve_ipm(functions, x0, params, lo, hi, settings, duals):
     n = x0.shape[0]
-    has_lo = lo > -NO_BOUND
-    has_hi = hi < NO_BOUND
     eye = jnp.eye(n, dtype=x0.dtype)
-    J_bounds = jnp.concatenate([-eye * has_lo[:, None], eye * has_hi[:, None]])
-
-    def bounds(x):
-        return jnp.concatenate([jnp.where(has_lo, lo - x, -1.0), jnp.where(has_hi, x - hi, -1.0)])
-
-    def first_order(x):
-        f, grad, c, g, Jc, Jg = _first_order(functions, x, params)
-        return f, grad, c, jnp.concatenate([g, bounds(x)]), Jc, jnp.concatenate([Jg, J_bounds])
+    bounds, first_order = _with_bounds(functions, params, lo, hi)
 
     def kkt(grad, c, G, Jc, JG, y, z, s, mus):
         dual = grad + Jc.T @ y + JG.T @ z

@@ -275,20 +275,30 @@ def dual_sizes(functions: Functions, x, params) -> tuple[int, int]:
     return c.shape[0], g.shape[0] + 2 * x.shape[0]
 
 
-def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: Duals | None) -> State:
-    """:func:`solve` of one instance: x0, lo, hi (n,) arrays of one dtype."""
-    n = x0.shape[0]
+def _with_bounds(functions: Functions, params, lo, hi):
+    """``(bounds, first_order)`` of one instance with bounds ``lo``, ``hi`` (n,): ``bounds(x)``
+    the rows ``[lo − x, x − hi]`` of G (−1 where a bound is missing, beyond ±``NO_BOUND``) and
+    ``first_order(x) = (f, ∇f, c, G, J_c, J_G)`` with ``G = [g, bounds(x)]``."""
     has_lo = lo > -NO_BOUND
     has_hi = hi < NO_BOUND
-    eye = jnp.eye(n, dtype=x0.dtype)
+    eye = jnp.eye(lo.shape[0], dtype=lo.dtype)
     J_bounds = jnp.concatenate([-eye * has_lo[:, None], eye * has_hi[:, None]])
 
     def bounds(x):
         return jnp.concatenate([jnp.where(has_lo, lo - x, -1.0), jnp.where(has_hi, x - hi, -1.0)])
 
-    def raw_first_order(x):
+    def first_order(x):
         f, grad, c, g, Jc, Jg = _first_order(functions, x, params)
         return f, grad, c, jnp.concatenate([g, bounds(x)]), Jc, jnp.concatenate([Jg, J_bounds])
+
+    return bounds, first_order
+
+
+def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: Duals | None) -> State:
+    """:func:`solve` of one instance: x0, lo, hi (n,) arrays of one dtype."""
+    n = x0.shape[0]
+    eye = jnp.eye(n, dtype=x0.dtype)
+    bounds, raw_first_order = _with_bounds(functions, params, lo, hi)
 
     # the equalities the solver works on: c̃ = L⁻¹ c (module docstring)
     raw0 = raw_first_order(x0)
