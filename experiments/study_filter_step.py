@@ -56,6 +56,7 @@ from jaxlift.solvers.alm import (  # noqa: E402
     RUNNING,
     State,
     _hessian,
+    _regularized_cholesky,
     _values,
     _violation,
     _with_bounds,
@@ -107,17 +108,7 @@ def _solve_ipm(functions, x0, params, lo, hi, settings, duals):
         r_g = G + s
         r_s = s * z - mu
 
-        def not_definite(carry):
-            _, L, k = carry
-            return ~jnp.all(jnp.isfinite(L)) & (k < 30)
-
-        def grow(carry):
-            delta, _, k = carry
-            delta = jnp.where(k == 0, delta, jnp.maximum(1e-8, 10.0 * delta))
-            return delta, jnp.linalg.cholesky(M + delta * eye), k + 1
-
-        delta0 = jnp.where(state.regularization / 4.0 < 1e-8, 0.0, state.regularization / 4.0)
-        delta, L, _ = jax.lax.while_loop(not_definite, grow, (delta0, jnp.full_like(M, jnp.nan), 0))
+        delta, L = _regularized_cholesky(M, state.regularization, tries=30)
         V = jax.scipy.linalg.solve_triangular(L, Jc.T, lower=True)  # (n, m_eq)
         S = V.T @ V
         m_eq = S.shape[0]

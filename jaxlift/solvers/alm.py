@@ -294,10 +294,29 @@ def _with_bounds(functions: Functions, params, lo, hi):
     return bounds, first_order
 
 
+def _regularized_cholesky(W, delta_last, tries: int = 16):
+    """``(δ, L)``: the smallest δ tried — the last one / 4 (0 below 1e-8), then ×10 (at least
+    1e-8), at most ``tries`` — that makes ``W + δ I`` positive definite, and its lower Cholesky
+    factor (NaN if none did)."""
+    eye = jnp.eye(W.shape[0], dtype=W.dtype)
+
+    def not_definite(carry):
+        _, L, k = carry
+        return ~jnp.all(jnp.isfinite(L)) & (k < tries)
+
+    def grow(carry):
+        delta, _, k = carry
+        delta = jnp.where(k == 0, delta, jnp.maximum(1e-8, 10.0 * delta))
+        return delta, jnp.linalg.cholesky(W + delta * eye), k + 1
+
+    delta0 = jnp.where(delta_last / 4.0 < 1e-8, 0.0, delta_last / 4.0)
+    delta, L, _ = jax.lax.while_loop(not_definite, grow, (delta0, jnp.full_like(W, jnp.nan), 0))
+    return delta, L
+
+
 def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: Duals | None) -> State:
     """:func:`solve` of one instance: x0, lo, hi (n,) arrays of one dtype."""
     n = x0.shape[0]
-    eye = jnp.eye(n, dtype=x0.dtype)
     bounds, raw_first_order = _with_bounds(functions, params, lo, hi)
 
     # the equalities the solver works on: c̃ = L⁻¹ c (module docstring)
@@ -344,18 +363,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         r_s = s * z - mu
         rhs = -r_d - JG.T @ ((z * r_g - r_s) / s)
 
-        # the smallest δ (from the last one / 4, then ×10) that makes W + δ I positive definite
-        def not_definite(carry):
-            _, L, k = carry
-            return ~jnp.all(jnp.isfinite(L)) & (k < 16)
-
-        def grow(carry):
-            delta, _, k = carry
-            delta = jnp.where(k == 0, delta, jnp.maximum(1e-8, 10.0 * delta))
-            return delta, jnp.linalg.cholesky(W + delta * eye), k + 1
-
-        delta0 = jnp.where(state.regularization / 4.0 < 1e-8, 0.0, state.regularization / 4.0)
-        delta, L, _ = jax.lax.while_loop(not_definite, grow, (delta0, jnp.full_like(W, jnp.nan), 0))
+        delta, L = _regularized_cholesky(W, state.regularization)
         dx = jax.scipy.linalg.cho_solve((L, True), rhs)
         ds = -r_g - JG @ dx
         dz = sigma * (JG @ dx) + (z * r_g - r_s) / s
