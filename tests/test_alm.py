@@ -190,28 +190,66 @@ def test_sharded_solve_on_two_devices_finishes_and_equals_one_device():
     assert run.stdout.startswith("ok"), run.stdout
 
 
-def test_equality_scaling_solves_nearly_dependent_equalities():
-    """Two equalities whose Jacobian rows differ by 1e-3 (σ_min/σ_max ≈ 3e-4, like the lifting
-    NLP's flange rows): on ``c`` the penalty has to grow to 1e6 before they hold; on
-    ``L⁻¹ c`` (``equality_scaling``) ρ stays at its start, the solution is the true one, and the
-    returned ``lam + penalty · c`` are KKT multipliers of the original ``c``."""
+def nearly_dependent(gap: float):
+    """min ‖x − a‖² s.t. two equalities whose Jacobian rows differ by ``gap`` · (1, −1, 0)
+    (σ_min/σ_max ≈ gap / 2.45, like the lifting NLP's flange rows); solution x = (1/3, 1/3, 1/3)."""
     a = jnp.array([1.0, 0.0, 0.5])
-    functions = alm.Functions(
+    return a, alm.Functions(
         objective=lambda x, p: jnp.sum((x - a) ** 2),
-        eq=lambda x, p: jnp.array([jnp.sum(x) - 1.0, jnp.sum(x) - 1.0 + 1e-3 * (x[0] - x[1])]),
+        eq=lambda x, p: jnp.array([jnp.sum(x) - 1.0, jnp.sum(x) - 1.0 + gap * (x[0] - x[1])]),
         ineq=lambda x, p: jnp.zeros(0),
     )
+
+
+def _solve_from(functions, settings, x0, duals=None):
     lo, hi = -10 * jnp.ones(3), 10 * jnp.ones(3)
+    return jax.jit(lambda x0, duals: alm.solve(functions, x0, None, lo, hi, settings, duals))(x0, duals)
 
-    def run(scaling):
-        settings = alm.Settings(equality_scaling=scaling, max_iterations=300)
-        return jax.jit(lambda x0: alm.solve(functions, x0, None, lo, hi, settings))(jnp.zeros(3))
 
-    plain, scaled = run(None), run(1e-8)
+def _dual_residual(functions, a, state):
+    multipliers = state.lam + state.penalty * functions.eq(state.x, None)
+    dual = 2 * (state.x - a) + jax.jacfwd(functions.eq)(state.x, None).T @ multipliers
+    return float(jnp.max(jnp.abs(dual)))
+
+
+def test_equality_scaling_solves_nearly_dependent_equalities():
+    """Rows 1e-3 apart (σ_min/σ_max ≈ 4e-4): on ``c`` the penalty has to grow to 1e5 before they
+    hold; on ``L⁻¹ c`` (``equality_scaling``, forced on) ρ stays at its start, the solution is the
+    true one, and the returned ``lam + penalty · c`` are KKT multipliers of the original ``c``.
+    Warm-started from that solution's duals (mapped into the scaled equalities by Lᵀ), the solve
+    ends within three iterations at the same point."""
+    a, functions = nearly_dependent(1e-3)
+    plain = _solve_from(functions, alm.Settings(equality_scaling=None, max_iterations=300), jnp.zeros(3))
+    forced = alm.Settings(equality_scaling=1e-8, equality_scaling_below=1.0, max_iterations=300)
+    scaled = _solve_from(functions, forced, jnp.zeros(3))
     assert int(plain.status) == int(scaled.status) == alm.CONVERGED
     assert float(plain.penalty) >= 1e5 and float(scaled.penalty) == alm.Settings().penalty_init
     assert np.asarray(scaled.x) == pytest.approx([1 / 3, 1 / 3, 1 / 3], abs=1e-5)  # x0 = x1, Σx = 1
-    c = functions.eq(scaled.x, None)
-    multipliers = scaled.lam + scaled.penalty * c
-    dual = 2 * (scaled.x - a) + jax.jacfwd(functions.eq)(scaled.x, None).T @ multipliers
-    assert float(jnp.max(jnp.abs(dual))) <= 1e-8
+    assert _dual_residual(functions, a, scaled) <= 1e-8
+
+    duals = alm.Duals(scaled.lam, scaled.z, scaled.penalty, jnp.asarray(1e-8))
+    warm = _solve_from(functions, forced, scaled.x, duals)
+    assert int(warm.status) == alm.CONVERGED and int(warm.iterations) <= 3
+    assert np.asarray(warm.x) == pytest.approx([1 / 3, 1 / 3, 1 / 3], abs=1e-6)
+    assert _dual_residual(functions, a, warm) <= 1e-8
+
+
+def test_equality_scaling_is_decided_per_instance_by_the_conditioning_at_x0():
+    """An instance whose J_c has σ_min/σ_max below ``equality_scaling_below`` (default 1e-4) at x0
+    is preconditioned — ρ stays at its start where the plain solve's grows — and a
+    well-conditioned one runs exactly as without the preconditioner (same iterates, bit for bit)."""
+    settings = alm.Settings(equality_scaling=1e-12, max_iterations=300)
+    plain = alm.Settings(equality_scaling=None, max_iterations=300)
+    x0 = jnp.array([0.2, -0.3, 0.1])
+    a, ill = nearly_dependent(1e-4)
+    auto = _solve_from(ill, settings, x0)
+    assert int(auto.status) == alm.CONVERGED and float(auto.penalty) == settings.penalty_init
+    assert np.asarray(auto.x) == pytest.approx([1 / 3, 1 / 3, 1 / 3], abs=1e-5)
+    assert _dual_residual(ill, a, auto) <= 1e-6
+    assert float(_solve_from(ill, plain, x0).penalty) > settings.penalty_init
+
+    well = nearly_dependent(0.1)[1]
+    one, other = (_solve_from(well, s, x0) for s in (settings, plain))
+    assert int(one.status) == alm.CONVERGED
+    for name in ("x", "lam", "z", "objective", "iterations", "penalty"):
+        np.testing.assert_array_equal(np.asarray(getattr(one, name)), np.asarray(getattr(other, name)))

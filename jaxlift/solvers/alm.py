@@ -10,16 +10,20 @@ once an inner problem is solved to a tolerance that follows ``‖c‖`` (an inex
 value at the previous update (ALGENCAN's rule).  ``½ρ‖c‖²`` also regularises the nearly
 degenerate grasp equalities of the lifting NLP.
 
-**Equalities preconditioned.**  The penalty curves Φ by ``ρ σ²`` along a singular direction of
-J_c with singular value σ; on the lifting NLP's default configuration σ_min/σ_max ≈ 2e-6 at the
-initial guess (flange rows at the last time points, nearly dependent), so a violation along it
-costs almost nothing and the AL loop stalls at ~1e-4 (``experiments/README.md``).  With
-``Settings.equality_scaling = ε`` the solver works on ``c̃ = L⁻¹ c`` with ``L Lᵀ = J_c J_cᵀ +
-εI`` at ``x0`` (ε relative to the mean diagonal caps the amplification): the same feasible set,
-a penalty that sees every direction of J_c alike.  Off by default (it fails the small
-configuration the default solves; when to switch it on is open).  ``State.lam`` is reported for
-``c`` itself (the KKT multipliers are ``lam + penalty · c`` as always); warm-start multipliers
-are mapped in by ``Lᵀ``.
+**Equalities preconditioned where they are nearly dependent.**  The penalty curves Φ by
+``ρ σ²`` along a singular direction of J_c with singular value σ; on the lifting NLP's default
+configuration σ_min/σ_max ≈ 2e-6 at the initial guess (flange rows at the last time points,
+nearly dependent), so a violation along it costs almost nothing and the plain AL loop stalls at
+~1e-4 (``experiments/README.md``).  An instance whose J_c has σ_min/σ_max below
+``Settings.equality_scaling_below`` at ``x0`` is solved on ``c̃ = L⁻¹ c`` instead, ``L Lᵀ =
+J_c J_cᵀ + ε · mean(diag(J_c J_cᵀ)) · I`` (ε = ``Settings.equality_scaling``; relative to the
+mean diagonal it caps the amplification): the same feasible set, a penalty that sees every
+direction of J_c alike.  L follows J_c: it is refactored at the current iterate with every
+multiplier update, the multipliers of ``c`` kept (``λ̃ ← L_newᵀ L_old⁻ᵀ λ̃``).  (A fixed L of
+``x0`` solved the default configuration but failed the small one: along the path J_c turns away
+from J_c(x0) and ``L⁻¹ J_c`` becomes ill-conditioned the other way.)  ``State.lam`` is reported
+for ``c`` itself (the KKT multipliers are ``lam + penalty · c``); warm-start multipliers are
+mapped in by ``Lᵀ``.  Any other instance (L = I) runs exactly the plain solver's arithmetic.
 
 **Inequalities and bounds: interior point.**  ``G = [g, lo − x, x − hi] ≤ 0`` gets slacks
 ``s > 0`` (``G + s = 0``) and duals ``z > 0``; each iteration is a Newton step on the inner
@@ -102,12 +106,16 @@ class Settings(NamedTuple):
         ``tol_violation`` and the KKT error within ``tol_acceptable`` for this many iterations in
         a row (IPOPT's "acceptable level": near a degenerate solution — the robot's redundant
         joints — the last digits of the KKT error can take hundreds of iterations).
-    equality_scaling: ε of the equality preconditioner (module docstring): the solver works on
-        ``L⁻¹ c`` with ``L Lᵀ = J_c J_cᵀ + ε · mean(diag(J_c J_cᵀ)) · I`` at ``x0``, so that a
-        nearly dependent set of equalities is penalised alike in every direction; None (the
-        default): on ``c`` itself.  The violation tests use ``c``.  1e-4 solves the lifting NLP's
-        default configuration (8 control points, 11 time points), which the default does not,
-        but fails the small one (6 / 5) that the default solves (``experiments/README.md``).
+    equality_scaling: ε of the equality preconditioner (module docstring): an ill-conditioned
+        instance is solved on ``L⁻¹ c`` with ``L Lᵀ = J_c J_cᵀ + ε · mean(diag(J_c J_cᵀ)) · I``
+        (refactored with each multiplier update), so that nearly dependent equalities are
+        penalised alike in every direction; None: never, on ``c`` itself.  The violation tests
+        use ``c``.  Default 1e-3: on the lifting NLP's default configuration (8 control points,
+        11 time points) 9 of 9 varied tasks converge (1e-4 and 1e-5 on the paper's task too, 1e-6
+        and below do not; ``experiments/README.md``).
+    equality_scaling_below: precondition an instance whose J_c at ``x0`` has σ_min/σ_max below
+        this (default 1e-4: the default configuration's ~2e-6 is below, the small
+        configuration's (6 / 5) ~3e-3 is not and it runs as without the preconditioner).
     """
 
     tol_violation: float = 1e-6
@@ -127,7 +135,8 @@ class Settings(NamedTuple):
     line_search_steps: int = 10
     tol_acceptable: float = 1e-4
     acceptable_iterations: int = 15
-    equality_scaling: float | None = None
+    equality_scaling: float | None = 1e-3
+    equality_scaling_below: float = 1e-4
 
 
 class State(NamedTuple):
@@ -319,26 +328,28 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
     n = x0.shape[0]
     bounds, raw_first_order = _with_bounds(functions, params, lo, hi)
 
-    # the equalities the solver works on: c̃ = L⁻¹ c (module docstring)
+    # the equalities the solver works on: c̃ = L⁻¹ c (module docstring); L is carried
     raw0 = raw_first_order(x0)
     preconditioned = settings.equality_scaling is not None
-    L_eq = _equality_scaling(raw0[4], settings.equality_scaling)
+    # whether this instance's equalities are preconditioned is decided once, at x0
+    scaling_on = _ill_conditioned(raw0[4], settings.equality_scaling_below) if preconditioned else None
+    L0 = _equality_scaling(raw0[4], settings.equality_scaling, scaling_on)
 
-    def scaled(c):
-        return jax.scipy.linalg.solve_triangular(L_eq, c, lower=True) if preconditioned else c
+    def scaled(c, L):
+        return jax.scipy.linalg.solve_triangular(L, c, lower=True) if preconditioned else c
 
-    def unscaled(c_scaled):
-        return L_eq @ c_scaled if preconditioned else c_scaled
+    def unscaled(c_scaled, L):
+        return L @ c_scaled if preconditioned else c_scaled
 
-    def multiplier_of_c(lam_scaled):
+    def multiplier_of_c(lam_scaled, L):
         """The multiplier of ``c`` that one of ``c̃`` stands for: L⁻ᵀ λ̃."""
         if not preconditioned:
             return lam_scaled
-        return jax.scipy.linalg.solve_triangular(L_eq, lam_scaled, lower=True, trans=1)
+        return jax.scipy.linalg.solve_triangular(L, lam_scaled, lower=True, trans=1)
 
-    def first_order(x):
-        f, grad, c, G, Jc, JG = raw_first_order(x)
-        return f, grad, scaled(c), G, scaled(Jc), JG
+    def scale_first_order(raw, L):
+        f, grad, c, G, Jc, JG = raw
+        return f, grad, scaled(c, L), G, scaled(Jc, L), JG
 
     def kkt(grad, c, G, Jc, JG, lam, rho, z, s, mus):
         """The inner problem's KKT errors at each barrier value in ``mus`` (dual and
@@ -350,12 +361,13 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
 
     def step(carry):
         state, first = carry[:2]
+        L_eq = carry[3] if preconditioned else None
         f, grad, c, G, Jc, JG = first
         x, s, z, lam = state.x, state.s, state.z, state.lam
         rho, mu = state.penalty, state.barrier
         m_g = G.shape[0] - 2 * n
         lam_shift = lam + rho * c
-        H = _hessian(functions, x, multiplier_of_c(lam_shift), z[:m_g], params) + rho * Jc.T @ Jc
+        H = _hessian(functions, x, multiplier_of_c(lam_shift, L_eq), z[:m_g], params) + rho * Jc.T @ Jc
         sigma = z / s
         W = H + (JG.T * sigma) @ JG
         r_d = grad + Jc.T @ lam_shift + JG.T @ z
@@ -393,7 +405,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
             ft, ct, gt = _values(functions, xt, params)
             Gt = jnp.concatenate([gt, bounds(xt)])
             st = s + alpha * ds
-            return jnp.sum(jnp.abs(Gt + st)), barrier_function(ft, scaled(ct), st)
+            return jnp.sum(jnp.abs(Gt + st)), barrier_function(ft, scaled(ct, L_eq), st)
 
         small = theta0 <= 1e-6 * jnp.maximum(1.0, state.theta_init)
 
@@ -420,7 +432,8 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         x_new = x + alpha * dx
         s_new = s + alpha * ds
         z_new = z + jnp.where(finite_step, alpha_d, 0.0) * dz
-        first_new = first_order(x_new)
+        raw_new = raw_first_order(x_new)
+        first_new = scale_first_order(raw_new, L_eq)
         f_n, grad_n, c_n, G_n, Jc_n, JG_n = first_new
         # slacks no smaller than the constraints allow; duals within IPOPT's safeguard band
         s_new = jnp.maximum(s_new, jnp.maximum(-G_n, 1e-14))
@@ -429,8 +442,8 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         # at μ, and the original problem's (μ = 0; its equality multipliers are λ + ρc)
         error_mu, error_0 = kkt(grad_n, c_n, G_n, Jc_n, JG_n, lam, rho, z_new, s_new, (mu, 0.0))
         # the KKT multipliers of c this test used (before λ and ρ are updated below)
-        kkt_multipliers = multiplier_of_c(lam + rho * c_n)
-        violation = _violation(unscaled(c_n), G_n)
+        kkt_multipliers = multiplier_of_c(lam + rho * c_n, L_eq)
+        violation = _violation(raw_new[2], G_n)
         iterations = state.iterations + 1
 
         # the barrier problem is solved for this μ: decrease μ
@@ -451,6 +464,18 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         eq_last = jnp.where(multipliers_done, c_norm, state.eq_violation_last)
         mu = jnp.where(barrier_done, mu_next, mu)
         outer = state.outer + multipliers_done
+        if preconditioned:
+            # the metric follows J_c: refactor at the new iterate with each multiplier update,
+            # the multipliers of c kept (λ̃ ← L_newᵀ L⁻ᵀ λ̃) and ‖c̃‖ of the growth rule re-measured
+            L_next = jax.lax.cond(
+                multipliers_done & scaling_on,
+                lambda: _equality_scaling(raw_new[4], settings.equality_scaling, scaling_on),
+                lambda: L_eq,
+            )
+            lam = jnp.where(multipliers_done, L_next.T @ multiplier_of_c(lam, L_eq), lam)
+            first_new = scale_first_order(raw_new, L_next)
+            eq_last = jnp.where(multipliers_done, jnp.max(jnp.abs(first_new[2]), initial=0.0), eq_last)
+            L_eq = L_next
 
         finite = jnp.isfinite(f_n) & jnp.all(jnp.isfinite(x_new)) & jnp.isfinite(violation)
         feasible = violation <= settings.tol_violation
@@ -508,10 +533,10 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
             theta_init=state.theta_init,
             acceptable_count=acceptable,
         )
-        return (new_state, first_new, kkt_multipliers) if preconditioned else (new_state, first_new)
+        return (new_state, first_new, kkt_multipliers, L_eq) if preconditioned else (new_state, first_new)
 
     f0, grad0, c0, G0, Jc0, JG0 = raw0
-    first0 = (f0, grad0, scaled(c0), G0, scaled(Jc0), JG0)
+    first0 = scale_first_order(raw0, L0)
     if duals is None:
         zero = jnp.zeros((), x0.dtype)
         duals = Duals(jnp.zeros_like(c0), jnp.zeros_like(G0), zero, zero)
@@ -523,7 +548,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
     finite0 = jnp.all(jnp.asarray([jnp.all(jnp.isfinite(a)) for a in raw0])) & jnp.all(jnp.isfinite(x0))
     initial = State(
         x=x0,
-        lam=jnp.where(warm, L_eq.T @ duals.lam if preconditioned else duals.lam, 0.0),
+        lam=jnp.where(warm, L0.T @ duals.lam if preconditioned else duals.lam, 0.0),
         z=z0,
         s=s0,
         penalty=jnp.where(warm, duals.penalty, settings.penalty_init).astype(x0.dtype),
@@ -539,26 +564,38 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         theta_init=jnp.sum(jnp.abs(G0 + s0)),
         acceptable_count=jnp.asarray(0),
     )
-    carry = (initial, first0, jnp.zeros_like(c0)) if preconditioned else (initial, first0)
-    state, last, *nu = jax.lax.while_loop(lambda carry: carry[0].status == RUNNING, step, carry)
+    carry = (initial, first0, jnp.zeros_like(c0), L0) if preconditioned else (initial, first0)
+    state, last, *extra = jax.lax.while_loop(lambda carry: carry[0].status == RUNNING, step, carry)
     if not preconditioned:
         return state
     # lam for c itself, such that lam + penalty · c are the KKT multipliers of c the last
-    # convergence test used
-    return state._replace(lam=nu[0] - state.penalty * unscaled(last[2]))
+    # convergence test used (an instance left unscaled returns what the plain solver would)
+    nu, L_last = extra
+    lam = nu - state.penalty * unscaled(last[2], L_last)
+    return state._replace(lam=jnp.where(scaling_on, lam, state.lam))
 
 
-def _equality_scaling(Jc, eps: float | None):
+def _ill_conditioned(Jc, below: float):
+    """Whether ``σ_min / σ_max`` of ``Jc`` (m_eq, n) is below ``below`` (False if not finite or
+    there are no equalities)."""
+    if Jc.shape[0] == 0:
+        return jnp.asarray(False)
+    eigenvalues = jnp.linalg.eigvalsh(Jc @ Jc.T)
+    ratio = jnp.sqrt(jnp.maximum(eigenvalues[0], 0.0) / eigenvalues[-1])
+    return ratio < below
+
+
+def _equality_scaling(Jc, eps: float | None, on=True):
     """The lower Cholesky factor L (m_eq, m_eq) of ``J_c J_cᵀ + ε · mean(diag(J_c J_cᵀ)) · I``
-    (``Jc`` (m_eq, n) at the start); the identity when ``eps`` is None, there are no equalities
-    or the factor is not finite."""
+    (``Jc`` (m_eq, n)); the identity when ``eps`` is None, ``on`` is False, there are no
+    equalities or the factor is not finite."""
     m = Jc.shape[0]
     identity = jnp.eye(m, dtype=Jc.dtype)
     if eps is None or m == 0:
         return identity
     A = Jc @ Jc.T
     L = jnp.linalg.cholesky(A + eps * jnp.trace(A) / m * identity)
-    return jnp.where(jnp.all(jnp.isfinite(L)), L, identity)
+    return jnp.where(jnp.all(jnp.isfinite(L)) & on, L, identity)
 
 
 def _devices_and_padding(batch: int, devices) -> tuple[list, int]:
