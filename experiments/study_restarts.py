@@ -15,20 +15,6 @@ import argparse
 import time
 
 
-def paper_variants():
-    """The paper's task and 7 variants: box mass 5-15 kg, goal moved up to 4 cm in x and 8 cm in
-    z (also tests/varied.py)."""
-    from jaxlift.task import paper_task
-
-    p = paper_task()
-    variants = ((5, 0, 0), (15, 0, 0), (8, -0.03, 0.05), (12, 0.03, -0.05))
-    variants += ((6, 0.02, 0.08), (14, -0.02, 0.03), (10, 0.04, 0.06))
-    return [p] + [
-        p.replace(box_mass=m, box_goal=(p.box_goal[0] + dx, p.box_goal[1], p.box_goal[2] + dz))
-        for m, dx, dz in variants
-    ]
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--restarts", type=int, default=3)
@@ -42,6 +28,7 @@ def main() -> None:
     from jaxlift.cli import enable_compilation_cache
     from jaxlift.lift import solve_tasks, warm_start
     from jaxlift.problem import ProblemConfig
+    from jaxlift.task import paper_variants
 
     enable_compilation_cache()
     config = ProblemConfig(n_ctrl=6, n_time=5)

@@ -20,12 +20,12 @@ def main() -> None:
     parser.add_argument("settings", nargs="+", help='e.g. "shrink=0.5, barrier_init=0.01"')
     args = parser.parse_args()
     import numpy as np
-    from study_restarts import paper_variants
 
     from jaxlift.cli import enable_compilation_cache
     from jaxlift.lift import solve_tasks
     from jaxlift.problem import ProblemConfig
     from jaxlift.solvers.alm import Settings
+    from jaxlift.task import paper_variants
 
     enable_compilation_cache()
     config = ProblemConfig(n_ctrl=6, n_time=5)

@@ -798,8 +798,8 @@ def build_parser() -> argparse.ArgumentParser:
     paper.add_argument(
         "--solver",
         choices=["alm", "ipopt"],
-        default="ipopt",
-        help="default: ipopt (the batched solver does not yet converge on the default configuration)",
+        default="alm",
+        help="default: alm (batched, JAX)",
     )
     _add_restarts_flag(paper)
     paper.set_defaults(func=cmd_paper)

@@ -172,6 +172,16 @@ VECTOR_FIELDS = ("box_size", "box_start", "box_goal", "human_position", "robot_p
 SCALAR_FIELDS = ("box_mass", "duration", "human_height", "human_mass", "robot_base_height")
 
 
+def paper_variants() -> list[LiftTask]:
+    """The paper's task and 7 variants of it: box mass 5-15 kg, goal moved by up to 4 cm in x
+    and 8 cm in z — the varied tasks the solver tests and studies compare with IPOPT on."""
+    p = paper_task()
+    variants = ((5, 0, 0), (15, 0, 0), (8, -0.03, 0.05), (12, 0.03, -0.05))
+    variants += ((6, 0.02, 0.08), (14, -0.02, 0.03), (10, 0.04, 0.06))
+    x, y, z = p.box_goal
+    return [p] + [p.replace(box_mass=float(m), box_goal=(x + dx, y, z + dz)) for m, dx, dz in variants]
+
+
 def task_grid(base: LiftTask | None = None, **axes) -> list[LiftTask]:
     """The Cartesian product of ``axes`` over ``base`` (default :func:`paper_task`).
 

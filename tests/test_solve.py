@@ -11,17 +11,17 @@ import h5py
 import numpy as np
 import pytest
 from conftest import CACHE
-from varied import varied_tasks
 
 from jaxlift.lift import solve_tasks
 from jaxlift.problem import ProblemConfig
+from jaxlift.task import paper_variants
 
 SMALL = ProblemConfig(n_ctrl=6, n_time=5)
 
 
 @pytest.fixture(scope="module")
 def solved():
-    tasks = varied_tasks()
+    tasks = paper_variants()
     return tasks, solve_tasks(tasks, SMALL)
 
 
@@ -68,12 +68,12 @@ SHARDED_SCRIPT = textwrap.dedent(
     import numpy as np
     from jaxlift.lift import solve_tasks
     from jaxlift.problem import ProblemConfig
-    from varied import varied_tasks
+    from jaxlift.task import paper_variants
 
     jax.config.update("jax_compilation_cache_dir", sys.argv[1])
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
     assert len(jax.devices()) == 2
-    results = solve_tasks(varied_tasks()[:4], ProblemConfig(n_ctrl=6, n_time=5))
+    results = solve_tasks(paper_variants()[:4], ProblemConfig(n_ctrl=6, n_time=5))
     np.save(sys.argv[2], np.stack([r.x for r in results]))
     print("iterations", [r.iterations for r in results])
     """
