@@ -468,15 +468,15 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         if preconditioned:
             # the metric follows J_c: refactor at the new iterate with each multiplier update,
             # the multipliers of c kept (λ̃ ← L_newᵀ L⁻ᵀ λ̃) and ‖c̃‖ of the growth rule re-measured
-            L_next = jax.lax.cond(
-                multipliers_done & scaling_on,
-                lambda: _equality_scaling(raw_new[4], settings.equality_scaling, scaling_on),
-                lambda: L_eq,
+            def refactor():
+                L_new = _equality_scaling(raw_new[4], settings.equality_scaling)
+                rescaled = scale_first_order(raw_new, L_new)
+                lam_new = L_new.T @ multiplier_of_c(lam, L_eq)
+                return L_new, lam_new, rescaled, jnp.max(jnp.abs(rescaled[2]), initial=0.0)
+
+            L_eq, lam, first_new, eq_last = jax.lax.cond(
+                multipliers_done & scaling_on, refactor, lambda: (L_eq, lam, first_new, eq_last)
             )
-            lam = jnp.where(multipliers_done, L_next.T @ multiplier_of_c(lam, L_eq), lam)
-            first_new = scale_first_order(raw_new, L_next)
-            eq_last = jnp.where(multipliers_done, jnp.max(jnp.abs(first_new[2]), initial=0.0), eq_last)
-            L_eq = L_next
 
         finite = jnp.isfinite(f_n) & jnp.all(jnp.isfinite(x_new)) & jnp.isfinite(violation)
         feasible = violation <= settings.tol_violation
