@@ -46,6 +46,25 @@ def enable_compilation_cache(directory: Path = CACHE_DIR) -> None:
     jax.config.update("jax_persistent_cache_enable_xla_caches", "none")
 
 
+SINGLE_THREADED_PRODUCTS = "--xla_cpu_multi_thread_eigen=false"
+
+
+def single_threaded_products() -> bool:
+    """Run each of XLA's CPU matrix products on one thread (``--xla_cpu_multi_thread_eigen=false``
+    added to ``XLA_FLAGS``) unless ``XLA_FLAGS`` already sets that flag.  The lifting NLP's
+    products are small (~800 × 200 at most): spread over XLA's thread pool they cost more than
+    they gain (the default configuration's 8 test tasks solve 1.4× faster on one device;
+    ``experiments/README.md``).  The flag is read when JAX starts its CPU backend, so this acts
+    only before that; returns whether it did (False also when the flag was already set)."""
+    from jax._src import xla_bridge
+
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_multi_thread_eigen" in flags or xla_bridge.backends_are_initialized():
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} {SINGLE_THREADED_PRODUCTS}".strip()
+    return True
+
+
 def human_sample_posture(chain) -> np.ndarray:
     q = np.zeros(chain.n)
     for name, degrees in SAMPLE_HUMAN_POSTURE_DEG.items():
@@ -869,6 +888,7 @@ def main(argv: list[str] | None = None) -> int:
             import jax
 
             jax.config.update("jax_num_cpu_devices", devices)
+        single_threaded_products()
         enable_compilation_cache()
         return args.func(args)
     except JaxliftError as err:

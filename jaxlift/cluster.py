@@ -43,8 +43,9 @@ CONNECT_TIMEOUT_S = 10.0
 
 
 class WorkerSetup(WorkerPlugin):
-    """Prepares each worker process (also the ones that join or restart later): float64 JAX and
-    the persistent compilation cache in ``cache_dir`` (``None``: the worker's own default,
+    """Prepares each worker process (also the ones that join or restart later): float64 JAX,
+    single-threaded matrix products (:func:`jaxlift.cli.single_threaded_products`, as the CLI)
+    and the persistent compilation cache in ``cache_dir`` (``None``: the worker's own default,
     ``$JAXLIFT_CACHE_DIR`` or ``~/.cache/jaxlift/jax``)."""
 
     name = "jaxlift-setup"
@@ -54,8 +55,9 @@ class WorkerSetup(WorkerPlugin):
 
     def setup(self, worker) -> None:
         import jaxlift  # noqa: F401  (turns on float64)
-        from jaxlift.cli import CACHE_DIR, enable_compilation_cache
+        from jaxlift.cli import CACHE_DIR, enable_compilation_cache, single_threaded_products
 
+        single_threaded_products()
         enable_compilation_cache(CACHE_DIR if self.cache_dir is None else Path(self.cache_dir))
 
 

@@ -7,6 +7,9 @@ import pytest
 
 import jaxlift  # noqa: F401  (turns on float64)
 from jaxlift import models
+from jaxlift.cli import single_threaded_products
+
+single_threaded_products()  # as the CLI does; the processes the tests start inherit XLA_FLAGS
 
 CACHE = Path(os.environ.get("JAXLIFT_TEST_CACHE", Path(__file__).resolve().parents[1] / ".jax_cache"))
 jax.config.update("jax_compilation_cache_dir", str(CACHE))

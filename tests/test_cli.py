@@ -1,5 +1,6 @@
 """The command line: --help, --version, the models command and its errors."""
 
+import os
 import subprocess
 import sys
 
@@ -52,3 +53,20 @@ def test_solver_ipopt_without_cyipopt_is_one_line_and_exit_2(tmp_path):
         assert out.stderr.strip().count("\n") == 0 and "needs cyipopt" in out.stderr, out.stderr
         assert "Traceback" not in out.stderr
     assert not out_db.exists() and not (tmp_path / "paper").exists()
+
+
+def test_single_threaded_products_only_before_jax_starts_and_never_over_a_users_flag():
+    script = (
+        "import os, jax; from jaxlift.cli import single_threaded_products as s; "
+        "first = s(); flags = os.environ.get('XLA_FLAGS'); jax.devices(); "
+        "print(first, repr(flags), s(), repr(os.environ.get('XLA_FLAGS')))"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    run = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True)
+    flag = "'--xla_cpu_multi_thread_eigen=false'"
+    assert run.stdout.split() == ["True", flag, "False", flag], run.stderr[-2000:]
+    users = "--xla_cpu_multi_thread_eigen=true"
+    run = subprocess.run(
+        [sys.executable, "-c", script], env=env | {"XLA_FLAGS": users}, capture_output=True, text=True
+    )
+    assert run.stdout.split() == ["False", repr(users), "False", repr(users)], run.stderr[-2000:]

@@ -63,7 +63,8 @@ def test_restarts_keep_the_better_result(solved):
 SHARDED_SCRIPT = textwrap.dedent(
     """
     import os, sys
-    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+    # the device count, and the single-threaded products of the tests' own process (conftest)
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2 --xla_cpu_multi_thread_eigen=false"
     import jax
     import numpy as np
     from jaxlift.lift import solve_tasks
