@@ -53,9 +53,10 @@ def single_threaded_products() -> bool:
     """Run each of XLA's CPU matrix products on one thread (``--xla_cpu_multi_thread_eigen=false``
     added to ``XLA_FLAGS``) unless ``XLA_FLAGS`` already sets that flag.  The lifting NLP's
     products are small (~800 × 200 at most): spread over XLA's thread pool they cost more than
-    they gain (the default configuration's 8 test tasks solve 1.4× faster on one device;
-    ``experiments/README.md``).  The flag is read when JAX starts its CPU backend, so this acts
-    only before that; returns whether it did (False also when the flag was already set)."""
+    they gain (the default configuration's paper task and 7 variants solve 1.2× faster on one
+    device; ``experiments/README.md``, "Threads and cores").  The flag is read when JAX starts
+    its CPU backend, so this acts only before that; returns whether it did (False also when the
+    flag was already set)."""
     from jax._src import xla_bridge
 
     flags = os.environ.get("XLA_FLAGS", "")
