@@ -25,6 +25,8 @@ import textwrap
 import time
 from pathlib import Path
 
+from jaxlift.cli import SINGLE_THREADED_PRODUCTS
+
 CASE = textwrap.dedent(
     """
     import json, os, sys, time
@@ -52,7 +54,6 @@ CASE = textwrap.dedent(
     }))
     """
 )
-SINGLE = "--xla_cpu_multi_thread_eigen=false"
 
 
 def run_case(name: str, n_ctrl: int, n_time: int) -> dict:
@@ -60,7 +61,7 @@ def run_case(name: str, n_ctrl: int, n_time: int) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")]))
     if name != "threaded":
-        env["XLA_FLAGS"] = SINGLE
+        env["XLA_FLAGS"] = SINGLE_THREADED_PRODUCTS
     if name == "devices":
         env["JAX_NUM_CPU_DEVICES"] = "2"
     parts = [("0", "0"), ("1", "1")] if name == "pinned" else [("all", None)]

@@ -63,8 +63,10 @@ def test_restarts_keep_the_better_result(solved):
 SHARDED_SCRIPT = textwrap.dedent(
     """
     import os, sys
-    # the device count, and the single-threaded products of the tests' own process (conftest)
-    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2 --xla_cpu_multi_thread_eigen=false"
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+    from jaxlift.cli import single_threaded_products
+
+    single_threaded_products()  # as the tests' own process (conftest)
     import jax
     import numpy as np
     from jaxlift.lift import solve_tasks
