@@ -3,8 +3,10 @@
 Measures, in one run on this machine: the compile time of the batched solver; the solve time of
 the paper's task after compiling; batch throughput (lifts per second) for the given batch sizes
 on 1 and on all CPU devices; and IPOPT solving the same tasks one by one (same NLP, same start,
-same chain-rule derivatives).  Iterations, objectives and violations are recorded beside the
-times.  Prints a Markdown table and writes JSON.
+same chain-rule derivatives); with ``--workers N``, each batch also on a local Dask cluster of N
+worker processes pinned to a core each (what ``build-db --workers N`` starts).  The process's
+thread pools have one thread (``jaxlift.cli.start_cpu_backend``, as the CLI).  Iterations,
+objectives and violations are recorded beside the times.  Prints a Markdown table and writes JSON.
 
     python experiments/bench_solve.py --n-ctrl 6 --n-time 5 --batches 1 8 --out experiments/results/solve.json
 
@@ -29,6 +31,10 @@ os.environ["XLA_FLAGS"] = (
     os.environ.get("XLA_FLAGS", "")
     + f" --xla_force_host_platform_device_count={os.cpu_count() or 1} --xla_cpu_multi_thread_eigen=false"
 )
+
+from jaxlift.cli import start_cpu_backend  # noqa: E402
+
+start_cpu_backend()  # thread pools of one thread, as the CLI
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
@@ -60,6 +66,42 @@ def summary(results):
     }
 
 
+def on_workers(n_workers: int, batches, config) -> list[dict]:
+    """Each batch on a local Dask cluster of ``n_workers`` pinned worker processes
+    (``jaxlift.cluster``), split into one chunk per worker, all submitted at once; warmed up first
+    (each worker traces and loads the compiled program once), then timed from submit to the last
+    result."""
+    from distributed import Client, wait
+
+    from jaxlift.build import solve_chunk
+    from jaxlift.cluster import WorkerSetup, local_cluster
+
+    rows = []
+    with local_cluster(n_workers) as cluster, Client(cluster) as client:
+        client.register_plugin(WorkerSetup(pin=True))
+        addresses = list(client.scheduler_info()["workers"])
+        for batch in batches:
+            if batch % n_workers:
+                continue
+            tasks, size = varied_tasks(batch), batch // n_workers
+            chunks = [tasks[k * size : (k + 1) * size] for k in range(n_workers)]
+
+            def submit(chunks=chunks, size=size):
+                return [
+                    client.submit(solve_chunk, chunk, config, batch=size, workers=[a], pure=False)
+                    for chunk, a in zip(chunks, addresses, strict=True)
+                ]
+
+            wait(submit())  # warm-up
+            t0 = time.perf_counter()
+            results = [r for f in submit() for r in f.result()]
+            wall = time.perf_counter() - t0
+            row = {"solver": "alm", "tasks": batch, "devices": 1, "workers": n_workers, "wall_s": wall}
+            rows.append(row | {"lifts_per_s": batch / wall} | summary(results))
+            print(rows[-1], flush=True)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n-ctrl", type=int, default=8)
@@ -68,6 +110,13 @@ def main() -> None:
     parser.add_argument("--ipopt", type=int, default=8, help="tasks IPOPT solves one by one (0: skip)")
     parser.add_argument(
         "--devices", type=int, nargs="+", default=None, help="device counts (default: 1 and all)"
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=0,
+        help="also solve each batch on a local Dask cluster of this many worker processes, pinned to "
+        "a core each (build-db --workers), each worker one chunk of batch/workers tasks (0: skip)",
     )
     parser.add_argument("--out", default="experiments/results/solve.json")
     args = parser.parse_args()
@@ -113,6 +162,8 @@ def main() -> None:
                 | summary(results)
             )
             print(record["rows"][-1], flush=True)
+    if args.workers:
+        record["rows"] += on_workers(args.workers, args.batches, config)
     if args.ipopt:
         tasks = varied_tasks(args.ipopt)
         solve_tasks(tasks[:1], config, solver="ipopt")  # compile its derivatives
@@ -138,11 +189,13 @@ def main() -> None:
 
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(record, indent=1))
-    print("\n| solver | tasks | devices | wall s | lifts/s | converged | median iterations | max violation |")
+    head = "solver | tasks | processes × devices | wall s | lifts/s | converged | median iterations"
+    print(f"\n| {head} | max violation |")
     print("|---|---|---|---|---|---|---|---|")
     for r in record["rows"]:
+        where = f"{r.get('workers', 1)} × {r['devices']}"
         print(
-            f"| {r['solver']} | {r['tasks']} | {r['devices']} | {r['wall_s']:.1f} | {r['lifts_per_s']:.3f} | "
+            f"| {r['solver']} | {r['tasks']} | {where} | {r['wall_s']:.1f} | {r['lifts_per_s']:.3f} | "
             f"{r['converged']}/{r['tasks']} | {r['iterations_median']} | {r['max_violation']:.1e} |"
         )
     print(f"\npaper task: {record['paper']}")

@@ -9,7 +9,13 @@ load the compiled program from the persistent cache) and once timed:
 * ``single``: the same with ``--xla_cpu_multi_thread_eigen=false`` (what the CLI sets);
 * ``devices``: the same flag, 2 CPU devices in one process (4 tasks each);
 * ``pinned``: the same flag, 2 processes, each pinned to its own core (``taskset``) and solving
-  4 of the 8 tasks, the timed solves started together.
+  4 of the 8 tasks, the timed solves started together;
+* ``pinned1``: the flag, one process pinned to one core (``taskset``), all 8 tasks;
+* ``pool1``: the flag, one device, and XLA's and OpenBLAS's thread pools of one thread
+  (``jaxlift.cli.start_cpu_backend``; what the CLI does since);
+* ``pool1_devices``: the same with 2 CPU devices in the process (4 tasks each).
+
+Each row records a hash of the solutions' x, to tell which cases give the same bits.
 
     python experiments/study_threads.py [--n-ctrl 8 --n-time 11] [--out FILE.json]
 """
@@ -29,10 +35,13 @@ from jaxlift.cli import SINGLE_THREADED_PRODUCTS
 
 CASE = textwrap.dedent(
     """
-    import json, os, sys, time
-    from jaxlift.cli import enable_compilation_cache
+    import hashlib, json, os, sys, time
+    from jaxlift.cli import enable_compilation_cache, start_cpu_backend
     enable_compilation_cache()
+    if os.environ.get("STUDY_POOL1"):
+        assert start_cpu_backend()
     import jax
+    import numpy as np
     from jaxlift.lift import solve_tasks
     from jaxlift.problem import ProblemConfig
     from jaxlift.task import paper_variants
@@ -51,6 +60,7 @@ CASE = textwrap.dedent(
         "wall_s": wall, "devices": len(jax.devices()), "cores": len(os.sched_getaffinity(0)),
         "iterations": [int(r.iterations) for r in results],
         "converged": sum(r.status == "converged" for r in results),
+        "x_sha1": hashlib.sha1(np.concatenate([r.x for r in results]).tobytes()).hexdigest()[:12],
     }))
     """
 )
@@ -62,11 +72,13 @@ def run_case(name: str, n_ctrl: int, n_time: int) -> dict:
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")]))
     if name != "threaded":
         env["XLA_FLAGS"] = SINGLE_THREADED_PRODUCTS
-    if name == "devices":
+    if name in ("devices", "pool1_devices"):
         env["JAX_NUM_CPU_DEVICES"] = "2"
-    parts = [("0", "0"), ("1", "1")] if name == "pinned" else [("all", None)]
+    if name.startswith("pool1"):
+        env["STUDY_POOL1"] = "1"
+    parts = {"pinned": [("0", "0"), ("1", "1")], "pinned1": [("all", "0")]}.get(name, [("all", None)])
     # pinned: both processes compile first, then start their timed solves at the same moment
-    start_at = time.time() + (240.0 if name == "pinned" else 0.0)
+    start_at = time.time() + (150.0 if name == "pinned" else 0.0)
     procs = []
     for part, core in parts:
         command = [sys.executable, "-c", CASE, str(n_ctrl), str(n_time), part, str(start_at)]
@@ -91,6 +103,7 @@ def run_case(name: str, n_ctrl: int, n_time: int) -> dict:
         "iterations": [i for o in outs for i in o["iterations"]],
         "converged": sum(o["converged"] for o in outs),
         "per_process_wall_s": [round(o["wall_s"], 2) for o in outs],
+        "x_sha1": [o["x_sha1"] for o in outs],
     }
 
 
@@ -98,14 +111,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n-ctrl", type=int, default=8)
     parser.add_argument("--n-time", type=int, default=11)
-    parser.add_argument("--cases", nargs="+", default=["threaded", "single", "devices", "pinned"])
+    parser.add_argument(
+        "--cases",
+        nargs="+",
+        default=["threaded", "single", "devices", "pinned", "pinned1", "pool1", "pool1_devices"],
+    )
+    parser.add_argument("--rounds", type=int, default=1, help="run the cases this many times, interleaved")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     rows = []
-    for name in args.cases:
-        row = run_case(name, args.n_ctrl, args.n_time)
-        print(json.dumps(row), flush=True)
-        rows.append(row)
+    for round_ in range(args.rounds):
+        for name in args.cases:
+            row = {"round": round_, **run_case(name, args.n_ctrl, args.n_time)}
+            print(json.dumps(row), flush=True)
+            rows.append(row)
     if args.out is not None:
         record = {
             "command": "python experiments/study_threads.py " + " ".join(sys.argv[1:]),

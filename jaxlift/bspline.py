@@ -15,7 +15,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from scipy.interpolate import BSpline
 
 from jaxlift.errors import JaxliftError
 
@@ -48,6 +47,8 @@ def basis_at(n_ctrl: int, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     s = np.asarray(s, dtype=float)
     if s.ndim != 1 or s.size == 0 or s.min() < 0 or s.max() > 1:
         raise JaxliftError("basis times must be a non-empty 1-D array within [0, 1]")
+    from scipy.interpolate import BSpline  # here: SciPy's LAPACK loads late (jaxlift.cli.start_cpu_backend)
+
     knots = clamped_knots(n_ctrl)
     mats = []
     for derivative in range(3):

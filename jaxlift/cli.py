@@ -66,6 +66,56 @@ def single_threaded_products() -> bool:
     return True
 
 
+def _thread_ids() -> list[int]:
+    return [int(t) for t in os.listdir("/proc/self/task")]
+
+
+def start_cpu_backend(threads: int = 1) -> bool:
+    """Start JAX's CPU backend with thread pools of ``threads`` threads (at most the cores this
+    process may use), then let every thread run on all of those cores again.
+
+    XLA's intra-op thread pool and OpenBLAS (jaxlib's LAPACK, loaded from SciPy at the first
+    factorisation) size themselves by the cores the starting thread may run on, and nothing else
+    sets them.  So every thread of this process is restricted to ``threads`` of its cores while
+    the backend starts and LAPACK loads, and given its cores back afterwards; the pools keep
+    their size.  Why: the lifting NLP's kernels are too small to split — on the default
+    configuration an iteration costs ~1.3× less with pools of one thread than with one per core
+    on this 2-core VM (``experiments/README.md``, "Threads and cores"), more workers per machine
+    are the way to use more cores (``build-db --workers``) — and the pools' sizes change the
+    last bits of LAPACK's and XLA's results (and with them the iterates): with pools of a fixed
+    size, a lift solves to the same bits on any machine of the same CPU type.
+
+    Acts only where ``os.sched_setaffinity`` exists (Linux), before the backend has started, and
+    before this process has loaded SciPy's LAPACK (else OpenBLAS's pool is already sized);
+    returns whether it did."""
+    from jax._src import xla_bridge
+
+    if threads < 1:
+        raise JaxliftError(f"threads must be a positive integer, got {threads}")
+    if (
+        not hasattr(os, "sched_setaffinity")
+        or xla_bridge.backends_are_initialized()
+        or "scipy.linalg" in sys.modules
+    ):
+        return False
+    cores = os.sched_getaffinity(0)
+    few = set(sorted(cores)[:threads])
+    for tid in _thread_ids():
+        os.sched_setaffinity(tid, few)
+    try:
+        import jax
+        import scipy.linalg.cython_lapack  # noqa: F401  (what jaxlib's LAPACK kernels call)
+
+        jax.devices()
+    finally:
+        for tid in _thread_ids():
+            try:
+                os.sched_setaffinity(tid, cores)
+            except OSError:  # a thread that ended meanwhile
+                pass
+    return True
+
+
 def human_sample_posture(chain) -> np.ndarray:
     q = np.zeros(chain.n)
     for name, degrees in SAMPLE_HUMAN_POSTURE_DEG.items():
@@ -891,6 +941,7 @@ def main(argv: list[str] | None = None) -> int:
             jax.config.update("jax_num_cpu_devices", devices)
         single_threaded_products()
         enable_compilation_cache()
+        start_cpu_backend()
         return args.func(args)
     except JaxliftError as err:
         print(f"jaxlift: error: {err}", file=sys.stderr)

@@ -44,21 +44,48 @@ CONNECT_TIMEOUT_S = 10.0
 
 class WorkerSetup(WorkerPlugin):
     """Prepares each worker process (also the ones that join or restart later): float64 JAX,
-    single-threaded matrix products (:func:`jaxlift.cli.single_threaded_products`, as the CLI)
-    and the persistent compilation cache in ``cache_dir`` (``None``: the worker's own default,
-    ``$JAXLIFT_CACHE_DIR`` or ``~/.cache/jaxlift/jax``)."""
+    single-threaded matrix products and thread pools of one thread
+    (:func:`jaxlift.cli.single_threaded_products`, :func:`jaxlift.cli.start_cpu_backend`, as the
+    CLI) and the persistent compilation cache in ``cache_dir`` (``None``: the worker's own default,
+    ``$JAXLIFT_CACHE_DIR`` or ``~/.cache/jaxlift/jax``).  ``pin``: run worker ``k`` (its Dask name,
+    0, 1, ... in a ``LocalCluster``) on core ``k`` mod the cores it may use, every thread of it —
+    for workers that share one machine (:func:`local_cluster`); each solve then has a core to itself
+    instead of two busy threads per solve crowding each other (``experiments/README.md``,
+    "Threads and cores")."""
 
     name = "jaxlift-setup"
 
-    def __init__(self, cache_dir: str | None = None):
+    def __init__(self, cache_dir: str | None = None, pin: bool = False):
         self.cache_dir = None if cache_dir is None else str(cache_dir)
+        self.pin = pin
 
     def setup(self, worker) -> None:
         import jaxlift  # noqa: F401  (turns on float64)
-        from jaxlift.cli import CACHE_DIR, enable_compilation_cache, single_threaded_products
+        from jaxlift.cli import (
+            CACHE_DIR,
+            enable_compilation_cache,
+            single_threaded_products,
+            start_cpu_backend,
+        )
 
         single_threaded_products()
         enable_compilation_cache(CACHE_DIR if self.cache_dir is None else Path(self.cache_dir))
+        if self.pin and isinstance(worker.name, int):
+            pin_to_core(worker.name)
+        start_cpu_backend()
+
+
+def pin_to_core(k: int) -> int:
+    """Run every thread of this process (and the threads it starts later) on core ``k`` mod the
+    number of cores it may use, the ``k``-th of them in order; returns that core."""
+    cores = sorted(os.sched_getaffinity(0))
+    core = cores[k % len(cores)]
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), {core})
+        except OSError:  # a thread that ended meanwhile
+            pass
+    return core
 
 
 def _first_line(err: BaseException) -> str:
@@ -150,7 +177,9 @@ def connect(scheduler: str, timeout_s: float = CONNECT_TIMEOUT_S):
 
 def local_cluster(workers: int):
     """A ``distributed.LocalCluster`` of ``workers`` worker processes on this machine, one thread
-    each (a worker solves one chunk at a time), on loopback, without a dashboard."""
+    each (a worker solves one chunk at a time), on loopback, without a dashboard.  Register
+    ``WorkerSetup(pin=True)`` on it to give each worker a core of its own
+    (:func:`build_database_on_cluster` does)."""
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise JaxliftError(f"--workers must be a positive integer, got {workers!r}")
     return distributed.LocalCluster(
@@ -175,6 +204,7 @@ def build_database_on_cluster(
     progress: bool = True,
     cache_dir: str | Path | None = None,
     connect_timeout_s: float = CONNECT_TIMEOUT_S,
+    pin: bool | None = None,
 ) -> BuildReport:
     """Like :func:`jaxlift.build.build_database`, with the chunks solved on a Dask cluster.
 
@@ -182,8 +212,10 @@ def build_database_on_cluster(
     scheduler) or workers (start a local cluster of that many worker processes, closed at the
     end).  batch: lifts per chunk = per solver call on a worker.  cache_dir: the workers'
     persistent compilation cache (default: each worker's own, ``$JAXLIFT_CACHE_DIR`` or
-    ``~/.cache/jaxlift/jax``).  The database is written by this process only.  Returns a
-    :class:`~jaxlift.build.BuildReport` whose ``chunks`` say where and when each chunk was solved.
+    ``~/.cache/jaxlift/jax``).  pin: pin the workers to a core each (:class:`WorkerSetup`; default:
+    when they are the local cluster started here).  The database is written by this process only.
+    Returns a :class:`~jaxlift.build.BuildReport` whose ``chunks`` say where and when each chunk
+    was solved.
     """
     if sum(x is not None for x in (client, scheduler, workers)) != 1:
         raise JaxliftError("give exactly one of a client, a scheduler address or a number of workers")
@@ -197,7 +229,11 @@ def build_database_on_cluster(
     elif scheduler is not None:
         client = connect(scheduler, connect_timeout_s)
     try:
-        client.register_plugin(WorkerSetup(None if cache_dir is None else str(cache_dir)))
+        client.register_plugin(
+            WorkerSetup(
+                None if cache_dir is None else str(cache_dir), pin=cluster is not None if pin is None else pin
+            )
+        )
         if not client.scheduler_info().get("workers"):
             print(
                 f"jaxlift: no workers on the scheduler {client.scheduler.address} yet; waiting for some",

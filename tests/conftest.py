@@ -7,7 +7,7 @@ import pytest
 
 import jaxlift  # noqa: F401  (turns on float64)
 from jaxlift import models
-from jaxlift.cli import single_threaded_products
+from jaxlift.cli import single_threaded_products, start_cpu_backend
 
 single_threaded_products()  # as the CLI does; the processes the tests start inherit XLA_FLAGS
 
@@ -15,6 +15,7 @@ CACHE = Path(os.environ.get("JAXLIFT_TEST_CACHE", Path(__file__).resolve().paren
 jax.config.update("jax_compilation_cache_dir", str(CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 jax.config.update("jax_persistent_cache_enable_xla_caches", "none")  # as jaxlift.cli: keys path-free
+assert start_cpu_backend(), "JAX or SciPy's LAPACK started before conftest"  # pools of one thread, as the CLI
 
 
 @pytest.fixture(scope="session")

@@ -70,3 +70,36 @@ def test_single_threaded_products_only_before_jax_starts_and_never_over_a_users_
         [sys.executable, "-c", script], env=env | {"XLA_FLAGS": users}, capture_output=True, text=True
     )
     assert run.stdout.split() == ["False", repr(users), "False", repr(users)], run.stderr[-2000:]
+
+
+POOL_SCRIPT = """
+import collections, os, sys
+import jaxlift.cluster  # what a Dask worker has imported before its setup runs
+from jaxlift.cli import start_cpu_backend
+cores = os.sched_getaffinity(0)
+started = start_cpu_backend(int(sys.argv[1])) if sys.argv[1] != '-' else False
+import jax.numpy as jnp, numpy as np
+x = np.random.default_rng(0).normal(size=(300, 300))
+jnp.linalg.cholesky(jnp.asarray(x @ x.T + 300 * np.eye(300))).block_until_ready()
+tids = os.listdir('/proc/self/task')
+names = collections.Counter(open(f'/proc/self/task/{t}/comm').read().strip() for t in tids)
+same = all(os.sched_getaffinity(int(t)) == cores for t in tids)
+print(started, names['tf_XLAEigen'], len(cores), same, start_cpu_backend(1))
+"""
+
+
+def test_start_cpu_backend_sizes_the_pools_and_gives_the_cores_back():
+    def pool(threads):
+        out = subprocess.run([sys.executable, "-c", POOL_SCRIPT, threads], capture_output=True, text=True)
+        started, eigen, cores, same, again = out.stdout.split()
+        return started, int(eigen), int(cores), same, again
+
+    started, eigen, cores, same, again = pool("1")
+    assert (started, eigen, same, again) == ("True", 1, "True", "False")  # again: the backend runs
+    started, eigen, _, same, _ = pool("-")
+    assert (started, eigen, same) == ("False", cores, "True")  # XLA's default: one per core
+    if cores > 1:
+        assert pool("2")[:2] == ("True", 2)
+    script = "from jaxlift.cli import start_cpu_backend as s; s(0)"
+    code = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert code.returncode != 0 and "threads must be a positive integer, got 0" in code.stderr

@@ -12,15 +12,16 @@ import sys
 import threading
 import time
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
-from distributed import Client, LocalCluster
+from distributed import Client
 from fake_lifts import fake_result
 from tiny_build import CACHE, TINY, run
 
 from jaxlift.build import ChunkTiming, SolvedChunk, run_build
-from jaxlift.cluster import build_database_on_cluster
+from jaxlift.cluster import WorkerSetup, build_database_on_cluster, local_cluster
 from jaxlift.database import LiftDB, temporary_files
 from jaxlift.errors import JaxliftError
 from jaxlift.grid import grid_from_dict, load_grid
@@ -28,14 +29,10 @@ from jaxlift.grid import grid_from_dict, load_grid
 
 @pytest.fixture(scope="module")
 def client():
-    """2 worker processes, one thread each, on loopback; shared by the tests of this module (the
-    first build warms both workers: trace, and the compile from the persistent cache)."""
-    with (
-        LocalCluster(
-            n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
-        ) as cluster,
-        Client(cluster) as client,
-    ):
+    """`build-db --workers 2`'s cluster: 2 worker processes, one thread each, on loopback; shared by
+    the tests of this module (the first build, with the workers pinned to a core each as `--workers`
+    does, warms both workers: trace, and the compile from the persistent cache)."""
+    with local_cluster(2) as cluster, Client(cluster) as client:
         yield client
 
 
@@ -59,7 +56,7 @@ def test_cluster_build_equals_the_in_process_build(built, client, tmp_path):
     grid_file, reference, _, _ = built
     out = tmp_path / "db" / "lifts.h5"
     report = build_database_on_cluster(
-        load_grid(grid_file), out, client=client, batch=2, progress=False, cache_dir=CACHE
+        load_grid(grid_file), out, client=client, batch=2, progress=False, cache_dir=CACHE, pin=True
     )
     assert (report.n_grid, report.n_stored_before, report.n_solved, report.n_lifts) == (4, 0, 4, 4)
     assert report.n_duplicates_dropped == 0 and report.n_converged == 4
@@ -69,6 +66,27 @@ def test_cluster_build_equals_the_in_process_build(built, client, tmp_path):
     assert all(0 < c.solve_s <= c.latency_s for c in report.chunks)
     assert_same_lifts(LiftDB(out), LiftDB(reference))
     assert temporary_files(out) == [] and not out.with_name(out.name + ".lock").exists()
+
+
+def test_pinned_workers_run_every_thread_on_a_core_of_their_own(client):
+    client.register_plugin(WorkerSetup(str(CACHE), pin=True))  # as build_database_on_cluster does
+    cores = sorted(os.sched_getaffinity(0))
+    seen = []
+    for address, pid in client.run(os.getpid).items():
+        tids = client.run(os.listdir, f"/proc/{pid}/task", workers=[address])[address]
+        masks = {
+            frozenset(client.run(os.sched_getaffinity, int(t), workers=[address])[address]) for t in tids
+        }
+        names = [
+            client.run(Path(f"/proc/{pid}/task/{t}/comm").read_text, workers=[address])[address].strip()
+            for t in tids
+        ]
+        assert len(masks) == 1, masks  # every thread of the worker on the same core(s)
+        (mask,) = masks
+        assert len(mask) == 1 and mask <= set(cores)
+        assert names.count("tf_XLAEigen") == 1  # XLA's pool sized to one thread (start_cpu_backend)
+        seen.append(mask)
+    assert len(set(seen)) == min(2, len(cores))  # the two workers on different cores
 
 
 def test_a_worker_killed_mid_chunk_costs_no_lift(built, client, tmp_path):

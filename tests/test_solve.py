@@ -64,7 +64,7 @@ SHARDED_SCRIPT = textwrap.dedent(
     """
     import os, sys
     os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
-    from jaxlift.cli import single_threaded_products
+    from jaxlift.cli import single_threaded_products, start_cpu_backend
 
     single_threaded_products()  # as the tests' own process (conftest)
     import jax
@@ -75,10 +75,13 @@ SHARDED_SCRIPT = textwrap.dedent(
 
     jax.config.update("jax_compilation_cache_dir", sys.argv[1])
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    assert start_cpu_backend()  # as conftest
     assert len(jax.devices()) == 2
-    results = solve_tasks(paper_variants()[:4], ProblemConfig(n_ctrl=6, n_time=5))
-    np.save(sys.argv[2], np.stack([r.x for r in results]))
-    print("iterations", [r.iterations for r in results])
+    tasks, config = paper_variants()[:4], ProblemConfig(n_ctrl=6, n_time=5)
+    for name, devices in (("two", jax.devices()), ("one", jax.devices()[:1])):
+        results = solve_tasks(tasks, config, devices=devices)
+        np.save(f"{sys.argv[2]}_{name}.npy", np.stack([r.x for r in results]))
+        print(name, "iterations", [r.iterations for r in results])
     """
 )
 
@@ -89,7 +92,7 @@ def test_sharded_solve_on_two_devices_equals_the_one_device_solve(tmp_path, solv
     path = [str(here.parent), str(here), os.environ.get("PYTHONPATH")]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, path)))
     env.pop("XLA_FLAGS", None)
-    out = tmp_path / "x.npy"
+    out = tmp_path / "x"
     try:
         run = subprocess.run(
             [sys.executable, "-c", SHARDED_SCRIPT, str(CACHE), str(out)],
@@ -101,8 +104,12 @@ def test_sharded_solve_on_two_devices_equals_the_one_device_solve(tmp_path, solv
     except subprocess.TimeoutExpired:
         pytest.fail("the sharded solve on 2 devices hung (no result in 600 s)")
     assert run.returncode == 0, run.stderr[-3000:]
-    # each instance is solved alone on either device count: the same floating-point operations
-    assert np.array_equal(np.load(out), np.stack([r.x for r in results[:4]])), run.stdout
+    # each instance is solved alone on either device count: the same floating-point operations (in
+    # one process: XLA's thread pool has a thread per device, and the pool's size moves last bits)
+    two, one = np.load(f"{out}_two.npy"), np.load(f"{out}_one.npy")
+    assert np.array_equal(two, one), run.stdout
+    # and the same lifts as this process's (pools of one thread) to the solver's tolerances
+    assert np.abs(two - np.stack([r.x for r in results[:4]])).max() < 1e-3, run.stdout
 
 
 def test_one_row_database(tmp_path, solved):

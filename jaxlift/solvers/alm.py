@@ -50,8 +50,10 @@ the dual residual: the problem must not have one (:class:`jaxlift.problem.LiftPr
 another (``lax.map``), each as it would be alone.  :func:`solve_batch` cuts the batch into one
 shard per device and runs the same single-device program on each, the devices at the same time.
 So a batch costs the sum of its instances' iterations (not the batch size times the slowest
-one's), an instance's result does not depend on the device count, and no LAPACK call sees more
-than one instance's matrices.
+one's), an instance's result does not depend on the device count (in one process: XLA sizes its
+CPU thread pool to at least the device count, and the pool's size moves last bits;
+:func:`jaxlift.cli.start_cpu_backend`), and no LAPACK call sees more than one instance's
+matrices.
 
 Why not ``vmap`` in lockstep sharded with ``shard_map``: (1) it hung.  jaxlib's CPU LAPACK kernels
 (``potrf``, ``trsm``, ``getrf``, ...; jaxlib 0.10.2) split a batch of ≥ 2 matrices with ≳ 2·10⁵
