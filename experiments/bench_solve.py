@@ -24,12 +24,22 @@ import time
 from datetime import date
 from pathlib import Path
 
-# one JAX CPU device per core; single-threaded Eigen in each, so that a device is a core.  (The
-# sharded solve's former hang was not Eigen's: batched LAPACK kernels blocking the intra-op pool,
-# see jaxlift/solvers/alm.py's module docstring.)
+
+def _device_count() -> int:
+    """The largest ``--devices`` asked for (default: one per core), read before JAX starts.  XLA
+    gives its thread pool a thread per device, so the 1-device rows are the CLI's only when the
+    process has one device (``--devices 1``)."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--devices", type=int, nargs="+", default=None)
+    known, _ = pre.parse_known_args()
+    return max(known.devices) if known.devices else (os.cpu_count() or 1)
+
+
+# single-threaded Eigen, as the CLI.  (The sharded solve's former hang was not Eigen's: batched
+# LAPACK kernels blocking the intra-op pool, see jaxlift/solvers/alm.py's module docstring.)
 os.environ["XLA_FLAGS"] = (
     os.environ.get("XLA_FLAGS", "")
-    + f" --xla_force_host_platform_device_count={os.cpu_count() or 1} --xla_cpu_multi_thread_eigen=false"
+    + f" --xla_force_host_platform_device_count={_device_count()} --xla_cpu_multi_thread_eigen=false"
 )
 
 from jaxlift.cli import start_cpu_backend  # noqa: E402

@@ -70,26 +70,45 @@ def _thread_ids() -> list[int]:
     return [int(t) for t in os.listdir("/proc/self/task")]
 
 
-def start_cpu_backend(threads: int = 1) -> bool:
+CPU_THREADS_VARIABLE = "JAXLIFT_CPU_THREADS"
+_pool_threads: int | None = None
+
+
+def pool_threads() -> int | None:
+    """The size :func:`start_cpu_backend` gave XLA's CPU thread pool in this process (None: it did
+    not start the backend)."""
+    return _pool_threads
+
+
+def start_cpu_backend(threads: int | None = None) -> bool:
     """Start JAX's CPU backend with thread pools of ``threads`` threads (at most the cores this
-    process may use), then let every thread run on all of those cores again.
+    process may use; default ``$JAXLIFT_CPU_THREADS``, else 1), then let every thread run on all
+    of those cores again.
 
     XLA's intra-op thread pool and OpenBLAS (jaxlib's LAPACK, loaded from SciPy at the first
     factorisation) size themselves by the cores the starting thread may run on, and nothing else
     sets them.  So every thread of this process is restricted to ``threads`` of its cores while
     the backend starts and LAPACK loads, and given its cores back afterwards; the pools keep
-    their size.  Why: the lifting NLP's kernels are too small to split — on the default
-    configuration an iteration costs ~1.3× less with pools of one thread than with one per core
-    on this 2-core VM (``experiments/README.md``, "Threads and cores"), more workers per machine
-    are the way to use more cores (``build-db --workers``) — and the pools' sizes change the
-    last bits of LAPACK's and XLA's results (and with them the iterates): with pools of a fixed
-    size, a lift solves to the same bits on any machine of the same CPU type.
+    their size.  Why: the lifting NLP's kernels are too small to split — the default
+    configuration's paper task and 7 variants solve 1.2-1.8× faster with pools of one thread than
+    with a thread per core on this 2-core VM (``experiments/README.md``, "Threads and cores");
+    more processes are the way to use more cores (``build-db --workers``) — and the pools' sizes
+    move the last bits of LAPACK's and XLA's results, and with them the iterates: with pools of
+    one thread a lift solves to the same bits whether the process may use one core or two
+    (measured).  XLA gives its pool at least one thread per CPU device (``--devices N``).
 
     Acts only where ``os.sched_setaffinity`` exists (Linux), before the backend has started, and
     before this process has loaded SciPy's LAPACK (else OpenBLAS's pool is already sized);
-    returns whether it did."""
+    returns whether it did.  One catch: a JAX computation inside a host callback of an XLA program
+    (:func:`jaxlift.sensitivity.optimal_x` with IPOPT) deadlocks with a pool of one thread."""
+    global _pool_threads
     from jax._src import xla_bridge
 
+    if threads is None:
+        text = os.environ.get(CPU_THREADS_VARIABLE, "1")
+        if not text.strip().isdigit():
+            raise JaxliftError(f"{CPU_THREADS_VARIABLE} must be a positive integer, got {text!r}")
+        threads = int(text)
     if threads < 1:
         raise JaxliftError(f"threads must be a positive integer, got {threads}")
     if (
@@ -113,6 +132,7 @@ def start_cpu_backend(threads: int = 1) -> bool:
                 os.sched_setaffinity(tid, cores)
             except OSError:  # a thread that ended meanwhile
                 pass
+    _pool_threads = len(few)
     return True
 
 

@@ -15,7 +15,10 @@ CACHE = Path(os.environ.get("JAXLIFT_TEST_CACHE", Path(__file__).resolve().paren
 jax.config.update("jax_compilation_cache_dir", str(CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 jax.config.update("jax_persistent_cache_enable_xla_caches", "none")  # as jaxlift.cli: keys path-free
-assert start_cpu_backend(), "JAX or SciPy's LAPACK started before conftest"  # pools of one thread, as the CLI
+# pools of 2 threads, here and in the processes the tests start (they inherit the variable): the
+# CLI's are one thread, but jaxlift.sensitivity.optimal_x with IPOPT needs two (start_cpu_backend)
+os.environ["JAXLIFT_CPU_THREADS"] = "2"
+assert start_cpu_backend(), "JAX or SciPy's LAPACK started before conftest"
 
 
 @pytest.fixture(scope="session")

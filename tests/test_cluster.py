@@ -30,8 +30,8 @@ from jaxlift.grid import grid_from_dict, load_grid
 @pytest.fixture(scope="module")
 def client():
     """`build-db --workers 2`'s cluster: 2 worker processes, one thread each, on loopback; shared by
-    the tests of this module (the first build, with the workers pinned to a core each as `--workers`
-    does, warms both workers: trace, and the compile from the persistent cache)."""
+    the tests of this module (the first build warms both workers: trace, and the compile from the
+    persistent cache)."""
     with local_cluster(2) as cluster, Client(cluster) as client:
         yield client
 
@@ -56,8 +56,8 @@ def test_cluster_build_equals_the_in_process_build(built, client, tmp_path):
     grid_file, reference, _, _ = built
     out = tmp_path / "db" / "lifts.h5"
     report = build_database_on_cluster(
-        load_grid(grid_file), out, client=client, batch=2, progress=False, cache_dir=CACHE, pin=True
-    )
+        load_grid(grid_file), out, client=client, batch=2, progress=False, cache_dir=CACHE, pin=False
+    )  # unpinned: pools of 2 threads, as the reference build's (conftest); pinned ones have 1
     assert (report.n_grid, report.n_stored_before, report.n_solved, report.n_lifts) == (4, 0, 4, 4)
     assert report.n_duplicates_dropped == 0 and report.n_converged == 4
     # the two chunks were solved by the two worker processes, not here
@@ -68,8 +68,13 @@ def test_cluster_build_equals_the_in_process_build(built, client, tmp_path):
     assert temporary_files(out) == [] and not out.with_name(out.name + ".lock").exists()
 
 
-def test_pinned_workers_run_every_thread_on_a_core_of_their_own(client):
-    client.register_plugin(WorkerSetup(str(CACHE), pin=True))  # as build_database_on_cluster does
+def test_pinned_workers_run_every_thread_on_a_core_of_their_own():
+    with local_cluster(2) as cluster, Client(cluster) as client:  # as build-db --workers 2
+        client.register_plugin(WorkerSetup(str(CACHE), pin=True))
+        check_pinned(client)
+
+
+def check_pinned(client):
     cores = sorted(os.sched_getaffinity(0))
     seen = []
     for address, pid in client.run(os.getpid).items():
@@ -84,7 +89,7 @@ def test_pinned_workers_run_every_thread_on_a_core_of_their_own(client):
         assert len(masks) == 1, masks  # every thread of the worker on the same core(s)
         (mask,) = masks
         assert len(mask) == 1 and mask <= set(cores)
-        assert names.count("tf_XLAEigen") == 1  # XLA's pool sized to one thread (start_cpu_backend)
+        assert names.count("tf_XLAEigen") == 1  # XLA's pool: one thread, the worker's one core
         seen.append(mask)
     assert len(set(seen)) == min(2, len(cores))  # the two workers on different cores
 

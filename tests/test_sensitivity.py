@@ -246,3 +246,24 @@ def test_cli_sensitivity_bad_input_is_one_line(args, message):
     )
     assert run.returncode == 2, run.stderr
     assert run.stderr.strip().count("\n") == 0 and message in run.stderr
+
+
+def test_optimal_x_with_ipopt_refuses_a_pool_of_one_thread():
+    """IPOPT in a host callback runs JAX inside the XLA program: with XLA's pool of one thread (the
+    CLI's) that deadlocks, so optimal_x says so instead (the tests' own pools have 2 threads)."""
+    script = (
+        "from jaxlift.cli import start_cpu_backend; assert start_cpu_backend(1)\n"
+        "from jaxlift import sensitivity as sens; from jaxlift.task import paper_task\n"
+        "from jaxlift.problem import ProblemConfig\n"
+        "try:\n"
+        "    sens.optimal_x(paper_task(), ProblemConfig(n_ctrl=6, n_time=5), ['box_mass'])\n"
+        "except sens.JaxliftError as err:\n"
+        "    print('refused:', err)\n"
+        "sens.optimal_x(paper_task(), ProblemConfig(n_ctrl=6, n_time=5), ['box_mass'], solver='alm')\n"
+        "print('alm: built')\n"
+    )
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr[-2000:]
+    lines = run.stdout.splitlines()
+    assert lines[0].startswith("refused: optimal_x with IPOPT runs JAX inside an XLA program"), lines
+    assert "JAXLIFT_CPU_THREADS=2" in lines[0] and lines[1] == "alm: built"

@@ -104,12 +104,12 @@ def test_sharded_solve_on_two_devices_equals_the_one_device_solve(tmp_path, solv
     except subprocess.TimeoutExpired:
         pytest.fail("the sharded solve on 2 devices hung (no result in 600 s)")
     assert run.returncode == 0, run.stderr[-3000:]
-    # each instance is solved alone on either device count: the same floating-point operations (in
-    # one process: XLA's thread pool has a thread per device, and the pool's size moves last bits)
+    # each instance is solved alone on either device count: the same floating-point operations (with
+    # pools of as many threads: XLA's has at least one per device, and its size moves last bits)
     two, one = np.load(f"{out}_two.npy"), np.load(f"{out}_one.npy")
     assert np.array_equal(two, one), run.stdout
-    # and the same lifts as this process's (pools of one thread) to the solver's tolerances
-    assert np.abs(two - np.stack([r.x for r in results[:4]])).max() < 1e-3, run.stdout
+    # and the same as this process's, whose pools have as many threads (conftest)
+    assert np.array_equal(two, np.stack([r.x for r in results[:4]])), run.stdout
 
 
 def test_one_row_database(tmp_path, solved):
