@@ -75,8 +75,8 @@ _pool_threads: int | None = None
 
 
 def pool_threads() -> int | None:
-    """The size :func:`start_cpu_backend` gave XLA's CPU thread pool in this process (None: it did
-    not start the backend)."""
+    """The size of XLA's CPU thread pool when :func:`start_cpu_backend` started the backend in
+    this process: its ``threads`` or the device count, the larger (None: it did not start it)."""
     return _pool_threads
 
 
@@ -132,7 +132,7 @@ def start_cpu_backend(threads: int | None = None) -> bool:
                 os.sched_setaffinity(tid, cores)
             except OSError:  # a thread that ended meanwhile
                 pass
-    _pool_threads = len(few)
+    _pool_threads = max(len(few), len(jax.devices()))  # XLA's pool: a thread per device at least
     return True
 
 
