@@ -66,8 +66,13 @@ def single_threaded_products() -> bool:
     return True
 
 
-def _thread_ids() -> list[int]:
-    return [int(t) for t in os.listdir("/proc/self/task")]
+def run_all_threads_on(cores) -> None:
+    """Restrict every thread of this process (and so the threads they start later) to ``cores``."""
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), cores)
+        except OSError:  # a thread that ended meanwhile
+            pass
 
 
 CPU_THREADS_VARIABLE = "JAXLIFT_CPU_THREADS"
@@ -119,19 +124,14 @@ def start_cpu_backend(threads: int | None = None) -> bool:
         return False
     cores = os.sched_getaffinity(0)
     few = set(sorted(cores)[:threads])
-    for tid in _thread_ids():
-        os.sched_setaffinity(tid, few)
+    run_all_threads_on(few)
     try:
         import jax
         import scipy.linalg.cython_lapack  # noqa: F401  (what jaxlib's LAPACK kernels call)
 
         jax.devices()
     finally:
-        for tid in _thread_ids():
-            try:
-                os.sched_setaffinity(tid, cores)
-            except OSError:  # a thread that ended meanwhile
-                pass
+        run_all_threads_on(cores)
     _pool_threads = max(len(few), len(jax.devices()))  # XLA's pool: a thread per device at least
     return True
 

@@ -78,13 +78,11 @@ class WorkerSetup(WorkerPlugin):
 def pin_to_core(k: int) -> int:
     """Run every thread of this process (and the threads it starts later) on core ``k`` mod the
     number of cores it may use, the ``k``-th of them in order; returns that core."""
+    from jaxlift.cli import run_all_threads_on
+
     cores = sorted(os.sched_getaffinity(0))
     core = cores[k % len(cores)]
-    for tid in os.listdir("/proc/self/task"):
-        try:
-            os.sched_setaffinity(int(tid), {core})
-        except OSError:  # a thread that ended meanwhile
-            pass
+    run_all_threads_on({core})
     return core
 
 
