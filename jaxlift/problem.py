@@ -123,6 +123,20 @@ _E_QB[np.arange(6), 0, np.arange(6)] = 1.0
 _E_QB[6 + np.arange(6), 1, np.arange(6)] = 1.0
 
 
+class PointJacobians(NamedTuple):
+    """What :meth:`LiftProblem.linearize_with_jacobians` finds at each time point and
+    :meth:`LiftProblem.lagrangian_hessian` can reuse at the same ``x`` (leading axis: time
+    points).  Y: (n_time, 47) the blocks' values; J_A (n_time, 47, 3, 18), J_B (n_time, 47, 3, 6),
+    J_w (n_time, 47, 6): their Jacobians w.r.t. the reduced inputs; Jr_wr (n_time, 10, 6): the
+    robot block's w.r.t. its wrench w_r."""
+
+    Y: jax.Array
+    J_A: jax.Array
+    J_B: jax.Array
+    J_w: jax.Array
+    Jr_wr: jax.Array
+
+
 class _PointHessian(NamedTuple):
     """Blocks of a per-time-point Hessian w.r.t. the reduced inputs (A: the agents' q, q̇, q̈
     (3, 18), B: the box's (3, 6), w: the human wrench (6,))."""
@@ -592,11 +606,10 @@ class LiftProblem:
         )
         return residuals, eq, ineq
 
-    def _point_jacobians(self, u, params: LiftParams, residual_rows_only: bool = False):
-        """At one time point: ``Y`` (47,), its Jacobians ``(J_A (47, 3, 18), J_B (47, 3, 6), J_w
-        (47, 6))`` w.r.t. the reduced inputs, and what :meth:`_point_hessian` needs besides.
-        ``residual_rows_only``: only the rows the residuals and ``w_r`` depend on (the torques,
-        ``w_r``) are computed, the others are zero."""
+    def _point_jacobians(self, u, params: LiftParams, residual_rows_only: bool = False) -> PointJacobians:
+        """:class:`PointJacobians` at one time point (no time axis).  ``residual_rows_only``: only
+        the rows the residuals and ``w_r`` depend on (the torques, ``w_r``) are computed, the others
+        are zero (what :meth:`_point_hessian` needs)."""
         (human, Ah), (robot, Ar), (box, B), w = self._blocks(u, params)
         only = residual_rows_only
         yh, (Jh_A, Jh_w) = _jacobian(human, Ah, w, rows=slice(0, 10) if only else slice(None))
@@ -610,25 +623,35 @@ class LiftProblem:
         J_B = jnp.concatenate([zeros((13, 3, _N_BOX)), jnp.einsum("rc,cda->rda", Jr_wr, Jwr_B), Jb_B, _E_QB])
         J_w = jnp.concatenate([Jh_w, Jr_wr @ Jwr_w, Jb_w, zeros((12, 6))])
         Y = jnp.concatenate([yh, yr, yb, B[0], B[1]])
-        return Y, (J_A, J_B, J_w), ((human, Ah), (robot, Ar), (box, B), w, Jr_wr)
+        return PointJacobians(Y, J_A, J_B, J_w, Jr_wr)
 
     def _point_linearize(self, u, sqrt_weight, params: LiftParams):
-        """``(r, c, g)`` at one time point and, for each, its Jacobian blocks (m, 3, 18), (m, 3, 6),
-        (m, 6) w.r.t. the reduced inputs."""
-        Y, (J_A, J_B, J_w), _ = self._point_jacobians(u, params)
-        values = self._flat_outputs(Y, sqrt_weight, params)
-        L = jax.jacfwd(self._flat_outputs)(Y, sqrt_weight, params)  # constant: the outputs are affine
-        return values, tuple(
-            (jnp.einsum("my,yda->mda", Lk, J_A), jnp.einsum("my,yda->mda", Lk, J_B), Lk @ J_w) for Lk in L
+        """``(r, c, g)`` at one time point, for each its Jacobian blocks (m, 3, 18), (m, 3, 6),
+        (m, 6) w.r.t. the reduced inputs, and the :class:`PointJacobians` they came from."""
+        point = self._point_jacobians(u, params)
+        values = self._flat_outputs(point.Y, sqrt_weight, params)
+        L = jax.jacfwd(self._flat_outputs)(point.Y, sqrt_weight, params)  # constant: the outputs are affine
+        blocks = tuple(
+            (
+                jnp.einsum("my,yda->mda", Lk, point.J_A),
+                jnp.einsum("my,yda->mda", Lk, point.J_B),
+                Lk @ point.J_w,
+            )
+            for Lk in L
         )
+        return values, blocks, point
 
-    def _point_hessian(self, u, sqrt_weight, sigma, lam_eq, lam_in, params: LiftParams) -> _PointHessian:
+    def _point_hessian(
+        self, u, sqrt_weight, sigma, lam_eq, lam_in, params: LiftParams, point: PointJacobians | None = None
+    ) -> _PointHessian:
         """Hessian of σ Σ r² + λ_eqᵀ c + λ_inᵀ g at one time point w.r.t. the reduced inputs:
         Gauss-Newton 2σ J_rᵀ J_r (exact: r is linear in Y, c and g are affine) plus Σ ȳᵢ ∇² Yᵢ
-        with ȳ = ∂L/∂Y, block by block (the robot's through w_r by the chain rule)."""
-        Y, (J_A, J_B, J_w), ((human, Ah), (robot, Ar), (box, B), w, Jr_wr) = self._point_jacobians(
-            u, params, residual_rows_only=True
-        )
+        with ȳ = ∂L/∂Y, block by block (the robot's through w_r by the chain rule).  ``point``:
+        the :class:`PointJacobians` at ``u`` if known (default: computed, the rows it needs)."""
+        if point is None:
+            point = self._point_jacobians(u, params, residual_rows_only=True)
+        Y, J_A, J_B, J_w, Jr_wr = point
+        (_, Ah), (_, Ar), (box, B), w = self._blocks(u, params)
         human_power, robot_power = self._agent_powers(u, params)
 
         def lagrangian(Y):
@@ -679,9 +702,15 @@ class LiftProblem:
         each w.r.t. its own inputs only), through the affine outputs, times the constant B-spline
         bases of :meth:`lift`.  Returns ``(r, c, g, J_r, J_c, J_g)`` in the layout of
         :meth:`evaluate`."""
+        return self.linearize_with_jacobians(x, params)[0]
+
+    def linearize_with_jacobians(self, x, params: LiftParams):
+        """``(linearize(x, params), point_jacobians)``: the per-time-point
+        :class:`PointJacobians` besides, which :meth:`lagrangian_hessian` at the same ``x`` takes
+        instead of computing them again."""
         U = self.lift(x, params)
         sw = self._sqrt_weights(params)
-        values, jacobians = jax.vmap(lambda u, s: self._point_linearize(u, s, params))(U, sw)
+        values, jacobians, points = jax.vmap(lambda u, s: self._point_linearize(u, s, params))(U, sw)
         Ba, Bb = self._bases(params)
         nt = self.config.n_time
         eye = jnp.eye(nt, dtype=U.dtype)
@@ -699,16 +728,18 @@ class LiftProblem:
 
         (r, c, g), (J_r, J_c, J_g) = (v.ravel() for v in values), (chain(*J) for J in jacobians)
         rows = self.ineq_rows
-        return r, c, g[rows], J_r, J_c, J_g[rows]
+        return (r, c, g[rows], J_r, J_c, J_g[rows]), points
 
-    def lagrangian_hessian(self, x, sigma, lam_eq, lam_in, params: LiftParams):
+    def lagrangian_hessian(self, x, sigma, lam_eq, lam_in, params: LiftParams, point_jacobians=None):
         """∇²ₓ [σ f + λ_eqᵀ c_eq + λ_inᵀ c_in] (n_x, n_x) by the same chain rule (``lift`` is
-        linear, so only the per-time-point Hessians of :meth:`pointwise` enter)."""
+        linear, so only the per-time-point Hessians of :meth:`pointwise` enter).
+        ``point_jacobians``: :meth:`linearize_with_jacobians`'s at this ``x``, if at hand (the
+        same Hessian, ~20 % cheaper)."""
         U = self.lift(x, params)
         nt = self.config.n_time
         lam_points = jnp.zeros(nt * self.n_ineq_per_time, lam_in.dtype).at[self.ineq_rows].set(lam_in)
-        H = jax.vmap(lambda u, s, a, b: self._point_hessian(u, s, sigma, a, b, params))(
-            U, self._sqrt_weights(params), lam_eq.reshape(nt, -1), lam_points.reshape(nt, -1)
+        H = jax.vmap(lambda u, s, a, b, point: self._point_hessian(u, s, sigma, a, b, params, point))(
+            U, self._sqrt_weights(params), lam_eq.reshape(nt, -1), lam_points.reshape(nt, -1), point_jacobians
         )
         Ba, Bb = self._bases(params)
         na, nb = Ba.shape[2] * _N_AGENT, Bb.shape[2] * _N_BOX
@@ -810,6 +841,7 @@ class LiftProblem:
             combined=combined,
             linearize=self.linearize,
             lagrangian_hessian=self.lagrangian_hessian,
+            linearize_with_parts=self.linearize_with_jacobians,
         )
 
     def counts(self) -> dict:

@@ -114,6 +114,12 @@ def test_chain_rule_jacobians_and_hessian_match_autodiff(setup):
     hvp = jax.jit(jax.vmap(lambda v: jax.jvp(jax.grad(lagrangian), (x,), (v,))[1], in_axes=1, out_axes=1))(V)
     assert np.allclose(np.asarray(H) @ V, hvp, atol=1e-8 * (1 + np.abs(hvp).max()))
     assert np.allclose(H, np.asarray(H).T, atol=1e-12 * (1 + np.abs(H).max()))
+    # what the solver calls: the Hessian from the per-time-point Jacobians of the linearization
+    linearized, points = jax.jit(problem.linearize_with_jacobians)(x, params)
+    for value, reference in zip(linearized, (r, c, g, Jr, Jc, Jg), strict=True):
+        assert np.allclose(value, reference, rtol=0, atol=1e-12 * (1 + np.abs(reference).max()))
+    H_reused = jax.jit(problem.lagrangian_hessian)(x, 0.7, lam_eq, lam_in, params, points)
+    assert np.allclose(H_reused, H, rtol=0, atol=1e-12 * (1 + np.abs(H).max()))
 
 
 def test_flange_equalities_are_nearly_dependent_only_on_the_default_configuration():

@@ -209,7 +209,9 @@ class Functions(NamedTuple):
     evaluation; ``residuals`` returns ``r`` with ``objective = Σ r²``; ``linearize`` returns
     ``(r, c, g, J_r, J_c, J_g)`` — the residual form's values and dense Jacobians;
     ``lagrangian_hessian`` maps ``(x, sigma, lam_eq, lam_in, params)`` to
-    ``∇²(σ f + λ_eqᵀ c + λ_inᵀ g)``.  Missing ones are built with JAX autodiff.
+    ``∇²(σ f + λ_eqᵀ c + λ_inᵀ g)``; ``linearize_with_parts`` returns ``(linearize(x, params),
+    parts)``, ``parts`` (a pytree) what ``lagrangian_hessian`` can reuse at the same ``x``, which
+    then takes it as a sixth argument.  Missing ones are built with JAX autodiff.
     """
 
     objective: Callable
@@ -219,6 +221,7 @@ class Functions(NamedTuple):
     combined: Callable | None = None
     linearize: Callable | None = None
     lagrangian_hessian: Callable | None = None
+    linearize_with_parts: Callable | None = None
 
 
 def _values(functions: Functions, x, params):
@@ -230,19 +233,25 @@ def _values(functions: Functions, x, params):
 
 
 def _first_order(functions: Functions, x, params):
-    """``(f, ∇f, c, g, J_c, J_g)`` at ``x``."""
+    """``(f, ∇f, c, g, J_c, J_g, parts)`` at ``x``; ``parts``: what the Hessian at ``x`` can
+    reuse (:class:`Functions` ``linearize_with_parts``; else None)."""
+    if functions.linearize_with_parts is not None:
+        (r, c, g, Jr, Jc, Jg), parts = functions.linearize_with_parts(x, params)
+        return r @ r, 2.0 * Jr.T @ r, c, g, Jc, Jg, parts
     if functions.linearize is not None:
         r, c, g, Jr, Jc, Jg = functions.linearize(x, params)
-        return r @ r, 2.0 * Jr.T @ r, c, g, Jc, Jg
+        return r @ r, 2.0 * Jr.T @ r, c, g, Jc, Jg, None
     f, grad = jax.value_and_grad(functions.objective)(x, params)
     c, Jc = functions.eq(x, params), jax.jacfwd(functions.eq)(x, params)
     g, Jg = functions.ineq(x, params), jax.jacfwd(functions.ineq)(x, params)
-    return f, grad, c, g, Jc, Jg
+    return f, grad, c, g, Jc, Jg, None
 
 
-def _hessian(functions: Functions, x, lam_eq, lam_in, params):
-    """∇²(f + λ_eqᵀ c + λ_inᵀ g) at ``x``."""
+def _hessian(functions: Functions, x, lam_eq, lam_in, params, parts=None):
+    """∇²(f + λ_eqᵀ c + λ_inᵀ g) at ``x``; ``parts``: :func:`_first_order`'s at ``x``."""
     if functions.lagrangian_hessian is not None:
+        if parts is not None:
+            return functions.lagrangian_hessian(x, 1.0, lam_eq, lam_in, params, parts)
         return functions.lagrangian_hessian(x, 1.0, lam_eq, lam_in, params)
 
     def lagrangian(y):
@@ -287,20 +296,53 @@ def dual_sizes(functions: Functions, x, params) -> tuple[int, int]:
     return c.shape[0], g.shape[0] + 2 * x.shape[0]
 
 
-def _with_bounds(functions: Functions, params, lo, hi):
-    """``(bounds, first_order)`` of one instance with bounds ``lo``, ``hi`` (n,): ``bounds(x)``
-    the rows ``[lo − x, x − hi]`` of G (−1 where a bound is missing, beyond ±``NO_BOUND``) and
-    ``first_order(x) = (f, ∇f, c, G, J_c, J_G)`` with ``G = [g, bounds(x)]``."""
+def _bound_rows(lo, hi):
+    """``(bounds, sign)`` for bounds ``lo``, ``hi`` (n,): ``bounds(x)`` the rows ``[lo − x, x −
+    hi]`` of G (−1 where a bound is missing, beyond ±``NO_BOUND``) and ``sign`` (2n,) the
+    diagonals of their Jacobians ``[−I, I]`` (0 where a bound is missing)."""
     has_lo = lo > -NO_BOUND
     has_hi = hi < NO_BOUND
-    eye = jnp.eye(lo.shape[0], dtype=lo.dtype)
-    J_bounds = jnp.concatenate([-eye * has_lo[:, None], eye * has_hi[:, None]])
 
     def bounds(x):
         return jnp.concatenate([jnp.where(has_lo, lo - x, -1.0), jnp.where(has_hi, x - hi, -1.0)])
 
+    sign = jnp.concatenate([-has_lo.astype(lo.dtype), has_hi.astype(lo.dtype)])
+    return bounds, sign
+
+
+class _InequalityJacobian(NamedTuple):
+    """``J_G = [J_g; diag(sign[:n]); diag(sign[n:])]`` (m_in + 2n, n) of ``G = [g, lo − x, x −
+    hi]`` without its two diagonal blocks written out: J_g (m_in, n), sign (2n,)."""
+
+    Jg: jax.Array
+    sign: jax.Array
+
+    def times(self, v):
+        """J_G v (m_in + 2n,) for v (n,)."""
+        return jnp.concatenate([self.Jg @ v, self.sign * jnp.tile(v, 2)])
+
+    def transpose_times(self, u):
+        """J_Gᵀ u (n,) for u (m_in + 2n,)."""
+        m, n = self.Jg.shape
+        return self.Jg.T @ u[:m] + self.sign[:n] * u[m : m + n] + self.sign[n:] * u[m + n :]
+
+    def weighted_gram(self, d):
+        """J_Gᵀ diag(d) J_G (n, n) for d (m_in + 2n,)."""
+        m, n = self.Jg.shape
+        diagonal = self.sign[:n] ** 2 * d[m : m + n] + self.sign[n:] ** 2 * d[m + n :]
+        return (self.Jg.T * d[:m]) @ self.Jg + jnp.diag(diagonal)
+
+
+def _with_bounds(functions: Functions, params, lo, hi):
+    """``(bounds, first_order)`` of one instance with bounds ``lo``, ``hi`` (n,): ``bounds`` as
+    in :func:`_bound_rows` and ``first_order(x) = (f, ∇f, c, G, J_c, J_G)`` with ``G = [g,
+    bounds(x)]`` and J_G dense (what the studies in ``experiments/`` use)."""
+    bounds, sign = _bound_rows(lo, hi)
+    n = lo.shape[0]
+    J_bounds = jnp.concatenate([jnp.diag(sign[:n]), jnp.diag(sign[n:])])
+
     def first_order(x):
-        f, grad, c, g, Jc, Jg = _first_order(functions, x, params)
+        f, grad, c, g, Jc, Jg, _ = _first_order(functions, x, params)
         return f, grad, c, jnp.concatenate([g, bounds(x)]), Jc, jnp.concatenate([Jg, J_bounds])
 
     return bounds, first_order
@@ -329,7 +371,12 @@ def _regularized_cholesky(W, delta_last, tries: int = 16):
 def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: Duals | None) -> State:
     """:func:`solve` of one instance: x0, lo, hi (n,) arrays of one dtype."""
     n = x0.shape[0]
-    bounds, raw_first_order = _with_bounds(functions, params, lo, hi)
+    bounds, sign = _bound_rows(lo, hi)
+
+    def raw_first_order(x):
+        """``(f, ∇f, c, G, J_c, J_G, parts)`` at ``x`` with ``G = [g, bounds(x)]``."""
+        f, grad, c, g, Jc, Jg, parts = _first_order(functions, x, params)
+        return f, grad, c, jnp.concatenate([g, bounds(x)]), Jc, _InequalityJacobian(Jg, sign), parts
 
     # the equalities the solver works on: c̃ = L⁻¹ c (module docstring); L is carried
     raw0 = raw_first_order(x0)
@@ -351,13 +398,13 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         return jax.scipy.linalg.solve_triangular(L, lam_scaled, lower=True, trans=1)
 
     def scale_first_order(raw, L):
-        f, grad, c, G, Jc, JG = raw
-        return f, grad, scaled(c, L), G, scaled(Jc, L), JG
+        f, grad, c, G, Jc, JG, parts = raw
+        return f, grad, scaled(c, L), G, scaled(Jc, L), JG, parts
 
     def kkt(grad, c, G, Jc, JG, lam, rho, z, s, mus):
         """The inner problem's KKT errors at each barrier value in ``mus`` (dual and
         complementarity scaled as IPOPT does); the dual residual is computed once."""
-        dual = grad + Jc.T @ (lam + rho * c) + JG.T @ z
+        dual = grad + Jc.T @ (lam + rho * c) + JG.transpose_times(z)
         scale = jnp.maximum(100.0, jnp.mean(jnp.abs(z))) / 100.0
         base = jnp.maximum(jnp.max(jnp.abs(dual)) / scale, jnp.max(jnp.abs(G + s)))
         return [jnp.maximum(base, jnp.max(jnp.abs(s * z - mu)) / scale) for mu in mus]
@@ -365,23 +412,24 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
     def step(carry):
         state, first = carry[:2]
         L_eq = carry[3] if preconditioned else None
-        f, grad, c, G, Jc, JG = first
+        f, grad, c, G, Jc, JG, parts = first
         x, s, z, lam = state.x, state.s, state.z, state.lam
         rho, mu = state.penalty, state.barrier
         m_g = G.shape[0] - 2 * n
         lam_shift = lam + rho * c
-        H = _hessian(functions, x, multiplier_of_c(lam_shift, L_eq), z[:m_g], params) + rho * Jc.T @ Jc
+        H = _hessian(functions, x, multiplier_of_c(lam_shift, L_eq), z[:m_g], params, parts) + rho * Jc.T @ Jc
         sigma = z / s
-        W = H + (JG.T * sigma) @ JG
-        r_d = grad + Jc.T @ lam_shift + JG.T @ z
+        W = H + JG.weighted_gram(sigma)
+        r_d = grad + Jc.T @ lam_shift + JG.transpose_times(z)
         r_g = G + s
         r_s = s * z - mu
-        rhs = -r_d - JG.T @ ((z * r_g - r_s) / s)
+        rhs = -r_d - JG.transpose_times((z * r_g - r_s) / s)
 
         delta, L = _regularized_cholesky(W, state.regularization)
         dx = jax.scipy.linalg.cho_solve((L, True), rhs)
-        ds = -r_g - JG @ dx
-        dz = sigma * (JG @ dx) + (z * r_g - r_s) / s
+        JG_dx = JG.times(dx)
+        ds = -r_g - JG_dx
+        dz = sigma * JG_dx + (z * r_g - r_s) / s
 
         tau = jnp.maximum(settings.boundary_fraction, 1.0 - mu)
 
@@ -437,7 +485,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         z_new = z + jnp.where(finite_step, alpha_d, 0.0) * dz
         raw_new = raw_first_order(x_new)
         first_new = scale_first_order(raw_new, L_eq)
-        f_n, grad_n, c_n, G_n, Jc_n, JG_n = first_new
+        f_n, grad_n, c_n, G_n, Jc_n, JG_n, _ = first_new
         # slacks no smaller than the constraints allow; duals within IPOPT's safeguard band
         s_new = jnp.maximum(s_new, jnp.maximum(-G_n, 1e-14))
         z_new = jnp.clip(z_new, mu / (1e10 * s_new), 1e10 * mu / s_new)
@@ -538,7 +586,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         )
         return (new_state, first_new, kkt_multipliers, L_eq) if preconditioned else (new_state, first_new)
 
-    f0, grad0, c0, G0, Jc0, JG0 = raw0
+    f0, grad0, c0, G0, Jc0, JG0, _ = raw0
     first0 = scale_first_order(raw0, L0)
     if duals is None:
         zero = jnp.zeros((), x0.dtype)
@@ -548,7 +596,8 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
     z_warm = jnp.where(warm, duals.z, 0.0)
     s0 = jnp.maximum(-G0, jnp.where(warm, jnp.minimum(1e-2, mu0 / jnp.maximum(z_warm, mu0)), 1e-2))
     z0 = jnp.maximum(z_warm, mu0 / s0)
-    finite0 = jnp.all(jnp.asarray([jnp.all(jnp.isfinite(a)) for a in raw0])) & jnp.all(jnp.isfinite(x0))
+    finite0 = jnp.all(jnp.asarray([jnp.all(jnp.isfinite(a)) for a in jax.tree_util.tree_leaves(raw0[:6])]))
+    finite0 = finite0 & jnp.all(jnp.isfinite(x0))
     initial = State(
         x=x0,
         lam=jnp.where(warm, L0.T @ duals.lam if preconditioned else duals.lam, 0.0),
