@@ -20,7 +20,7 @@ demo: $(VENV)/.installed
 	$(BIN)/jaxlift models --out figures
 
 test: $(VENV)/.installed
-	$(BIN)/python -m pytest -n 2 --dist loadfile
+	$(BIN)/python -m pytest -n 2 --dist loadfile --no-loadscope-reorder
 
 lint: $(VENV)/.installed
 	$(BIN)/ruff check jaxlift tests experiments tools

@@ -21,6 +21,20 @@ os.environ["JAXLIFT_CPU_THREADS"] = "2"
 assert start_cpu_backend(), "JAX or SciPy's LAPACK started before conftest"
 
 
+# The costliest files first, in an order that gives `make test`'s two workers (--dist loadfile
+# --no-loadscope-reorder: each worker starts with two files, then takes the next as it starts its
+# last) about equal shares: one takes test_sensitivity.py (~8 min from a clean clone) and
+# test_problem.py, the other test_build.py and test_cluster.py (they share the `built` fixture,
+# a session fixture: built once only on one worker) and then the rest.  Other files keep the order
+# they were collected in, after these.
+COSTLIEST_FIRST = ["test_sensitivity.py", "test_build.py", "test_problem.py", "test_cluster.py", "test_solve.py"]
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: k for k, name in enumerate(COSTLIEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
 @pytest.fixture(scope="session")
 def built(tmp_path_factory):
     """The tiny grid's database, built by `jaxlift build-db` killed after its first batch and run
