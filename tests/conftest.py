@@ -27,7 +27,9 @@ assert start_cpu_backend(), "JAX or SciPy's LAPACK started before conftest"
 # test_problem.py, the other test_build.py and test_cluster.py (they share the `built` fixture,
 # a session fixture: built once only on one worker) and then the rest.  Other files keep the order
 # they were collected in, after these.
-COSTLIEST_FIRST = ["test_sensitivity.py", "test_build.py", "test_problem.py", "test_cluster.py", "test_solve.py"]
+COSTLIEST_FIRST = [
+    "test_sensitivity.py", "test_build.py", "test_problem.py", "test_cluster.py", "test_solve.py"
+]
 
 
 def pytest_collection_modifyitems(config, items):
