@@ -372,6 +372,7 @@ def _solve_ipm(functions, x0, params, lo, hi, settings, duals):
         regularization=jnp.asarray(0.0, x0.dtype),
         theta_init=jnp.sum(jnp.abs(c0)) + jnp.sum(jnp.abs(G0 + s0)),
         acceptable_count=jnp.asarray(0),
+        halvings=jnp.asarray(0),
     )
     filt = (jnp.zeros(FILTER, x0.dtype), jnp.zeros(FILTER, x0.dtype), jnp.asarray(0))
     state, _, _ = jax.lax.while_loop(lambda carry: carry[0].status == RUNNING, step, (initial, first0, filt))

@@ -342,6 +342,7 @@ def ipopt_state(run, ev, lo, hi) -> alm.State:
         regularization=np.asarray(0.0),
         theta_init=nan,
         acceptable_count=np.asarray(0),
+        halvings=np.asarray(0),
     )
 
 

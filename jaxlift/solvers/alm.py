@@ -28,7 +28,8 @@ mapped in by ``Lᵀ``.  Any other instance (L = I) runs exactly the plain solver
 **Inequalities and bounds: interior point.**  ``G = [g, lo − x, x − hi] ≤ 0`` gets slacks
 ``s > 0`` (``G + s = 0``) and duals ``z > 0``; each iteration is a Newton step on the inner
 problem's KKT conditions perturbed by the barrier ``μ`` (``s z = μ``) with the exact Hessian of
-the Lagrangian, made positive definite by ``δ I`` (Cholesky; δ raised ×10 until it factors), cut
+the Lagrangian, made positive definite by ``δ I`` (Cholesky; δ = 0 first after a whole step, else
+the last δ kept; raised ×8 until it factors: :func:`_regularized_cholesky`), cut
 by the fraction-to-the-boundary rule and accepted by a backtracking line search with a one-entry
 filter (reduce ``θ = ‖G + s‖₁`` or ``φ = Φ − μ Σ log s``; Armijo on φ near feasibility); μ
 follows the Fiacco-McCormick rule ``μ ← max(μ_min, min(0.2 μ, μ^1.5))``.
@@ -96,7 +97,7 @@ class Settings(NamedTuple):
     tol_stationarity: KKT error (scaled ∞-norm of the Lagrangian's gradient and of ``s z``) at
         convergence.
     max_iterations: Newton iterations before ``iteration_limit`` (default 1000: the lifting NLP's
-        default configuration takes 227-587 on the paper's task and its variants).
+        default configuration takes 229-713 on the paper's task and 8 varied ones).
     penalty_init, penalty_factor, penalty_max: start, growth and cap of the equality penalty ρ.
     shrink: ``‖c‖∞`` must fall below ``shrink`` × its value at the last update, else ρ grows.
     multiplier_max: safeguard on ``|λ|``.
@@ -151,7 +152,8 @@ class State(NamedTuple):
     violation.  kkt_error: the KKT error at μ = 0.  outer: multiplier updates.  iterations:
     Newton iterations.  eq_violation_last: ``‖c‖∞`` at the last update.  regularization: the last
     δ.  theta_init: the first slack infeasibility.  acceptable_count: iterations in a row at the
-    acceptable level (``Settings.tol_acceptable``).
+    acceptable level (``Settings.tol_acceptable``).  halvings: how often the line search halved
+    the last step.
     """
 
     x: jax.Array
@@ -170,6 +172,7 @@ class State(NamedTuple):
     regularization: jax.Array
     theta_init: jax.Array
     acceptable_count: jax.Array
+    halvings: jax.Array
 
 
 class Duals(NamedTuple):
@@ -348,11 +351,19 @@ def _with_bounds(functions: Functions, params, lo, hi):
     return bounds, first_order
 
 
-def _regularized_cholesky(W, delta_last, tries: int = 16):
-    """``(δ, L)``: the smallest δ tried — the last one / 4 (0 below 1e-8), then ×10 (at least
-    1e-8), at most ``tries`` — that makes ``W + δ I`` positive definite, and its lower Cholesky
-    factor (NaN if none did)."""
+def _regularized_cholesky(W, delta_last, model_good, tries: int = 24):
+    """``(δ, L)``: the first δ that makes ``W + δ I`` positive definite, and the lower Cholesky
+    factor (NaN if none did in ``tries``).  Where the last Newton step was taken whole
+    (``model_good``): 0, then ``max(1e-8, δ_last / 3)`` growing ×8 (IPOPT's inertia correction,
+    Wächter & Biegler 2006, §3.1); where the line search had to cut it: ``max(1e-4, δ_last)``
+    growing ×8 (the quadratic model was poor: keep the damping, as a Levenberg-Marquardt or
+    trust-region rule would).  On the lifting NLP's default configuration the paper's task and 8
+    varied ones took 4004 iterations in all with this rule, 4510 with the former one (δ_last / 4,
+    0 below 1e-8, then ×10; δ lingered at 1e-3-1e-1 for hundreds of iterations), 3107 with IPOPT's
+    alone, which stalled on a task of the small configuration (``experiments/README.md``)."""
     eye = jnp.eye(W.shape[0], dtype=W.dtype)
+    start = jnp.where(model_good, 0.0, jnp.maximum(1e-4, delta_last))
+    second = jnp.where(model_good, jnp.maximum(1e-8, delta_last / 3.0), 8.0 * start)
 
     def not_definite(carry):
         _, L, k = carry
@@ -360,11 +371,11 @@ def _regularized_cholesky(W, delta_last, tries: int = 16):
 
     def grow(carry):
         delta, _, k = carry
-        delta = jnp.where(k == 0, delta, jnp.maximum(1e-8, 10.0 * delta))
+        delta = jnp.where(k == 0, start, jnp.where(k == 1, second, 8.0 * delta))
         return delta, jnp.linalg.cholesky(W + delta * eye), k + 1
 
-    delta0 = jnp.where(delta_last / 4.0 < 1e-8, 0.0, delta_last / 4.0)
-    delta, L, _ = jax.lax.while_loop(not_definite, grow, (delta0, jnp.full_like(W, jnp.nan), 0))
+    zero = jnp.zeros((), W.dtype)
+    delta, L, _ = jax.lax.while_loop(not_definite, grow, (zero, jnp.full_like(W, jnp.nan), 0))
     return delta, L
 
 
@@ -425,7 +436,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         r_s = s * z - mu
         rhs = -r_d - JG.transpose_times((z * r_g - r_s) / s)
 
-        delta, L = _regularized_cholesky(W, state.regularization)
+        delta, L = _regularized_cholesky(W, state.regularization, state.halvings == 0)
         dx = jax.scipy.linalg.cho_solve((L, True), rhs)
         JG_dx = JG.times(dx)
         ds = -r_g - JG_dx
@@ -583,6 +594,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
             regularization=delta,
             theta_init=state.theta_init,
             acceptable_count=acceptable,
+            halvings=tried - 1,
         )
         return (new_state, first_new, kkt_multipliers, L_eq) if preconditioned else (new_state, first_new)
 
@@ -615,6 +627,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         regularization=jnp.asarray(0.0, x0.dtype),
         theta_init=jnp.sum(jnp.abs(G0 + s0)),
         acceptable_count=jnp.asarray(0),
+        halvings=jnp.asarray(0),
     )
     carry = (initial, first0, jnp.zeros_like(c0), L0) if preconditioned else (initial, first0)
     state, last, *extra = jax.lax.while_loop(lambda carry: carry[0].status == RUNNING, step, carry)
