@@ -56,7 +56,6 @@ from jaxlift.solvers.alm import (  # noqa: E402
     RUNNING,
     State,
     _hessian,
-    _regularized_cholesky,
     _values,
     _violation,
     _with_bounds,
@@ -74,10 +73,34 @@ RESTORATION = False
 ZETA = 0.0
 
 
+def _regularized_cholesky(W, delta_last, tries: int = 16):
+    """The inertia correction this study was measured with (the solver's before b6b4e16):
+    ``(δ, L)`` for the smallest δ tried — δ_last / 4 (0 below 1e-8), then ×10 (at least 1e-8) —
+    that makes ``W + δ I`` positive definite, and its lower Cholesky factor (NaN if none did)."""
+    eye = jnp.eye(W.shape[0], dtype=W.dtype)
+
+    def not_definite(carry):
+        _, L, k = carry
+        return ~jnp.all(jnp.isfinite(L)) & (k < tries)
+
+    def grow(carry):
+        delta, _, k = carry
+        delta = jnp.where(k == 0, delta, jnp.maximum(1e-8, 10.0 * delta))
+        return delta, jnp.linalg.cholesky(W + delta * eye), k + 1
+
+    delta0 = jnp.where(delta_last / 4.0 < 1e-8, 0.0, delta_last / 4.0)
+    delta, L, _ = jax.lax.while_loop(not_definite, grow, (delta0, jnp.full_like(W, jnp.nan), 0))
+    return delta, L
+
+
 def _solve_ipm(functions, x0, params, lo, hi, settings, duals):
     n = x0.shape[0]
     eye = jnp.eye(n, dtype=x0.dtype)
-    bounds, first_order = _with_bounds(functions, params, lo, hi)
+    bounds, structured_first_order = _with_bounds(functions, params, lo, hi)
+
+    def first_order(x):  # this study's arithmetic: J_G dense
+        f, grad, c, G, Jc, JG, _ = structured_first_order(x)
+        return f, grad, c, G, Jc, JG.dense()
 
     def kkt(grad, c, G, Jc, JG, y, z, s, mus):
         dual = grad + Jc.T @ y + JG.T @ z

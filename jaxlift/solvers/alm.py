@@ -335,18 +335,21 @@ class _InequalityJacobian(NamedTuple):
         diagonal = self.sign[:n] ** 2 * d[m : m + n] + self.sign[n:] ** 2 * d[m + n :]
         return (self.Jg.T * d[:m]) @ self.Jg + jnp.diag(diagonal)
 
+    def dense(self):
+        """J_G written out (m_in + 2n, n)."""
+        n = self.Jg.shape[1]
+        return jnp.concatenate([self.Jg, jnp.diag(self.sign[:n]), jnp.diag(self.sign[n:])])
+
 
 def _with_bounds(functions: Functions, params, lo, hi):
     """``(bounds, first_order)`` of one instance with bounds ``lo``, ``hi`` (n,): ``bounds`` as
-    in :func:`_bound_rows` and ``first_order(x) = (f, ∇f, c, G, J_c, J_G)`` with ``G = [g,
-    bounds(x)]`` and J_G dense (what the studies in ``experiments/`` use)."""
+    in :func:`_bound_rows` and ``first_order(x) = (f, ∇f, c, G, J_c, J_G, parts)`` with ``G =
+    [g, bounds(x)]``, J_G an :class:`_InequalityJacobian` and ``parts`` :func:`_first_order`'s."""
     bounds, sign = _bound_rows(lo, hi)
-    n = lo.shape[0]
-    J_bounds = jnp.concatenate([jnp.diag(sign[:n]), jnp.diag(sign[n:])])
 
     def first_order(x):
-        f, grad, c, g, Jc, Jg, _ = _first_order(functions, x, params)
-        return f, grad, c, jnp.concatenate([g, bounds(x)]), Jc, jnp.concatenate([Jg, J_bounds])
+        f, grad, c, g, Jc, Jg, parts = _first_order(functions, x, params)
+        return f, grad, c, jnp.concatenate([g, bounds(x)]), Jc, _InequalityJacobian(Jg, sign), parts
 
     return bounds, first_order
 
@@ -382,12 +385,7 @@ def _regularized_cholesky(W, delta_last, model_good, tries: int = 24):
 def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: Duals | None) -> State:
     """:func:`solve` of one instance: x0, lo, hi (n,) arrays of one dtype."""
     n = x0.shape[0]
-    bounds, sign = _bound_rows(lo, hi)
-
-    def raw_first_order(x):
-        """``(f, ∇f, c, G, J_c, J_G, parts)`` at ``x`` with ``G = [g, bounds(x)]``."""
-        f, grad, c, g, Jc, Jg, parts = _first_order(functions, x, params)
-        return f, grad, c, jnp.concatenate([g, bounds(x)]), Jc, _InequalityJacobian(Jg, sign), parts
+    bounds, raw_first_order = _with_bounds(functions, params, lo, hi)
 
     # the equalities the solver works on: c̃ = L⁻¹ c (module docstring); L is carried
     raw0 = raw_first_order(x0)
