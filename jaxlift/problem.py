@@ -19,7 +19,9 @@
   joins them); the equal and opposite wrench acts on the hand / flange.
 * Box EOM (vii): the box's 6 generalized forces are linear in the grasp wrenches and, away from
   gimbal lock, the robot's wrench determines them one to one, so the robot's wrench is *solved*
-  from the box's Newton-Euler equations at every time point: they hold exactly, not as a penalty.
+  from the box's Newton-Euler equations at every time point: they hold exactly, not as a penalty
+  (in closed form, :meth:`LiftProblem._box`; the chain's recursive dynamics check it: the
+  ``box_residual`` of :meth:`LiftProblem.evaluate`).
 * Static start and end (ix): ``q̇ = q̈ = 0`` at both ends for every DOF (built into the profiles);
   so the box is in equilibrium at t = 0 and T and the vertical grasp forces carry its weight.
 * Box "forward" (iv) and range of motion (v): the box centre never moves backwards along the
@@ -52,7 +54,12 @@ from jaxlift.arrays import namespace
 from jaxlift.bspline import basis, basis_at, static_map
 from jaxlift.dynamics import GRAVITY, Wrench, inverse_dynamics_with_frames, weighted_inverse_dynamics
 from jaxlift.errors import JaxliftError
-from jaxlift.kinematics import forward_kinematics, forward_kinematics_compiled, geometric_jacobian
+from jaxlift.kinematics import (
+    forward_kinematics,
+    forward_kinematics_compiled,
+    geometric_jacobian,
+    joint_transforms,
+)
 from jaxlift.models.chain import Chain
 from jaxlift.task import LiftTask, grasp_points
 
@@ -403,22 +410,52 @@ class LiftProblem:
         cuts = np.cumsum([nh, nh, nh, nr, nr, nr, nb, nb, nb])
         return jnp.split(u, cuts, axis=axis)
 
-    def _box(self, params: LiftParams, qb, qbd, qbdd, w):
-        """The box at one time point: its grasp points (2, 3), the robot wrench (6,) that balances
-        its Newton-Euler equations against the human wrench ``w`` (6,), and their residual (6,)."""
+    @staticmethod
+    def _box(params: LiftParams, qb, qbd, qbdd, w):
+        """The box at one time point: its grasp points (2, 3) and the robot wrench (6,: force N,
+        couple N·m; world frame, on the box) that balances its Newton-Euler equations against the
+        human wrench ``w`` (6,) — in closed form.  The box chain (:func:`jaxlift.models.box`) is
+        three prismatic joints, then three revolute ones whose axes pass through the box centre,
+        all mass on the last link at that centre: with the world axes ``z_i`` the joints move
+        along or about, the centre's acceleration is ``a = Σ_prismatic z_i q̈_i``, the angular
+        velocity ``ω = Σ_revolute z_i q̇_i`` and ``α = Σ_revolute (z_i q̈_i + ω_<i × z_i q̇_i)``;
+        the grasps must supply ``F = m (a − g)`` and, about the centre, ``N = I α + ω × I ω``.
+        (The residual of the box's generalized forces by the chain's recursive dynamics is
+        :meth:`_box_residual`'s, a check of this.)"""
         box = params.box
-        tau_free, frames = inverse_dynamics_with_frames(box, qb, qbd, qbdd)
-        last = frames[-1]
-        grasps = jnp.stack([params.human_grasp, params.robot_grasp])
-        points = grasps @ last[:3, :3].T + last[:3, 3]
+        transforms = joint_transforms(box, qb)
+        frame = jnp.asarray(box.base, qb.dtype)
+        frames = [frame]
+        for k in range(box.n):  # six fixed joints: the products unrolled
+            frame = frame @ transforms[k]
+            frames.append(frame)
+        axes = jnp.stack([F[:3, 2] for F in frames[:-1]])  # joint k moves along / about frame k-1's z
+        centre, R = frames[-1][:3, 3], frames[-1][:3, :3]
+        spin = axes[3:] * qbd[3:, None]  # each revolute joint's share of ω (3, 3)
+        omega = jnp.sum(spin, axis=0)
+        before = jnp.cumsum(spin, axis=0) - spin  # ω of the frame each revolute joint turns
+        alpha = axes[3:].T @ qbdd[3:] + jnp.sum(jnp.cross(before, spin), axis=0)
+        inertia = R @ box.inertia[-1] @ R.T
+        force = box.mass[-1] * (axes[:3].T @ qbdd[:3] - jnp.asarray(GRAVITY, qb.dtype))
+        moment = inertia @ alpha + jnp.cross(omega, inertia @ omega)
+        points = jnp.stack([params.human_grasp, params.robot_grasp]) @ R.T + centre
+        f_r = force - w[:3]
+        n_r = moment - w[3:] - jnp.cross(points[0] - centre, w[:3]) - jnp.cross(points[1] - centre, f_r)
+        return points, jnp.concatenate([f_r, n_r])
 
-        def grasp_map(p):
-            Jp, Jw = geometric_jacobian(box, frames, p, -1)
-            return jnp.concatenate([Jp.T, Jw.T], axis=1)  # (6, 6): wrench -> generalized force
+    @staticmethod
+    def _box_residual(params: LiftParams, qb, qbd, qbdd, points, w, w_r):
+        """The box's generalized forces (6,) by its chain's recursive dynamics less those of the
+        wrenches ``w`` at ``points[0]`` and ``w_r`` at ``points[1]``: zero (to rounding) when
+        :meth:`_box`'s closed-form Newton-Euler agrees with the chain."""
+        box = params.box
+        tau, frames = inverse_dynamics_with_frames(box, qb, qbd, qbdd)
 
-        G_h, G_r = grasp_map(points[0]), grasp_map(points[1])
-        w_r = jnp.linalg.solve(G_r, tau_free - G_h @ w)
-        return points, w_r, tau_free - G_h @ w - G_r @ w_r
+        def generalized(point, wrench):
+            Jp, Jw = geometric_jacobian(box, frames, point, -1)
+            return Jp.T @ wrench[:3] + Jw.T @ wrench[3:]
+
+        return tau - generalized(points[0], w) - generalized(points[1], w_r)
 
     @staticmethod
     def _agent(chain: Chain, q, qd, qdd, wrench):
@@ -491,7 +528,8 @@ class LiftProblem:
         √(T·w_t) of the trapezoidal rule (the objective residuals carry it)."""
         qh, qhd, qhdd, qr, qrd, qrdd, qb, qbd, qbdd, w = self._split_inputs(u, params)
         # the box: grasp points, and the robot wrench that balances its Newton-Euler equations
-        points, w_r, box_residual = self._box(params, qb, qbd, qbdd, w)
+        points, w_r = self._box(params, qb, qbd, qbdd, w)
+        box_residual = self._box_residual(params, qb, qbd, qbdd, points, w, w_r)
         tau_h, hand = self._agent(params.human, qh, qhd, qhdd, w)
         tau_r, flange = self._agent(params.robot, qr, qrd, qrdd, w_r)
         residuals, physical, eq, ineq = self._outputs(
@@ -574,7 +612,7 @@ class LiftProblem:
             return jnp.concatenate([tau[ROBOT_ARM], flange])
 
         def box(B, w):
-            points, w_r, _ = self._box(params, *B, w)
+            points, w_r = self._box(params, *B, w)
             return jnp.concatenate([points.ravel(), w_r])
 
         return (human, Uh[:, HUMAN_FREE]), (robot, Ur[:, ROBOT_ARM]), (box, jnp.stack([qb, qbd, qbdd])), w
