@@ -40,6 +40,14 @@ def test_box_equations_of_motion_hold_by_construction(setup):
     assert np.abs(np.asarray(ev.box_residual)).max() < 1e-9
     x = np.asarray(x0) + 0.05 * np.random.default_rng(1).normal(size=x0.shape)
     assert np.abs(np.asarray(problem.evaluate(x, params).box_residual)).max() < 1e-9
+    # the closed-form Newton-Euler against the chain's recursive dynamics, far from the lift's states
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        qb, qbd, qbdd, w = (rng.normal(size=6) for _ in range(4))
+        qb[3:] *= 0.5  # rad: away from gimbal lock
+        points, w_r = problem._box(params, qb, qbd, qbdd, w)
+        residual = problem._box_residual(params, qb, qbd, qbdd, points, w, w_r)
+        assert np.abs(np.asarray(residual)).max() < 1e-9 * (1.0 + np.abs(np.asarray(w_r)).max())
 
 
 def test_static_start_and_end_and_box_poses(setup):
