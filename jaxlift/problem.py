@@ -680,12 +680,21 @@ class LiftProblem:
         return values, blocks, point
 
     def _point_hessian(
-        self, u, sqrt_weight, sigma, lam_eq, lam_in, params: LiftParams, point: PointJacobians | None = None
+        self,
+        u,
+        sqrt_weight,
+        sigma,
+        lam_eq,
+        lam_in,
+        params: LiftParams,
+        point: PointJacobians | None = None,
+        ineq_weight=None,
     ) -> _PointHessian:
         """Hessian of σ Σ r² + λ_eqᵀ c + λ_inᵀ g at one time point w.r.t. the reduced inputs:
         Gauss-Newton 2σ J_rᵀ J_r (exact: r is linear in Y, c and g are affine) plus Σ ȳᵢ ∇² Yᵢ
         with ȳ = ∂L/∂Y, block by block (the robot's through w_r by the chain rule).  ``point``:
-        the :class:`PointJacobians` at ``u`` if known (default: computed, the rows it needs)."""
+        the :class:`PointJacobians` at ``u`` if known (default: computed, the rows it needs).
+        ``ineq_weight``: (n_ineq_per_time,) d, to add J_gᵀ diag(d) J_g (None: nothing)."""
         if point is None:
             point = self._point_jacobians(u, params, residual_rows_only=True)
         Y, J_A, J_B, J_w, Jr_wr = point
@@ -697,17 +706,22 @@ class LiftProblem:
             return sigma * jnp.sum(r**2) + lam_eq @ c + lam_in @ g
 
         ybar = jax.grad(lagrangian)(Y)
-        L_r = jax.jacfwd(self._flat_outputs)(Y, sqrt_weight, params)[0]
+        # the Gauss-Newton part Σ cᵢ ∇yᵢ ∇yᵢᵀ over the rows y of the residuals (c = 2σ) and, if
+        # weighted, of the inequalities (c = d)
+        L_r, _, L_g = jax.jacfwd(self._flat_outputs)(Y, sqrt_weight, params)
+        c = jnp.full(L_r.shape[0], 2.0 * sigma, Y.dtype)
+        if ineq_weight is not None:
+            L_r, c = jnp.concatenate([L_r, L_g]), jnp.concatenate([c, ineq_weight])
         R_A, R_B = jnp.einsum("my,yda->mda", L_r, J_A), jnp.einsum("my,yda->mda", L_r, J_B)
         R_w = L_r @ J_w
-        c = 2.0 * sigma
+        cR_A, cR_B = c[:, None, None] * R_A, c[:, None, None] * R_B
         gn = _PointHessian(
-            AA=c * jnp.einsum("mda,meb->daeb", R_A, R_A),
-            AB=c * jnp.einsum("mda,meb->daeb", R_A, R_B),
-            Aw=c * jnp.einsum("mda,mc->dac", R_A, R_w),
-            BB=c * jnp.einsum("mda,meb->daeb", R_B, R_B),
-            Bw=c * jnp.einsum("mda,mc->dac", R_B, R_w),
-            ww=c * R_w.T @ R_w,
+            AA=jnp.einsum("mda,meb->daeb", cR_A, R_A),
+            AB=jnp.einsum("mda,meb->daeb", cR_A, R_B),
+            Aw=jnp.einsum("mda,mc->dac", cR_A, R_w),
+            BB=jnp.einsum("mda,meb->daeb", cR_B, R_B),
+            Bw=jnp.einsum("mda,mc->dac", cR_B, R_w),
+            ww=(c[:, None] * R_w).T @ R_w,
         )
 
         yh_bar, yr_bar, yb_bar = ybar[:13], ybar[13:23], ybar[23:35]
@@ -768,17 +782,25 @@ class LiftProblem:
         rows = self.ineq_rows
         return (r, c, g[rows], J_r, J_c, J_g[rows]), points
 
-    def lagrangian_hessian(self, x, sigma, lam_eq, lam_in, params: LiftParams, point_jacobians=None):
+    def lagrangian_hessian(
+        self, x, sigma, lam_eq, lam_in, params: LiftParams, point_jacobians=None, ineq_weights=None
+    ):
         """∇²ₓ [σ f + λ_eqᵀ c_eq + λ_inᵀ c_in] (n_x, n_x) by the same chain rule (``lift`` is
         linear, so only the per-time-point Hessians of :meth:`pointwise` enter).
         ``point_jacobians``: :meth:`linearize_with_jacobians`'s at this ``x``, if at hand (the
-        same Hessian, ~20 % cheaper)."""
+        same Hessian, ~20 % cheaper).  ``ineq_weights``: (n_ineq,) d ≥ 0, to add J_inᵀ diag(d)
+        J_in — an interior-point Newton matrix's barrier term — per time point, before the chain
+        rule (cheaper than the dense product)."""
         U = self.lift(x, params)
         nt = self.config.n_time
-        lam_points = jnp.zeros(nt * self.n_ineq_per_time, lam_in.dtype).at[self.ineq_rows].set(lam_in)
-        H = jax.vmap(lambda u, s, a, b, point: self._point_hessian(u, s, sigma, a, b, params, point))(
-            U, self._sqrt_weights(params), lam_eq.reshape(nt, -1), lam_points.reshape(nt, -1), point_jacobians
-        )
+
+        def per_point(v):
+            return jnp.zeros(nt * self.n_ineq_per_time, v.dtype).at[self.ineq_rows].set(v).reshape(nt, -1)
+
+        weights = None if ineq_weights is None else per_point(ineq_weights)
+        H = jax.vmap(
+            lambda u, s, a, b, point, d: self._point_hessian(u, s, sigma, a, b, params, point, d)
+        )(U, self._sqrt_weights(params), lam_eq.reshape(nt, -1), per_point(lam_in), point_jacobians, weights)
         Ba, Bb = self._bases(params)
         na, nb = Ba.shape[2] * _N_AGENT, Bb.shape[2] * _N_BOX
 
@@ -880,6 +902,9 @@ class LiftProblem:
             linearize=self.linearize,
             lagrangian_hessian=self.lagrangian_hessian,
             linearize_with_parts=self.linearize_with_jacobians,
+            newton_matrix=lambda x, sigma, lam_eq, lam_in, d, p, parts: self.lagrangian_hessian(
+                x, sigma, lam_eq, lam_in, p, parts, ineq_weights=d
+            ),
         )
 
     def counts(self) -> dict:

@@ -128,6 +128,12 @@ def test_chain_rule_jacobians_and_hessian_match_autodiff(setup):
         assert np.allclose(value, reference, rtol=0, atol=1e-12 * (1 + np.abs(reference).max()))
     H_reused = jax.jit(problem.lagrangian_hessian)(x, 0.7, lam_eq, lam_in, params, points)
     assert np.allclose(H_reused, H, rtol=0, atol=1e-12 * (1 + np.abs(H).max()))
+    # the interior-point Newton matrix: the barrier's J_inᵀ diag(d) J_in added per time point
+    d = rng.uniform(0.0, 100.0, size=problem.n_ineq)
+    newton = jax.jit(problem.solver_functions().newton_matrix)
+    W = newton(x, 0.7, lam_eq, lam_in, d, params, points)
+    reference = H + (np.asarray(Jg).T * d) @ np.asarray(Jg)
+    assert np.allclose(W, reference, rtol=0, atol=1e-12 * (1 + np.abs(reference).max()))
 
 
 def test_flange_equalities_are_nearly_dependent_only_on_the_default_configuration():

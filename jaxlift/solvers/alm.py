@@ -214,7 +214,10 @@ class Functions(NamedTuple):
     ``lagrangian_hessian`` maps ``(x, sigma, lam_eq, lam_in, params)`` to
     ``∇²(σ f + λ_eqᵀ c + λ_inᵀ g)``; ``linearize_with_parts`` returns ``(linearize(x, params),
     parts)``, ``parts`` (a pytree) what ``lagrangian_hessian`` can reuse at the same ``x``, which
-    then takes it as a sixth argument.  Missing ones are built with JAX autodiff.
+    then takes it as a sixth argument; ``newton_matrix`` maps ``(x, sigma, lam_eq, lam_in, d,
+    params, parts)`` to that Hessian plus ``J_inᵀ diag(d) J_in`` (``parts`` None when there is no
+    ``linearize_with_parts``).  Missing ones are built with JAX autodiff (``newton_matrix`` from
+    the Hessian and the dense product).
     """
 
     objective: Callable
@@ -225,6 +228,7 @@ class Functions(NamedTuple):
     linearize: Callable | None = None
     lagrangian_hessian: Callable | None = None
     linearize_with_parts: Callable | None = None
+    newton_matrix: Callable | None = None
 
 
 def _values(functions: Functions, x, params):
@@ -262,6 +266,16 @@ def _hessian(functions: Functions, x, lam_eq, lam_in, params, parts=None):
         return f + lam_eq @ c + lam_in @ g
 
     return jax.hessian(lagrangian)(x)
+
+
+def _newton_matrix(functions: Functions, x, lam_eq, lam_in, d, JG, params, parts=None):
+    """∇²(f + λ_eqᵀ c + λ_inᵀ g) + J_Gᵀ diag(d) J_G at ``x`` (d (m_in + 2n,), J_G an
+    :class:`_InequalityJacobian`); ``parts``: :func:`_first_order`'s at ``x``."""
+    m = JG.Jg.shape[0]
+    if functions.newton_matrix is not None:
+        H = functions.newton_matrix(x, 1.0, lam_eq, lam_in, d[:m], params, parts)
+        return H + jnp.diag(JG.bound_weights(d))
+    return _hessian(functions, x, lam_eq, lam_in, params, parts) + JG.weighted_gram(d)
 
 
 def _violation(c, G):
@@ -329,11 +343,15 @@ class _InequalityJacobian(NamedTuple):
         m, n = self.Jg.shape
         return self.Jg.T @ u[:m] + self.sign[:n] * u[m : m + n] + self.sign[n:] * u[m + n :]
 
+    def bound_weights(self, d):
+        """The diagonal (n,) the bound rows add to J_Gᵀ diag(d) J_G, for d (m_in + 2n,)."""
+        m, n = self.Jg.shape
+        return self.sign[:n] ** 2 * d[m : m + n] + self.sign[n:] ** 2 * d[m + n :]
+
     def weighted_gram(self, d):
         """J_Gᵀ diag(d) J_G (n, n) for d (m_in + 2n,)."""
-        m, n = self.Jg.shape
-        diagonal = self.sign[:n] ** 2 * d[m : m + n] + self.sign[n:] ** 2 * d[m + n :]
-        return (self.Jg.T * d[:m]) @ self.Jg + jnp.diag(diagonal)
+        m = self.Jg.shape[0]
+        return (self.Jg.T * d[:m]) @ self.Jg + jnp.diag(self.bound_weights(d))
 
     def dense(self):
         """J_G written out (m_in + 2n, n)."""
@@ -426,9 +444,9 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         rho, mu = state.penalty, state.barrier
         m_g = G.shape[0] - 2 * n
         lam_shift = lam + rho * c
-        H = _hessian(functions, x, multiplier_of_c(lam_shift, L_eq), z[:m_g], params, parts) + rho * Jc.T @ Jc
         sigma = z / s
-        W = H + JG.weighted_gram(sigma)
+        W = _newton_matrix(functions, x, multiplier_of_c(lam_shift, L_eq), z[:m_g], sigma, JG, params, parts)
+        W = W + rho * Jc.T @ Jc
         r_d = grad + Jc.T @ lam_shift + JG.transpose_times(z)
         r_g = G + s
         r_s = s * z - mu
@@ -561,10 +579,13 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
                 ),
             ),
         )
-        if DEBUG:
+        if DEBUG:  # λ, ρ, μ as updated by this iteration; dual, comp scaled as in kkt()
+            z_scale = jnp.maximum(100.0, jnp.mean(jnp.abs(z_new))) / 100.0
+            dual_n = grad_n + Jc_n.T @ (lam + rho * c_n) + JG_n.transpose_times(z_new)
             jax.debug.print(
                 "it {i} f {f:.6f} viol {v:.2e} kkt_mu {e:.2e} kkt {k:.2e} mu {m:.1e} rho {r:.1e} "
-                "alpha {a:.2e} delta {d:.1e}",
+                "alpha {a:.2e} alpha_d {ad:.2e} delta {d:.1e} dual {du:.1e} comp {co:.1e} slack {sl:.1e} "
+                "ceq {ce:.1e}",
                 i=iterations,
                 f=f_n,
                 v=violation,
@@ -574,6 +595,11 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
                 r=rho,
                 a=alpha,
                 d=delta,
+                ad=jnp.where(finite_step, alpha_d, 0.0),
+                du=jnp.max(jnp.abs(dual_n)) / z_scale,
+                co=jnp.max(jnp.abs(s_new * z_new - mu)) / z_scale,
+                sl=jnp.max(jnp.abs(G_n + s_new)),
+                ce=jnp.max(jnp.abs(raw_new[2])),
             )
         new_state = State(
             x=x_new,
