@@ -49,7 +49,7 @@ start_cpu_backend()  # thread pools of one thread, as the CLI
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxlift.lift import solve_tasks  # noqa: E402
+from jaxlift.lift import compile_tasks, solve_tasks  # noqa: E402
 from jaxlift.problem import ProblemConfig  # noqa: E402
 from jaxlift.task import paper_task  # noqa: E402
 
@@ -157,7 +157,7 @@ def main() -> None:
     for batch in args.batches:
         tasks = varied_tasks(batch)
         for n_dev in args.devices or sorted({1, len(devices)}):
-            solve_tasks(tasks, config, devices=devices[:n_dev])  # compile
+            compile_tasks(tasks, config, devices=devices[:n_dev])
             t0 = time.perf_counter()
             results = solve_tasks(tasks, config, devices=devices[:n_dev])
             wall = time.perf_counter() - t0

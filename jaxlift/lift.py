@@ -199,6 +199,39 @@ def warm_start(
 _COMPILED: dict = {}
 
 
+def _batched_solve(config, settings, problem, x0, batch, lo, hi, devices):
+    """``(run, compile_s)``: the batched solver's compiled program for a batch like this one
+    (``alm.compiled_batch_for``; cached per configuration, settings, batch size and devices) and
+    the seconds its compile took (0 when cached)."""
+    key = (config, settings, len(x0), None if devices is None else tuple(devices))
+    compile_s = 0.0
+    if key not in _COMPILED:
+        t0 = time.perf_counter()
+        functions = problem.solver_functions()
+        _COMPILED[key] = alm.compiled_batch_for(functions, settings, x0, batch, lo, hi, devices)
+        compile_s = time.perf_counter() - t0
+    return _COMPILED[key], compile_s
+
+
+def compile_tasks(
+    tasks: list[LiftTask],
+    config: ProblemConfig = ProblemConfig(),
+    *,
+    settings: alm.Settings = alm.Settings(),
+    devices=None,
+) -> float:
+    """Compile, without solving, the batched solve :func:`solve_tasks` runs for this many tasks
+    with this configuration, settings and devices; returns the compile time in s (0 when
+    already compiled).  (A benchmark's warm-up; :func:`solve_tasks` compiles on first use.)"""
+    problem, initial_guess, _ = _jitted(config)
+    params = [make_params(t) for t in tasks]
+    batch = stack_params(params)
+    x0 = np.asarray(initial_guess(batch))
+    bounds = [problem.bounds(p) for p in params]
+    lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
+    return _batched_solve(config, settings, problem, x0, batch, lo, hi, devices)[1]
+
+
 def solve_tasks(
     tasks: list[LiftTask],
     config: ProblemConfig = ProblemConfig(),
@@ -269,14 +302,7 @@ def solve_tasks(
 
     lo = np.stack([b[0] for b in bounds])
     hi = np.stack([b[1] for b in bounds])
-    functions = problem.solver_functions()
-    key = (config, settings, len(tasks), None if devices is None else tuple(devices))
-    compile_s = 0.0
-    if key not in _COMPILED:
-        t0 = time.perf_counter()
-        _COMPILED[key] = (functions, alm.compiled_batch_for(functions, settings, x0, batch, lo, hi, devices))
-        compile_s = time.perf_counter() - t0
-    functions, run = _COMPILED[key]
+    run, compile_s = _batched_solve(config, settings, problem, x0, batch, lo, hi, devices)
     t0 = time.perf_counter()
     states = jax.tree_util.tree_map(np.asarray, run(x0, batch, lo, hi, duals))
     for _ in range(restarts):

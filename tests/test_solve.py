@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from conftest import CACHE
 
-from jaxlift.lift import solve_tasks
+from jaxlift.lift import compile_tasks, solve_tasks
 from jaxlift.problem import ProblemConfig
 from jaxlift.task import paper_variants
 
@@ -48,6 +48,16 @@ def test_ipopt_on_the_same_nlp_agrees_with_the_batched_solver(solved):
     assert np.abs(ratio - 1.0).max() <= 0.01, ratio
 
 
+def test_compile_tasks_compiles_what_solve_tasks_runs(solved):
+    """compile_tasks (a benchmark's warm-up) and solve_tasks share one compiled program: after
+    the fixture's solve nothing is left to compile for its tasks, and a solve after compile_tasks
+    reports no compile time."""
+    tasks, results = solved
+    assert compile_tasks(tasks, SMALL) == 0.0
+    again = solve_tasks(tasks[:1] * len(tasks), SMALL)
+    assert again[0].compile_time_s == 0.0 and again[0].iterations == results[0].iterations
+
+
 def test_restarts_keep_the_better_result(solved):
     tasks, results = solved
     again = solve_tasks(tasks, SMALL, restarts=1)  # its first round is the fixture's solve
@@ -69,7 +79,7 @@ SHARDED_SCRIPT = textwrap.dedent(
     single_threaded_products()  # as the tests' own process (conftest)
     import jax
     import numpy as np
-    from jaxlift.lift import solve_tasks
+    from jaxlift.lift import compile_tasks, solve_tasks
     from jaxlift.problem import ProblemConfig
     from jaxlift.task import paper_variants
 
