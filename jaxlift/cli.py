@@ -111,7 +111,7 @@ def start_cpu_backend(threads: int | None = None) -> bool:
 
     if threads is None:
         text = os.environ.get(CPU_THREADS_VARIABLE, "1")
-        if not text.strip().isdigit():
+        if not text.strip().isdigit() or int(text) < 1:
             raise JaxliftError(f"{CPU_THREADS_VARIABLE} must be a positive integer, got {text!r}")
         threads = int(text)
     if threads < 1:

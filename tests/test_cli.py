@@ -103,3 +103,7 @@ def test_start_cpu_backend_sizes_the_pools_and_gives_the_cores_back():
     script = "from jaxlift.cli import start_cpu_backend as s; s(0)"
     code = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
     assert code.returncode != 0 and "threads must be a positive integer, got 0" in code.stderr
+    env = {**os.environ, "JAXLIFT_CPU_THREADS": "0"}
+    script = "from jaxlift.cli import start_cpu_backend as s; s()"
+    code = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env)
+    assert code.returncode != 0 and "JAXLIFT_CPU_THREADS must be a positive integer, got '0'" in code.stderr
