@@ -117,6 +117,9 @@ class Settings(NamedTuple):
         use ``c``.  Default 1e-3: on the lifting NLP's default configuration (8 control points,
         11 time points) 9 of 9 varied tasks converge (1e-4 and 1e-5 on the paper's task too, 1e-6
         and below do not; ``experiments/README.md``).
+    regularization_growth: the factor δ grows by until ``W + δ I`` factors (default 8, as
+        IPOPT; 2 took 17 % fewer iterations on 9 tasks of the lifting NLP's default configuration
+        but left 2 of 64 at the iteration limit, :func:`_regularized_cholesky`).
     equality_scaling_below: precondition an instance whose J_c at ``x0`` has σ_min/σ_max below
         this (default 1e-4: the default configuration's ~2e-6 is below, the small
         configuration's (6 / 5) ~3e-3 is not and it runs as without the preconditioner).
@@ -141,6 +144,7 @@ class Settings(NamedTuple):
     acceptable_iterations: int = 15
     equality_scaling: float | None = 1e-3
     equality_scaling_below: float = 1e-4
+    regularization_growth: float = 8.0
 
 
 class State(NamedTuple):
@@ -372,19 +376,21 @@ def _with_bounds(functions: Functions, params, lo, hi):
     return bounds, first_order
 
 
-def _regularized_cholesky(W, delta_last, model_good, tries: int = 24):
+def _regularized_cholesky(W, delta_last, model_good, growth: float = 8.0, tries: int = 24):
     """``(δ, L)``: the first δ that makes ``W + δ I`` positive definite, and the lower Cholesky
     factor (NaN if none did in ``tries``).  Where the last Newton step was taken whole
-    (``model_good``): 0, then ``max(1e-8, δ_last / 3)`` growing ×8 (IPOPT's inertia correction,
-    Wächter & Biegler 2006, §3.1); where the line search had to cut it: ``max(1e-4, δ_last)``
-    growing ×8 (the quadratic model was poor: keep the damping, as a Levenberg-Marquardt or
-    trust-region rule would).  On the lifting NLP's default configuration the paper's task and 8
-    varied ones took 4004 iterations in all with this rule, 4510 with the former one (δ_last / 4,
-    0 below 1e-8, then ×10; δ lingered at 1e-3-1e-1 for hundreds of iterations), 3107 with IPOPT's
-    alone, which stalled on a task of the small configuration (``experiments/README.md``)."""
+    (``model_good``): 0, then ``max(1e-8, δ_last / 3)`` growing ×``growth`` (IPOPT's inertia
+    correction, Wächter & Biegler 2006, §3.1, which grows ×8); where the line search had to cut
+    it: ``max(1e-4, δ_last)`` growing ×``growth`` (the quadratic model was poor: keep the damping,
+    as a Levenberg-Marquardt or trust-region rule would).  On the lifting NLP's default
+    configuration the paper's task and 8 varied ones took 4004 iterations in all with this rule,
+    4510 with the former one (δ_last / 4, 0 below 1e-8, then ×10), 3107 with IPOPT's alone, which
+    stalled on a task of the small configuration; growing ×2 instead of ×8: 3343 on those 9 but
+    2 of 64 at the iteration limit (``experiments/README.md``, "The inertia correction's
+    growth")."""
     eye = jnp.eye(W.shape[0], dtype=W.dtype)
     start = jnp.where(model_good, 0.0, jnp.maximum(1e-4, delta_last))
-    second = jnp.where(model_good, jnp.maximum(1e-8, delta_last / 3.0), 8.0 * start)
+    second = jnp.where(model_good, jnp.maximum(1e-8, delta_last / 3.0), growth * start)
 
     def not_definite(carry):
         _, L, k = carry
@@ -392,7 +398,7 @@ def _regularized_cholesky(W, delta_last, model_good, tries: int = 24):
 
     def grow(carry):
         delta, _, k = carry
-        delta = jnp.where(k == 0, start, jnp.where(k == 1, second, 8.0 * delta))
+        delta = jnp.where(k == 0, start, jnp.where(k == 1, second, growth * delta))
         return delta, jnp.linalg.cholesky(W + delta * eye), k + 1
 
     zero = jnp.zeros((), W.dtype)
@@ -452,7 +458,9 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         r_s = s * z - mu
         rhs = -r_d - JG.transpose_times((z * r_g - r_s) / s)
 
-        delta, L = _regularized_cholesky(W, state.regularization, state.halvings == 0)
+        delta, L = _regularized_cholesky(
+            W, state.regularization, state.halvings == 0, settings.regularization_growth
+        )
         dx = jax.scipy.linalg.cho_solve((L, True), rhs)
         JG_dx = JG.times(dx)
         ds = -r_g - JG_dx
