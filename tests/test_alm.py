@@ -45,6 +45,21 @@ def test_hs071():
     assert 0 < int(state.iterations) < 100
 
 
+@pytest.mark.parametrize("growth", [2.0, 8.0])
+def test_inertia_correction_grows_delta_by_the_set_factor(growth):
+    """At x = 0.1 the double well x⁴ − x² curves by −1.88: the first Newton matrix needs
+    δ > 1.88, and δ grows from 1e-8 by ``regularization_growth``, so it ends within that factor."""
+    functions = alm.Functions(
+        objective=lambda x, p: x[0] ** 4 - x[0] ** 2,
+        eq=lambda x, p: jnp.zeros(0),
+        ineq=lambda x, p: jnp.array([x[0] - 10.0]),
+    )
+    settings = alm.Settings(max_iterations=1, regularization_growth=growth)
+    state = alm.solve(functions, jnp.array([0.1]), None, jnp.array([-1e20]), jnp.array([1e20]), settings)
+    needed = 2.0 - 12.0 * 0.1**2
+    assert needed * 0.99 <= float(state.regularization) < growth * needed
+
+
 def test_acceptable_level_stops_a_solve_that_cannot_reach_its_tolerance():
     """With a stationarity tolerance no iterate can meet (1e-30), HS071 stops as converged once
     its KKT error has stayed within tol_acceptable for acceptable_iterations in a row, near the

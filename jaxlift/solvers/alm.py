@@ -376,9 +376,9 @@ def _with_bounds(functions: Functions, params, lo, hi):
     return bounds, first_order
 
 
-def _regularized_cholesky(W, delta_last, model_good, growth: float = 8.0, tries: int = 24):
+def _regularized_cholesky(W, delta_last, model_good, growth: float = 8.0):
     """``(δ, L)``: the first δ that makes ``W + δ I`` positive definite, and the lower Cholesky
-    factor (NaN if none did in ``tries``).  Where the last Newton step was taken whole
+    factor (NaN if none did up to ~1e12: 24 tries at ×8).  Where the last Newton step was taken whole
     (``model_good``): 0, then ``max(1e-8, δ_last / 3)`` growing ×``growth`` (IPOPT's inertia
     correction, Wächter & Biegler 2006, §3.1, which grows ×8); where the line search had to cut
     it: ``max(1e-4, δ_last)`` growing ×``growth`` (the quadratic model was poor: keep the damping,
@@ -389,6 +389,7 @@ def _regularized_cholesky(W, delta_last, model_good, growth: float = 8.0, tries:
     2 of 64 at the iteration limit (``experiments/README.md``, "The inertia correction's
     growth")."""
     eye = jnp.eye(W.shape[0], dtype=W.dtype)
+    tries = 1 + int(np.ceil(20.0 / np.log10(growth)))  # 1e-8 · growth^(tries − 2) ≳ 1e12
     start = jnp.where(model_good, 0.0, jnp.maximum(1e-4, delta_last))
     second = jnp.where(model_good, jnp.maximum(1e-8, delta_last / 3.0), growth * start)
 
