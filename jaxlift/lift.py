@@ -199,6 +199,18 @@ def warm_start(
 _COMPILED: dict = {}
 
 
+def _inputs(tasks: list[LiftTask], config: ProblemConfig, x0=None):
+    """``(problem, evaluate, params, batch, x0, bounds)`` for ``tasks``: the jitted problem
+    functions, each task's parameters and their stack, the starting points (default
+    :meth:`LiftProblem.initial_guess`) and each task's variable bounds ``(lo, hi)``."""
+    problem, initial_guess, evaluate = _jitted(config)
+    params = [make_params(t) for t in tasks]
+    batch = stack_params(params)
+    if x0 is None:
+        x0 = np.asarray(initial_guess(batch))
+    return problem, evaluate, params, batch, x0, [problem.bounds(p) for p in params]
+
+
 def _batched_solve(config, settings, problem, x0, batch, lo, hi, devices):
     """``(run, compile_s)``: the batched solver's compiled program for a batch like this one
     (``alm.compiled_batch_for``; cached per configuration, settings, batch size and devices) and
@@ -223,11 +235,7 @@ def compile_tasks(
     """Compile, without solving, the batched solve :func:`solve_tasks` runs for this many tasks
     with this configuration, settings and devices; returns the compile time in s (0 when
     already compiled).  (A benchmark's warm-up; :func:`solve_tasks` compiles on first use.)"""
-    problem, initial_guess, _ = _jitted(config)
-    params = [make_params(t) for t in tasks]
-    batch = stack_params(params)
-    x0 = np.asarray(initial_guess(batch))
-    bounds = [problem.bounds(p) for p in params]
+    problem, _, _, batch, x0, bounds = _inputs(tasks, config)
     lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
     return _batched_solve(config, settings, problem, x0, batch, lo, hi, devices)[1]
 
@@ -263,17 +271,12 @@ def solve_tasks(
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if int(restarts) != restarts or restarts < 0:
         raise ValueError(f"restarts must be a non-negative integer, got {restarts!r}")
-    problem, initial_guess, evaluate = _jitted(config)
-    params = [make_params(t) for t in tasks]
-    batch = stack_params(params)
-    if x0 is None:
-        x0 = np.asarray(initial_guess(batch))
+    problem, evaluate, params, batch, x0, bounds = _inputs(tasks, config, x0)
 
     def evaluations(x):
         ev = jax.tree_util.tree_map(np.asarray, evaluate(np.asarray(x), batch))
         return [jax.tree_util.tree_map(lambda a, i=i: a[i], ev) for i in range(len(tasks))]
 
-    bounds = [problem.bounds(p) for p in params]
     if solver == "ipopt":
         from jaxlift.solvers.ipopt import solve_ipopt
 
@@ -300,8 +303,7 @@ def solve_tasks(
             )
         return results
 
-    lo = np.stack([b[0] for b in bounds])
-    hi = np.stack([b[1] for b in bounds])
+    lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
     run, compile_s = _batched_solve(config, settings, problem, x0, batch, lo, hi, devices)
     t0 = time.perf_counter()
     states = jax.tree_util.tree_map(np.asarray, run(x0, batch, lo, hi, duals))

@@ -426,7 +426,9 @@ class LiftProblem:
         transforms = joint_transforms(box, qb)
         frame = jnp.asarray(box.base, qb.dtype)
         frames = [frame]
-        for k in range(box.n):  # six fixed joints: the products unrolled
+        # forward_kinematics unrolled (six joints): the same bits, and the box's Hessian block
+        # costs 0.73 ms instead of 0.91 with the scan (11 time points, scratch boxfk.py)
+        for k in range(box.n):
             frame = frame @ transforms[k]
             frames.append(frame)
         axes = jnp.stack([F[:3, 2] for F in frames[:-1]])  # joint k moves along / about frame k-1's z

@@ -79,7 +79,7 @@ SHARDED_SCRIPT = textwrap.dedent(
     single_threaded_products()  # as the tests' own process (conftest)
     import jax
     import numpy as np
-    from jaxlift.lift import compile_tasks, solve_tasks
+    from jaxlift.lift import solve_tasks
     from jaxlift.problem import ProblemConfig
     from jaxlift.task import paper_variants
 
