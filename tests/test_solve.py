@@ -68,8 +68,10 @@ def test_restarts_keep_the_better_result(solved):
     assert any(a.objective < b.objective for a, b in zip(again, results, strict=True))
 
 
-# the solved fixture's first 4 tasks on 2 devices, in a fresh interpreter (the device count must be set
-# before JAX starts); before the fix in jaxlift/solvers/alm.py this hung (module docstring there)
+# the solved fixture's 8 tasks on 2 devices (a shard of 4 each), in a fresh interpreter (the device
+# count must be set before JAX starts), then on one device in two batches of 4: the program of a
+# shard, compiled once (the persistent cache holds device 0's from the sharded solve).  Before the
+# fix in jaxlift/solvers/alm.py the sharded solve hung (module docstring there)
 SHARDED_SCRIPT = textwrap.dedent(
     """
     import os, sys
@@ -87,11 +89,12 @@ SHARDED_SCRIPT = textwrap.dedent(
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
     assert start_cpu_backend()  # as conftest
     assert len(jax.devices()) == 2
-    tasks, config = paper_variants()[:4], ProblemConfig(n_ctrl=6, n_time=5)
-    for name, devices in (("two", jax.devices()), ("one", jax.devices()[:1])):
-        results = solve_tasks(tasks, config, devices=devices)
+    tasks, config = paper_variants(), ProblemConfig(n_ctrl=6, n_time=5)
+    two = solve_tasks(tasks, config, devices=jax.devices())
+    one = [r for half in (tasks[:4], tasks[4:]) for r in solve_tasks(half, config, devices=jax.devices()[:1])]
+    for name, results in (("two", two), ("one", one)):
         np.save(f"{sys.argv[2]}_{name}.npy", np.stack([r.x for r in results]))
-        print(name, "iterations", [r.iterations for r in results])
+        print(name, "iterations", [r.iterations for r in results], "compile s", results[0].compile_time_s)
     """
 )
 
@@ -119,7 +122,7 @@ def test_sharded_solve_on_two_devices_equals_the_one_device_solve(tmp_path, solv
     two, one = np.load(f"{out}_two.npy"), np.load(f"{out}_one.npy")
     assert np.array_equal(two, one), run.stdout
     # and the same as this process's, whose pools have as many threads (conftest)
-    assert np.array_equal(two, np.stack([r.x for r in results[:4]])), run.stdout
+    assert np.array_equal(two, np.stack([r.x for r in results])), run.stdout
 
 
 def test_one_row_database(tmp_path, solved):
