@@ -62,7 +62,7 @@ def main() -> None:
             f"k = {k}: μ {float(state.barrier):.1e}, ρ {rho:.0e}, violation {float(state.violation):.1e}, "
             f"objective {float(state.objective):.6f}"
         )
-        smallest = lambda A: np.array2string(np.linalg.eigvalsh(A)[: args.show], precision=3)  # noqa: E731
+        smallest = lambda A: " ".join(f"{v:.2e}" for v in np.linalg.eigvalsh(A)[: args.show])  # noqa: E731
         print(f"  Newton matrix (ρ = {rho:.0e}): {smallest(H + rho * Jc_scaled.T @ Jc_scaled)}")
         print(f"  reduced Hessian on null(J_c): {smallest(null.T @ H @ null)}")
         for big in (1e3, 1e4, 1e5, 1e6):
