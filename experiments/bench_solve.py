@@ -73,14 +73,15 @@ def summary(results):
         "iterations_median": statistics.median(r.iterations for r in results),
         "objective": [r.objective for r in results],
         "max_violation": max(r.max_violation for r in results),
+        "compile_s": sum(r.compile_time_s for r in results),  # 0 where the warm-up compiled it
     }
 
 
 def on_workers(n_workers: int, batches, config) -> list[dict]:
     """Each batch on a local Dask cluster of ``n_workers`` pinned worker processes
     (``jaxlift.cluster``), split into one chunk per worker, all submitted at once; warmed up first
-    (each worker traces and loads the compiled program once), then timed from submit to the last
-    result."""
+    (each worker compiles the program its chunk runs, without solving), then timed from submit to
+    the last result."""
     from distributed import Client, wait
 
     from jaxlift.build import solve_chunk
@@ -102,7 +103,14 @@ def on_workers(n_workers: int, batches, config) -> list[dict]:
                     for chunk, a in zip(chunks, addresses, strict=True)
                 ]
 
-            wait(submit())  # warm-up
+            # warm-up: each worker compiles the program its chunk runs (lift.compile_tasks, the
+            # cache solve_chunk's solve_tasks uses), without solving
+            wait(
+                [
+                    client.submit(compile_tasks, chunk, config, workers=[a], pure=False)
+                    for chunk, a in zip(chunks, addresses, strict=True)
+                ]
+            )
             t0 = time.perf_counter()
             results = [r for f in submit() for r in f.result()]
             wall = time.perf_counter() - t0
