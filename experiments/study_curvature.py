@@ -4,7 +4,9 @@ For each iteration count k given, solves the paper's task with ``max_iterations=
 state it stops in, prints the smallest eigenvalues of the solver's Newton matrix ``∇²L +
 J_Gᵀ diag(z/s) J_G + ρ J̃_cᵀ J̃_c`` (J̃_c = L⁻¹ J_c, the equality preconditioner refactored at the
 iterate) and of the reduced Hessian ``Zᵀ(∇²L + J_Gᵀ diag(z/s) J_G)Z`` on the null space of J_c —
-the matrix IPOPT's inertia test looks at — and the former with larger penalties.
+the matrix IPOPT's inertia test looks at — and the former with larger penalties; then how the
+reduced Hessian's eigenvectors of those eigenvalues split over the variable blocks (human, robot
+and box control points, wrenches: shares of the squared norm).
 
     python experiments/study_curvature.py 120 300
 
@@ -67,6 +69,11 @@ def main() -> None:
         print(f"  reduced Hessian on null(J_c): {smallest(null.T @ H @ null)}")
         for big in (1e3, 1e4, 1e5, 1e6):
             print(f"  Newton matrix with ρ = {big:.0e}: {smallest(H + big * Jc_scaled.T @ Jc_scaled)}")
+        values, vectors = np.linalg.eigh(null.T @ H @ null)
+        for value, vector in zip(values[: args.show], (null @ vectors[:, : args.show]).T, strict=True):
+            shares = {name: float(np.sum(vector[part] ** 2)) for name, part in problem.slices.items()}
+            split = ", ".join(f"{name} {share:.2f}" for name, share in shares.items())
+            print(f"  eigenvector of {value:.2e} by block: {split}")
 
 
 if __name__ == "__main__":
