@@ -97,22 +97,17 @@ def on_workers(n_workers: int, batches, config) -> list[dict]:
             tasks, size = varied_tasks(batch), batch // n_workers
             chunks = [tasks[k * size : (k + 1) * size] for k in range(n_workers)]
 
-            def submit(chunks=chunks, size=size):
+            def on_each_worker(function, chunks=chunks, **kwargs):
                 return [
-                    client.submit(solve_chunk, chunk, config, batch=size, workers=[a], pure=False)
+                    client.submit(function, chunk, config, workers=[a], pure=False, **kwargs)
                     for chunk, a in zip(chunks, addresses, strict=True)
                 ]
 
             # warm-up: each worker compiles the program its chunk runs (lift.compile_tasks, the
             # cache solve_chunk's solve_tasks uses), without solving
-            wait(
-                [
-                    client.submit(compile_tasks, chunk, config, workers=[a], pure=False)
-                    for chunk, a in zip(chunks, addresses, strict=True)
-                ]
-            )
+            wait(on_each_worker(compile_tasks))
             t0 = time.perf_counter()
-            results = [r for f in submit() for r in f.result()]
+            results = [r for f in on_each_worker(solve_chunk, batch=size) for r in f.result()]
             wall = time.perf_counter() - t0
             row = {"solver": "alm", "tasks": batch, "devices": 1, "workers": n_workers, "wall_s": wall}
             rows.append(row | {"lifts_per_s": batch / wall} | summary(results))

@@ -31,6 +31,11 @@ from jaxlift.solvers import alm  # noqa: E402
 from jaxlift.task import paper_task  # noqa: E402
 
 
+def smallest(A, count: int) -> str:
+    """The ``count`` smallest eigenvalues of the symmetric ``A``, printed."""
+    return " ".join(f"{v:.2e}" for v in np.linalg.eigvalsh(A)[:count])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("iterations", type=int, nargs="+", help="iteration counts to stop at")
@@ -59,17 +64,17 @@ def main() -> None:
         y = state.lam + state.penalty * np.asarray(functions.eq(state.x, params))  # KKT multipliers of c
         H, Jc, Jc_scaled = map(np.asarray, matrices(state.x, y, state.z, state.s))
         rho = float(state.penalty)
+        gram = Jc_scaled.T @ Jc_scaled
         null = np.linalg.svd(Jc)[2][Jc.shape[0] :].T
         print(
             f"k = {k}: μ {float(state.barrier):.1e}, ρ {rho:.0e}, violation {float(state.violation):.1e}, "
             f"objective {float(state.objective):.6f}"
         )
-        smallest = lambda A: " ".join(f"{v:.2e}" for v in np.linalg.eigvalsh(A)[: args.show])  # noqa: E731
-        print(f"  Newton matrix (ρ = {rho:.0e}): {smallest(H + rho * Jc_scaled.T @ Jc_scaled)}")
-        print(f"  reduced Hessian on null(J_c): {smallest(null.T @ H @ null)}")
-        for big in (1e3, 1e4, 1e5, 1e6):
-            print(f"  Newton matrix with ρ = {big:.0e}: {smallest(H + big * Jc_scaled.T @ Jc_scaled)}")
+        print(f"  Newton matrix (ρ = {rho:.0e}): {smallest(H + rho * gram, args.show)}")
         values, vectors = np.linalg.eigh(null.T @ H @ null)
+        print("  reduced Hessian on null(J_c): " + " ".join(f"{v:.2e}" for v in values[: args.show]))
+        for big in (1e3, 1e4, 1e5, 1e6):
+            print(f"  Newton matrix with ρ = {big:.0e}: {smallest(H + big * gram, args.show)}")
         for value, vector in zip(values[: args.show], (null @ vectors[:, : args.show]).T, strict=True):
             shares = {name: float(np.sum(vector[part] ** 2)) for name, part in problem.slices.items()}
             split = ", ".join(f"{name} {share:.2f}" for name, share in shares.items())

@@ -165,8 +165,11 @@ def test_differentiable_optimal_x_forward_and_reverse(base, resolved):
     theta0 = jnp.asarray(sens.task_values(result.task, names))
     thetas = jnp.stack([theta0, theta0.at[0].add(STEPS["box_mass"])])
     x_of = sens.optimal_x(result.task, SMALL, names, x0=result.x)
-    # one forward solve per θ gives both: x rides along the Jacobian as its auxiliary output
-    J, xs = jax.jit(jax.vmap(jax.jacfwd(lambda th: (lambda x: (x, x))(x_of(th)), has_aux=True)))(thetas)
+    def x_and_x(theta):  # one forward solve per θ gives both: x rides along as jacfwd's auxiliary output
+        x = x_of(theta)
+        return x, x
+
+    J, xs = jax.jit(jax.vmap(jax.jacfwd(x_and_x, has_aux=True)))(thetas)
     columns = [s.parameters.index(n) for n in names]
     # θ₀ + h: the same IPOPT run as the re-solve; θ₀: IPOPT again from its own solution
     assert np.array_equal(xs[1], resolved[0]["box_mass"][0].x)
