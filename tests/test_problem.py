@@ -96,7 +96,8 @@ def test_chain_rule_jacobians_and_hessian_match_autodiff(setup):
     problem, params, x0, _ = setup
     rng = np.random.default_rng(2)
     x = np.asarray(x0) + 0.01 * rng.normal(size=x0.shape)
-    r, c, g, Jr, Jc, Jg = jax.jit(problem.linearize)(x, params)
+    # what the solver calls (linearize is its first element); the Jacobians by the chain rule
+    (r, c, g, Jr, Jc, Jg), points = jax.jit(problem.linearize_with_jacobians)(x, params)
 
     def stacked(y):
         ev = problem.evaluate(y, params)
@@ -113,7 +114,7 @@ def test_chain_rule_jacobians_and_hessian_match_autodiff(setup):
     always_zero = (np.abs(np.asarray(g)) < 1e-12) & (np.abs(np.asarray(Jg)).max(axis=1) < 1e-12)
     assert not always_zero.any(), np.flatnonzero(always_zero)
     lam_eq, lam_in = rng.normal(size=problem.n_eq), rng.normal(size=problem.n_ineq)
-    H = jax.jit(problem.lagrangian_hessian)(x, 0.7, lam_eq, lam_in, params)
+    H = jax.jit(problem.lagrangian_hessian)(x, 0.7, lam_eq, lam_in, params)  # IPOPT's
 
     def lagrangian(y):
         ev = problem.evaluate(y, params)
@@ -122,13 +123,8 @@ def test_chain_rule_jacobians_and_hessian_match_autodiff(setup):
     hvp = jax.jit(jax.vmap(lambda v: jax.jvp(jax.grad(lagrangian), (x,), (v,))[1], in_axes=1, out_axes=1))(V)
     assert np.allclose(np.asarray(H) @ V, hvp, atol=1e-8 * (1 + np.abs(hvp).max()))
     assert np.allclose(H, np.asarray(H).T, atol=1e-12 * (1 + np.abs(H).max()))
-    # what the solver calls: the Hessian from the per-time-point Jacobians of the linearization
-    linearized, points = jax.jit(problem.linearize_with_jacobians)(x, params)
-    for value, reference in zip(linearized, (r, c, g, Jr, Jc, Jg), strict=True):
-        assert np.allclose(value, reference, rtol=0, atol=1e-12 * (1 + np.abs(reference).max()))
-    H_reused = jax.jit(problem.lagrangian_hessian)(x, 0.7, lam_eq, lam_in, params, points)
-    assert np.allclose(H_reused, H, rtol=0, atol=1e-12 * (1 + np.abs(H).max()))
-    # the interior-point Newton matrix: the barrier's J_inᵀ diag(d) J_in added per time point
+    # the batched solver's interior-point Newton matrix: the Hessian from the linearization's
+    # per-time-point Jacobians, the barrier's J_inᵀ diag(d) J_in added per time point
     d = rng.uniform(0.0, 100.0, size=problem.n_ineq)
     newton = jax.jit(problem.solver_functions().newton_matrix)
     W = newton(x, 0.7, lam_eq, lam_in, d, params, points)
