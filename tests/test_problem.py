@@ -39,15 +39,19 @@ def test_box_equations_of_motion_hold_by_construction(setup):
     problem, params, x0, ev = setup
     assert np.abs(np.asarray(ev.box_residual)).max() < 1e-9
     x = np.asarray(x0) + 0.05 * np.random.default_rng(1).normal(size=x0.shape)
-    assert np.abs(np.asarray(problem.evaluate(x, params).box_residual)).max() < 1e-9
-    # the closed-form Newton-Euler against the chain's recursive dynamics, far from the lift's states
-    rng = np.random.default_rng(2)
-    for _ in range(3):
-        qb, qbd, qbdd, w = (rng.normal(size=6) for _ in range(4))
-        qb[3:] *= 0.5  # rad: away from gimbal lock
+    assert np.abs(np.asarray(jax.jit(problem.evaluate)(x, params).box_residual)).max() < 1e-9
+    # the closed-form Newton-Euler against the chain's recursive dynamics, far from the lift's
+    # states: 3 random (q_b, q̇_b, q̈_b, human wrench)
+    states = np.random.default_rng(2).normal(size=(3, 4, 6))
+    states[:, 0, 3:] *= 0.5  # rad: away from gimbal lock
+
+    def residual_and_robot_wrench(qb, qbd, qbdd, w):
         points, w_r = problem._box(params, qb, qbd, qbdd, w)
-        residual = problem._box_residual(params, qb, qbd, qbdd, points, w, w_r)
-        assert np.abs(np.asarray(residual)).max() < 1e-9 * (1.0 + np.abs(np.asarray(w_r)).max())
+        return problem._box_residual(params, qb, qbd, qbdd, points, w, w_r), w_r
+
+    residual, w_r = jax.jit(jax.vmap(residual_and_robot_wrench))(*states.transpose(1, 0, 2))
+    for r, wr in zip(np.asarray(residual), np.asarray(w_r), strict=True):
+        assert np.abs(r).max() < 1e-9 * (1.0 + np.abs(wr).max())
 
 
 def test_static_start_and_end_and_box_poses(setup):
