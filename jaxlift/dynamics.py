@@ -33,9 +33,13 @@ from jaxlift.models.chain import Chain
 GRAVITY = (0.0, 0.0, -9.81)
 """Default gravity vector in the world frame (z up), m/s²."""
 
-SCAN_UNROLL = 2
-"""Links per step of the two ``lax.scan`` loops (measured: 2 is ~10 % faster than 1 and compiles
-as fast; full unrolling gains nothing more; ``experiments/bench_dynamics.py``)."""
+SCAN_UNROLL = 1
+"""Links per step of the two ``lax.scan`` loops.  Inside the batched solver, where the scans are
+differentiated (reverse mode, forward over reverse), 1 compiles and runs faster than 2: the
+paper's task compiles ~20 % faster (default configuration 32-37 s instead of 41-45, small 24-28
+instead of 32-34) and solves 0-13 % faster, to the same bits (``experiments/study_unroll.py``,
+``experiments/README.md``, "Scan unrolling"); inverse dynamics alone ran ~10 % faster with 2
+(``experiments/bench_dynamics.py``)."""
 
 
 class Wrench(NamedTuple):
