@@ -31,8 +31,9 @@ SAMPLE_HUMAN_POSTURE_DEG = {
 """A lifting-like posture for pictures, degrees (joints not named stay at zero)."""
 
 
-def enable_compilation_cache(directory: Path = CACHE_DIR) -> None:
-    """Turn on JAX's persistent compilation cache in ``directory``.
+def enable_compilation_cache(directory: Path = CACHE_DIR, min_compile_time_s: float = 0.5) -> None:
+    """Turn on JAX's persistent compilation cache in ``directory``, for programs that take at
+    least ``min_compile_time_s`` to compile (default 0.5 s; the tests keep 0.2 s ones too).
 
     XLA's extra (GPU) caches stay off: JAX would put their paths, inside ``directory``, into the
     compile options that the cache key hashes, so that two processes naming the cache by different
@@ -42,7 +43,7 @@ def enable_compilation_cache(directory: Path = CACHE_DIR) -> None:
 
     directory.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(directory))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_time_s)
     jax.config.update("jax_persistent_cache_enable_xla_caches", "none")
 
 

@@ -1,20 +1,17 @@
 import os
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
 
 import jaxlift  # noqa: F401  (turns on float64)
 from jaxlift import models
-from jaxlift.cli import single_threaded_products, start_cpu_backend
+from jaxlift.cli import enable_compilation_cache, single_threaded_products, start_cpu_backend
 
 single_threaded_products()  # as the CLI does; the processes the tests start inherit XLA_FLAGS
 
 CACHE = Path(os.environ.get("JAXLIFT_TEST_CACHE", Path(__file__).resolve().parents[1] / ".jax_cache"))
-jax.config.update("jax_compilation_cache_dir", str(CACHE))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
-jax.config.update("jax_persistent_cache_enable_xla_caches", "none")  # as jaxlift.cli: keys path-free
+enable_compilation_cache(CACHE, min_compile_time_s=0.2)  # as the CLI, with smaller programs kept too
 # pools of 2 threads, here and in the processes the tests start (they inherit the variable): the
 # CLI's are one thread, but jaxlift.sensitivity.optimal_x with IPOPT needs two (start_cpu_backend)
 os.environ["JAXLIFT_CPU_THREADS"] = "2"

@@ -76,7 +76,8 @@ SHARDED_SCRIPT = textwrap.dedent(
     """
     import os, sys
     os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
-    from jaxlift.cli import single_threaded_products, start_cpu_backend
+    from pathlib import Path
+    from jaxlift.cli import enable_compilation_cache, single_threaded_products, start_cpu_backend
 
     single_threaded_products()  # as the tests' own process (conftest)
     import jax
@@ -85,8 +86,7 @@ SHARDED_SCRIPT = textwrap.dedent(
     from jaxlift.problem import ProblemConfig
     from jaxlift.task import paper_variants
 
-    jax.config.update("jax_compilation_cache_dir", sys.argv[1])
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    enable_compilation_cache(Path(sys.argv[1]), min_compile_time_s=0.2)  # as conftest
     assert start_cpu_backend()  # as conftest
     assert len(jax.devices()) == 2
     tasks, config = paper_variants(), ProblemConfig(n_ctrl=6, n_time=5)
