@@ -27,7 +27,7 @@ first = solve_tasks([paper_task()], config)[0]
 times = []
 for _ in range(3):
     start = time.perf_counter()
-    again = solve_tasks([paper_task()], config)[0]
+    solve_tasks([paper_task()], config)
     times.append(time.perf_counter() - start)
 print(json.dumps({"unroll": int(sys.argv[1]), "compile_s": first.compile_time_s,
                   "solve_s": statistics.median(times), "solve_s_all": times,

@@ -165,6 +165,7 @@ def test_differentiable_optimal_x_forward_and_reverse(base, resolved):
     theta0 = jnp.asarray(sens.task_values(result.task, names))
     thetas = jnp.stack([theta0, theta0.at[0].add(STEPS["box_mass"])])
     x_of = sens.optimal_x(result.task, SMALL, names, x0=result.x)
+
     def x_and_x(theta):  # one forward solve per θ gives both: x rides along as jacfwd's auxiliary output
         x = x_of(theta)
         return x, x
