@@ -8,6 +8,7 @@ import textwrap
 from pathlib import Path
 
 import h5py
+import jax
 import numpy as np
 import pytest
 from conftest import CACHE
@@ -46,6 +47,42 @@ def test_ipopt_on_the_same_nlp_agrees_with_the_batched_solver(solved):
     assert all(r.status == "converged" for r in reference)
     ratio = np.array([r.objective for r in results]) / [r.objective for r in reference]
     assert np.abs(ratio - 1.0).max() <= 0.01, ratio
+
+
+def test_ipopt_sparse_pattern_holds_every_nonzero_and_changes_nothing():
+    """IPOPT's sparsity pattern (found at the start and two random points near it) holds every
+    nonzero of the Jacobian and of the Hessian at other, farther random points (outside it only
+    rounding: entries that are zero by structure but sums of cancelling terms); with it IPOPT
+    takes the same steps as with every entry given (the same iterations and objective)."""
+    pytest.importorskip("cyipopt")
+    from jaxlift.lift import _jitted
+    from jaxlift.problem import make_params
+    from jaxlift.solvers.ipopt import _compiled, _sparsity, solve_ipopt
+
+    problem, initial_guess, _ = _jitted(SMALL)
+    params = make_params(paper_variants()[0])
+    x0 = np.asarray(initial_guess(jax.tree_util.tree_map(lambda a: np.asarray(a)[None], params))[0])
+    fns, _ = _compiled(problem, True)
+    m = problem.n_eq + problem.n_ineq
+    jac_rows, jac_cols, hess_rows, hess_cols = _sparsity(fns, params, x0, m, True)
+    assert jac_rows.size < 0.5 * m * x0.size  # the lifting NLP's Jacobian is mostly zeros
+    rng = np.random.default_rng(1)
+    for _ in range(2):  # outside the pattern: nothing but rounding (structural zeros summed)
+        x = x0 + 0.3 * (1.0 + np.abs(x0)) * rng.standard_normal(x0.size)
+        J = np.asarray(fns["jac"](x, params))
+        outside = J.copy()
+        outside[jac_rows, jac_cols] = 0.0
+        assert np.abs(outside).max() <= 1e-12 * np.abs(J).max()
+        H = np.zeros((x0.size, x0.size))
+        H[fns["hess_rows"], fns["hess_cols"]] = fns["hess"](x, rng.standard_normal(m), 1.0, params)
+        outside = H.copy()
+        outside[hess_rows, hess_cols] = 0.0
+        assert np.abs(outside).max() <= 1e-12 * np.abs(H).max()
+    dense = solve_ipopt(problem, params, x0, structure="dense")
+    sparse = solve_ipopt(problem, params, x0)
+    assert dense.status == sparse.status == "converged"
+    assert sparse.iterations == dense.iterations
+    assert sparse.objective == pytest.approx(dense.objective, rel=1e-9)
 
 
 def test_compile_tasks_compiles_what_solve_tasks_runs(solved):

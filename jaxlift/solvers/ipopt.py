@@ -2,9 +2,17 @@
 
 Solves ``min f(x)  s.t.  c_eq(x) = 0,  c_in(x) <= 0,  lo <= x <= hi`` for one task on the CPU,
 one instance at a time — a check on :mod:`jaxlift.solvers.alm`, not a batched solver.  The
-objective, its gradient, the constraints ``c = [c_eq, c_in]`` (m,), their dense Jacobian (m, n)
-and the Lagrangian's Hessian (lower triangle) are jitted once per :class:`ProblemConfig` with the
-task's params as arguments, so tasks of one shape share the compiled functions.
+objective, its gradient, the constraints ``c = [c_eq, c_in]`` (m,), their Jacobian (m, n) and the
+Lagrangian's Hessian (lower triangle) are jitted once per :class:`ProblemConfig` with the task's
+params as arguments, so tasks of one shape share the compiled functions.
+
+IPOPT is given the nonzero pattern of the Jacobian and of the Hessian (``structure="sparse"``,
+the default), as a user of IPOPT (or CasADi) would: its sparse linear solver then factors only
+the nonzeros of the KKT matrix.  The pattern is found numerically, per solve: the entries that
+are nonzero at the start or at either of two random points near it (the NLP's functions are
+analytic in x, so an entry that vanishes there vanishes everywhere), with the Hessian's diagonal
+always in.  ``structure="dense"`` hands IPOPT every entry instead (what this module did before;
+the lifting NLP's Jacobian is ~3/4 zeros: ``experiments/README.md``).
 
 Needs the optional dependency ``cyipopt`` (``pip install jaxlift[ipopt]``).
 """
@@ -48,9 +56,9 @@ class IpoptResult(NamedTuple):
     x: (n_variables,) the last iterate.  status: ``"converged"``, ``"acceptable"``,
     ``"iteration_limit"``, ``"infeasible"``, ``"time_limit"`` or ``"failed: <IPOPT's message>"``.
     objective: scaled f(x).  iterations: IPOPT's iteration count.  solve_time_s,
-    compile_time_s: wall-clock seconds of the IPOPT run and of jitting and warming up the
-    derivatives (0 when they came from the cache).  max_violation: max of |c_eq|, max(c_in, 0)
-    and the bound violation at ``x``.  multipliers: (m,) IPOPT's multipliers of ``c = [c_eq,
+    compile_time_s: wall-clock seconds of the IPOPT run (finding the sparsity pattern included)
+    and of jitting and warming up the derivatives (0 when they came from the cache).
+    max_violation: max of |c_eq|, max(c_in, 0) and the bound violation at ``x``.  multipliers: (m,) IPOPT's multipliers of ``c = [c_eq,
     c_in]`` (``∇f + Jᵀ λ − z_L + z_U = 0``); bound_multipliers: (z_L, z_U), (n,) each.
     """
 
@@ -111,12 +119,43 @@ def _compiled(problem, hessian: bool):
     return fns, True
 
 
-class _Nlp:
-    """The callbacks ``cyipopt.Problem`` calls, all returning float64 NumPy arrays."""
+def _sparsity(fns, params, x0, m: int, exact: bool, seed: int = 0):
+    """``(jac_rows, jac_cols, hess_rows, hess_cols)``: the entries of the Jacobian (m, n) and of
+    the Hessian's lower triangle that are nonzero at ``x0`` or at either of two random points
+    near it (with random multipliers for the Hessian; its diagonal always in; None when not
+    ``exact``).  Falls back to every entry where an evaluation is not finite."""
+    rng = np.random.default_rng(seed)
+    n = x0.shape[0]
+    points = [x0] + [x0 + 0.1 * (1.0 + np.abs(x0)) * rng.standard_normal(n) for _ in range(2)]
+    jac = [np.asarray(fns["jac"](x, params)) for x in points]
+    if exact:
+        hess = [np.asarray(fns["hess"](x, rng.standard_normal(m), 1.0, params)) for x in points]
+    else:
+        hess = []
+    if not all(np.all(np.isfinite(a)) for a in jac + hess):
+        jac_rows, jac_cols = (a.ravel() for a in np.indices((m, n)))
+        return jac_rows, jac_cols, fns["hess_rows"] if exact else None, fns["hess_cols"] if exact else None
+    jac_rows, jac_cols = np.nonzero(np.any([a != 0.0 for a in jac], axis=0))
+    if not exact:
+        return jac_rows, jac_cols, None, None
+    rows, cols = fns["hess_rows"], fns["hess_cols"]
+    keep = np.any([a != 0.0 for a in hess], axis=0) | (rows == cols)
+    return jac_rows, jac_cols, rows[keep], cols[keep]
 
-    def __init__(self, fns, params, n, m):
+
+class _Nlp:
+    """The callbacks ``cyipopt.Problem`` calls, all returning float64 NumPy arrays; ``pattern``:
+    :func:`_sparsity`'s (the entries of the dense Jacobian and Hessian IPOPT is given)."""
+
+    def __init__(self, fns, params, pattern):
         self.fns, self.params, self.iterations = fns, params, 0
-        self.jac_rows, self.jac_cols = (a.ravel() for a in np.indices((m, n)))  # dense, row-major
+        self.jac_rows, self.jac_cols, self.hess_rows, self.hess_cols = pattern
+        self._hess_keep = None
+        if self.hess_rows is not None:  # positions of the pattern within the full lower triangle
+            n = int(max(fns["hess_rows"].max(), 0)) + 1
+            index = np.full((n, n), -1)
+            index[fns["hess_rows"], fns["hess_cols"]] = np.arange(fns["hess_rows"].size)
+            self._hess_keep = index[self.hess_rows, self.hess_cols]
 
     def objective(self, x):
         return float(self.fns["f"](x, self.params))
@@ -131,7 +170,7 @@ class _Nlp:
         return self.jac_rows, self.jac_cols
 
     def jacobian(self, x):
-        return np.asarray(self.fns["jac"](x, self.params)).ravel()
+        return np.asarray(self.fns["jac"](x, self.params))[self.jac_rows, self.jac_cols]
 
     def intermediate(self, alg_mod, iter_count, *args):
         self.iterations = int(iter_count)
@@ -142,10 +181,10 @@ class _NlpExact(_Nlp):
     """:class:`_Nlp` with the Lagrangian's Hessian (cyipopt uses L-BFGS when these are absent)."""
 
     def hessianstructure(self):
-        return self.fns["hess_rows"], self.fns["hess_cols"]
+        return self.hess_rows, self.hess_cols
 
     def hessian(self, x, lam, obj_factor):
-        return np.asarray(self.fns["hess"](x, lam, obj_factor, self.params))
+        return np.asarray(self.fns["hess"](x, lam, obj_factor, self.params))[self._hess_keep]
 
 
 def solve_ipopt(
@@ -159,6 +198,7 @@ def solve_ipopt(
     hessian: str = "exact",
     print_level: int = 0,
     scaling: str = "none",
+    structure: str = "sparse",
     options: dict | None = None,
 ) -> IpoptResult:
     """Solve ``problem`` (a :class:`jaxlift.problem.LiftProblem`) for one task with IPOPT.
@@ -168,13 +208,17 @@ def solve_ipopt(
         tol, constr_viol_tol, max_iter, print_level: IPOPT's options of those names.
         hessian: ``"exact"`` (JAX Hessian of the Lagrangian) or ``"limited-memory"`` (L-BFGS).
         scaling: IPOPT's ``nlp_scaling_method`` (``"none"``: the problem is already scaled, or
-            ``"gradient-based"``).  options: further IPOPT options, e.g. ``{"max_wall_time": 60.0}``
+            ``"gradient-based"``).  structure: ``"sparse"`` (default: IPOPT is given the
+            nonzero pattern of the Jacobian and the Hessian, found at ``x0`` and two random
+            points near it: module docstring) or ``"dense"`` (every entry).  options: further IPOPT options, e.g. ``{"max_wall_time": 60.0}``
             (IPOPT's option types are strict: reals as floats).
     """
     import cyipopt
 
     if hessian not in ("exact", "limited-memory"):
         raise ValueError(f"hessian must be 'exact' or 'limited-memory', got {hessian!r}")
+    if structure not in ("sparse", "dense"):
+        raise ValueError(f"structure must be 'sparse' or 'dense', got {structure!r}")
     exact = hessian == "exact"
     fns, fresh = _compiled(problem, exact)
     n, m = problem.n_variables, problem.n_eq + problem.n_ineq
@@ -189,7 +233,13 @@ def solve_ipopt(
     lo, hi = (np.asarray(b, dtype=np.float64) for b in problem.bounds(params))
     cl = np.concatenate([np.zeros(problem.n_eq), np.full(problem.n_ineq, -NO_BOUND)])
     cu = np.zeros(m)
-    nlp = (_NlpExact if exact else _Nlp)(fns, params, n, m)
+    t0 = time.perf_counter()  # the solve's time includes finding the pattern
+    if structure == "sparse":
+        pattern = _sparsity(fns, params, x0, m, exact)
+    else:
+        jac_rows, jac_cols = (a.ravel() for a in np.indices((m, n)))  # row-major
+        pattern = (jac_rows, jac_cols, fns.get("hess_rows"), fns.get("hess_cols"))
+    nlp = (_NlpExact if exact else _Nlp)(fns, params, pattern)
     solver = cyipopt.Problem(n=n, m=m, problem_obj=nlp, lb=lo, ub=hi, cl=cl, cu=cu)
     settings = {
         "sb": "yes",
@@ -204,7 +254,6 @@ def solve_ipopt(
     }
     for name, value in settings.items():
         solver.add_option(name, value)
-    t0 = time.perf_counter()
     x, info = solver.solve(np.clip(x0, lo, hi))
     solve_time = time.perf_counter() - t0
 
