@@ -11,8 +11,9 @@ the default), as a user of IPOPT (or CasADi) would: its sparse linear solver the
 the nonzeros of the KKT matrix.  The pattern is found numerically, per solve: the entries that
 are nonzero at the start or at either of two random points near it (the NLP's functions are
 analytic in x, so an entry that vanishes there vanishes everywhere), with the Hessian's diagonal
-always in.  ``structure="dense"`` hands IPOPT every entry instead (what this module did before;
-the lifting NLP's Jacobian is ~3/4 zeros: ``experiments/README.md``).
+always in.  ``structure="dense"`` hands IPOPT every entry instead (what this module did before).  On the
+lifting NLP's default configuration 17 % of the Jacobian's entries and 41 % of the Hessian's lower
+triangle are nonzero, and IPOPT runs 2-3× faster with the pattern (``experiments/README.md``).
 
 Needs the optional dependency ``cyipopt`` (``pip install jaxlift[ipopt]``).
 """
@@ -58,8 +59,9 @@ class IpoptResult(NamedTuple):
     objective: scaled f(x).  iterations: IPOPT's iteration count.  solve_time_s,
     compile_time_s: wall-clock seconds of the IPOPT run (finding the sparsity pattern included)
     and of jitting and warming up the derivatives (0 when they came from the cache).
-    max_violation: max of |c_eq|, max(c_in, 0) and the bound violation at ``x``.  multipliers: (m,) IPOPT's multipliers of ``c = [c_eq,
-    c_in]`` (``∇f + Jᵀ λ − z_L + z_U = 0``); bound_multipliers: (z_L, z_U), (n,) each.
+    max_violation: max of |c_eq|, max(c_in, 0) and the bound violation at ``x``.  multipliers:
+    (m,) IPOPT's multipliers of ``c = [c_eq, c_in]`` (``∇f + Jᵀ λ − z_L + z_U = 0``);
+    bound_multipliers: (z_L, z_U), (n,) each.
     """
 
     x: np.ndarray
@@ -208,10 +210,12 @@ def solve_ipopt(
         tol, constr_viol_tol, max_iter, print_level: IPOPT's options of those names.
         hessian: ``"exact"`` (JAX Hessian of the Lagrangian) or ``"limited-memory"`` (L-BFGS).
         scaling: IPOPT's ``nlp_scaling_method`` (``"none"``: the problem is already scaled, or
-            ``"gradient-based"``).  structure: ``"sparse"`` (default: IPOPT is given the
-            nonzero pattern of the Jacobian and the Hessian, found at ``x0`` and two random
-            points near it: module docstring) or ``"dense"`` (every entry).  options: further IPOPT options, e.g. ``{"max_wall_time": 60.0}``
-            (IPOPT's option types are strict: reals as floats).
+            ``"gradient-based"``).
+        structure: ``"sparse"`` (default: IPOPT is given the nonzero pattern of the Jacobian and
+            the Hessian, found at ``x0`` and two random points near it: module docstring) or
+            ``"dense"`` (every entry).
+        options: further IPOPT options, e.g. ``{"max_wall_time": 60.0}`` (IPOPT's option types
+            are strict: reals as floats).
     """
     import cyipopt
 
