@@ -3,7 +3,8 @@
 Measures, in one run on this machine: the compile time of the batched solver; the solve time of
 the paper's task after compiling; batch throughput (lifts per second) for the given batch sizes
 on 1 and on all CPU devices; and IPOPT solving the same tasks one by one (same NLP, same start,
-same chain-rule derivatives); with ``--workers N``, each batch also on a local Dask cluster of N
+same chain-rule derivatives, given their nonzero pattern unless ``--ipopt-structure dense``);
+with ``--workers N``, each batch also on a local Dask cluster of N
 worker processes pinned to a core each (what ``build-db --workers N`` starts).  The process's
 thread pools have one thread (``jaxlift.cli.start_cpu_backend``, as the CLI).  Iterations,
 objectives and violations are recorded beside the times.  Prints a Markdown table and writes JSON.
@@ -122,6 +123,12 @@ def main() -> None:
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 8])
     parser.add_argument("--ipopt", type=int, default=8, help="tasks IPOPT solves one by one (0: skip)")
     parser.add_argument(
+        "--ipopt-structure",
+        choices=["sparse", "dense"],
+        default="sparse",
+        help="what IPOPT is given: the nonzero pattern of the Jacobian and Hessian (default) or every entry",
+    )
+    parser.add_argument(
         "--devices", type=int, nargs="+", default=None, help="device counts (default: 1 and all)"
     )
     parser.add_argument(
@@ -179,13 +186,15 @@ def main() -> None:
         record["rows"] += on_workers(args.workers, args.batches, config)
     if args.ipopt:
         tasks = varied_tasks(args.ipopt)
-        solve_tasks(tasks[:1], config, solver="ipopt")  # compile its derivatives
+        options = {"structure": args.ipopt_structure}
+        solve_tasks(tasks[:1], config, solver="ipopt", ipopt_options=options)  # compile its derivatives
         t0 = time.perf_counter()
-        results = solve_tasks(tasks, config, solver="ipopt")
+        results = solve_tasks(tasks, config, solver="ipopt", ipopt_options=options)
         wall = time.perf_counter() - t0
         record["rows"].append(
             {
                 "solver": "ipopt",
+                "structure": args.ipopt_structure,
                 "tasks": len(tasks),
                 "devices": 1,
                 "wall_s": wall,
