@@ -47,14 +47,14 @@ def main() -> None:
     starts = np.asarray(initial_guess(stack_params(params)))
     n, m = problem.n_variables, problem.n_eq + problem.n_ineq
     fns, _ = _compiled(problem, True)
-    jac_rows, _, hess_rows, _ = _sparsity(fns, params[0], starts[0], m, True)
+    jac_rows, _, hess_index = _sparsity(fns, params[0], starts[0], m, True)
     record = {
         "date": date.today().isoformat(),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}",
         "jax": jax.__version__,
         "config": {"n_ctrl": args.n_ctrl, "n_time": args.n_time},
         "jacobian_nonzeros": [int(jac_rows.size), n * m],
-        "hessian_nonzeros": [int(hess_rows.size), n * (n + 1) // 2],
+        "hessian_nonzeros": [int(hess_index.size), n * (n + 1) // 2],
         "tasks": [],
     }
     solve_ipopt(problem, params[0], starts[0], max_iter=2)  # compile the derivatives

@@ -64,7 +64,8 @@ def test_ipopt_sparse_pattern_holds_every_nonzero_and_changes_nothing():
     x0 = np.asarray(initial_guess(jax.tree_util.tree_map(lambda a: np.asarray(a)[None], params))[0])
     fns, _ = _compiled(problem, True)
     m = problem.n_eq + problem.n_ineq
-    jac_rows, jac_cols, hess_rows, hess_cols = _sparsity(fns, params, x0, m, True)
+    jac_rows, jac_cols, hess_index = _sparsity(fns, params, x0, m, True)
+    hess_rows, hess_cols = fns["hess_rows"][hess_index], fns["hess_cols"][hess_index]
     assert jac_rows.size < 0.5 * m * x0.size  # the lifting NLP's Jacobian is mostly zeros
     rng = np.random.default_rng(1)
     for _ in range(2):  # outside the pattern: nothing but rounding (structural zeros summed)

@@ -11,9 +11,10 @@ the default), as a user of IPOPT (or CasADi) would: its sparse linear solver the
 the nonzeros of the KKT matrix.  The pattern is found numerically, per solve: the entries that
 are nonzero at the start or at either of two random points near it (the NLP's functions are
 analytic in x, so an entry that vanishes there vanishes everywhere), with the Hessian's diagonal
-always in.  ``structure="dense"`` hands IPOPT every entry instead (what this module did before).  On the
-lifting NLP's default configuration 17 % of the Jacobian's entries and 41 % of the Hessian's lower
-triangle are nonzero, and IPOPT runs 2-3× faster with the pattern (``experiments/README.md``).
+always in.  ``structure="dense"`` hands IPOPT every entry instead (what this module did before).
+On the lifting NLP's default configuration 17 % of the Jacobian's entries and 41 % of the
+Hessian's lower triangle are nonzero, and IPOPT runs 2-3× faster with the pattern
+(``experiments/README.md``, "IPOPT with the nonzero pattern").
 
 Needs the optional dependency ``cyipopt`` (``pip install jaxlift[ipopt]``).
 """
@@ -122,42 +123,38 @@ def _compiled(problem, hessian: bool):
 
 
 def _sparsity(fns, params, x0, m: int, exact: bool, seed: int = 0):
-    """``(jac_rows, jac_cols, hess_rows, hess_cols)``: the entries of the Jacobian (m, n) and of
-    the Hessian's lower triangle that are nonzero at ``x0`` or at either of two random points
-    near it (with random multipliers for the Hessian; its diagonal always in; None when not
-    ``exact``).  Falls back to every entry where an evaluation is not finite."""
+    """``(jac_rows, jac_cols, hess_index)``: the entries of the Jacobian (m, n) that are nonzero at
+    ``x0`` or at either of two random points near it, and the positions within the Hessian's lower
+    triangle (``fns["hess_rows"]``, ``fns["hess_cols"]``) of those that are (random multipliers;
+    the diagonal always in; None when not ``exact``).  Every entry where an evaluation is not
+    finite."""
     rng = np.random.default_rng(seed)
     n = x0.shape[0]
     points = [x0] + [x0 + 0.1 * (1.0 + np.abs(x0)) * rng.standard_normal(n) for _ in range(2)]
     jac = [np.asarray(fns["jac"](x, params)) for x in points]
-    if exact:
-        hess = [np.asarray(fns["hess"](x, rng.standard_normal(m), 1.0, params)) for x in points]
-    else:
-        hess = []
+    hess = [np.asarray(fns["hess"](x, rng.standard_normal(m), 1.0, params)) for x in points] if exact else []
     if not all(np.all(np.isfinite(a)) for a in jac + hess):
-        jac_rows, jac_cols = (a.ravel() for a in np.indices((m, n)))
-        return jac_rows, jac_cols, fns["hess_rows"] if exact else None, fns["hess_cols"] if exact else None
+        return _dense_pattern(fns, n, m, exact)
     jac_rows, jac_cols = np.nonzero(np.any([a != 0.0 for a in jac], axis=0))
     if not exact:
-        return jac_rows, jac_cols, None, None
-    rows, cols = fns["hess_rows"], fns["hess_cols"]
-    keep = np.any([a != 0.0 for a in hess], axis=0) | (rows == cols)
-    return jac_rows, jac_cols, rows[keep], cols[keep]
+        return jac_rows, jac_cols, None
+    keep = np.any([a != 0.0 for a in hess], axis=0) | (fns["hess_rows"] == fns["hess_cols"])
+    return jac_rows, jac_cols, np.flatnonzero(keep)
+
+
+def _dense_pattern(fns, n: int, m: int, exact: bool):
+    """:func:`_sparsity`'s result with every entry (the Jacobian row-major)."""
+    jac_rows, jac_cols = (a.ravel() for a in np.indices((m, n)))
+    return jac_rows, jac_cols, np.arange(fns["hess_rows"].size) if exact else None
 
 
 class _Nlp:
     """The callbacks ``cyipopt.Problem`` calls, all returning float64 NumPy arrays; ``pattern``:
-    :func:`_sparsity`'s (the entries of the dense Jacobian and Hessian IPOPT is given)."""
+    :func:`_sparsity`'s (the entries of the Jacobian and of the Hessian IPOPT is given)."""
 
     def __init__(self, fns, params, pattern):
         self.fns, self.params, self.iterations = fns, params, 0
-        self.jac_rows, self.jac_cols, self.hess_rows, self.hess_cols = pattern
-        self._hess_keep = None
-        if self.hess_rows is not None:  # positions of the pattern within the full lower triangle
-            n = int(max(fns["hess_rows"].max(), 0)) + 1
-            index = np.full((n, n), -1)
-            index[fns["hess_rows"], fns["hess_cols"]] = np.arange(fns["hess_rows"].size)
-            self._hess_keep = index[self.hess_rows, self.hess_cols]
+        self.jac_rows, self.jac_cols, self.hess_index = pattern
 
     def objective(self, x):
         return float(self.fns["f"](x, self.params))
@@ -183,10 +180,10 @@ class _NlpExact(_Nlp):
     """:class:`_Nlp` with the Lagrangian's Hessian (cyipopt uses L-BFGS when these are absent)."""
 
     def hessianstructure(self):
-        return self.hess_rows, self.hess_cols
+        return self.fns["hess_rows"][self.hess_index], self.fns["hess_cols"][self.hess_index]
 
     def hessian(self, x, lam, obj_factor):
-        return np.asarray(self.fns["hess"](x, lam, obj_factor, self.params))[self._hess_keep]
+        return np.asarray(self.fns["hess"](x, lam, obj_factor, self.params))[self.hess_index]
 
 
 def solve_ipopt(
@@ -241,8 +238,7 @@ def solve_ipopt(
     if structure == "sparse":
         pattern = _sparsity(fns, params, x0, m, exact)
     else:
-        jac_rows, jac_cols = (a.ravel() for a in np.indices((m, n)))  # row-major
-        pattern = (jac_rows, jac_cols, fns.get("hess_rows"), fns.get("hess_cols"))
+        pattern = _dense_pattern(fns, n, m, exact)
     nlp = (_NlpExact if exact else _Nlp)(fns, params, pattern)
     solver = cyipopt.Problem(n=n, m=m, problem_obj=nlp, lb=lo, ub=hi, cl=cl, cu=cu)
     settings = {
