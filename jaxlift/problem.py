@@ -42,7 +42,6 @@ their bound, the box's speed along its path by ``|goal − start| / T``.
 from __future__ import annotations
 
 import dataclasses
-from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -86,16 +85,14 @@ def _jacobian(f, *args, rows: slice = slice(None)):
     return y, tuple(jnp.pad(J, [(start, n - stop)] + [(0, 0)] * (J.ndim - 1)) for J in Js)
 
 
-def _block_hessian(f, P, w, f_rest=None):
+def _block_hessian(f, P, w):
     """Hessian of a block's scalar ``f(P, w)`` w.r.t. (P (3, n): q, q̇, q̈; w (6,): a wrench), as
     ``(H_PP (3, n, 3, n), H_Pw (3, n, 6), H_ww (6, 6))``, for ``f`` of the form of a weighted
-    inverse dynamics: ``f = ½ q̇ᵀ K(q) q̇ + h(q, q̈, w)`` with ``h`` linear in (q̈, w) jointly
-    (τ = M(q) q̈ + c(q, q̇) + g(q) + J(q)ᵀ w, c quadratic in q̇; tips and grasp points depend on q
-    alone).  So the second derivatives vanish among (q̈, w) and between q̇ and (q̈, w); the rows of
-    q come from Hessian-vector products along q (forward over reverse), and ``K = ∂²f/∂q̇²``
-    column by column from plain gradients, ``K e_k = ∇_q̇ f`` at ``q̇ = e_k``.  ``f_rest``: ``f``
-    with every other velocity it depends on set to zero (default ``f``)."""
-    f_rest = f if f_rest is None else f_rest
+    inverse dynamics: ``f = ½ q̇ᵀ K(q) q̇ + l(q) q̇ + h(q, q̈, w)`` with ``h`` linear in (q̈, w)
+    jointly (τ = M(q) q̈ + c(q, q̇) + g(q) + J(q)ᵀ w, c quadratic in q̇; tips and grasp points
+    depend on q alone).  So the second derivatives vanish among (q̈, w) and between q̇ and (q̈, w);
+    the rows of q and of q̇ come from Hessian-vector products along them (forward over reverse, in
+    one batch of 2n directions; of q̇'s only the block ``K = ∂²f/∂q̇²`` is kept)."""
     m = P.shape[1]
     n_P = P.size
     n = n_P + w.shape[0]
@@ -105,8 +102,8 @@ def _block_hessian(f, P, w, f_rest=None):
 
     v = jnp.concatenate([P.ravel(), w])
     eye = jnp.eye(n, dtype=v.dtype)
-    rows = jax.vmap(lambda e: jax.jvp(jax.grad(scalar), (v,), (e,))[1])(eye[:m])  # H[q, :] (m, n)
-    K = jax.vmap(lambda e: jax.grad(lambda qd: f_rest(P.at[1].set(qd), w))(e))(eye[:m, :m])
+    rows = jax.vmap(lambda e: jax.jvp(jax.grad(scalar), (v,), (e,))[1])(eye[: 2 * m])  # H[q and q̇, :]
+    K, rows = rows[m:, m : 2 * m], rows[:m]
     zero = jnp.zeros((m, m), v.dtype)
     H_q = rows[:, :n_P].reshape(m, 3, m)
     H_PP = jnp.stack(  # (d, a, e, b): the rows of q̇ and q̈ are the transposed columns of q's, and K
@@ -587,8 +584,8 @@ class LiftProblem:
     # The Lagrangian's Hessian is then the exact Gauss-Newton part plus Σ ȳᵢ ∇² Yᵢ (ȳ = ∂L/∂Y),
     # block by block.  Each block is rigid-body dynamics: τ = M(q) q̈ + c(q, q̇) + g(q) + Jᵀ(q) w
     # with c quadratic in q̇, the tips and grasp points depend on q alone, w_r = G_r(q)⁻¹ (τ_box −
-    # G_h(q) w) — so only q needs Hessian-vector products; ∂²/∂q̇² comes from gradients and the
-    # rest vanishes (_block_hessian).  The agents' ȳ · τ is evaluated by weighted_inverse_dynamics
+    # G_h(q) w) — so only q and q̇ need Hessian-vector products, and the rest vanishes
+    # (_block_hessian).  The agents' ȳ · τ is evaluated by weighted_inverse_dynamics
     # (one recursion, no torques).  x maps to A and B through the B-spline bases, to w by a scale.
 
     def _bases(self, params: LiftParams):
@@ -621,17 +618,16 @@ class LiftProblem:
 
     def _agent_powers(self, u, params: LiftParams):
         """``y · human(A_h, w)`` and ``y · robot(A_r, w_r)`` of :meth:`_blocks` as functions of
-        ``(A, wrench, y)``, by :meth:`_agent_power`; each with its twin whose DOFs outside ``A``
-        are at rest (:func:`_block_hessian`'s ``f_rest``)."""
+        ``(A, wrench, y)``, by :meth:`_agent_power`."""
         qh, qhd, qhdd, qr, qrd, qrdd, *_ = self._split_inputs(u, params)
         Uh, Ur = jnp.stack([qh, qhd, qhdd]), jnp.stack([qr, qrd, qrdd])
 
         def power(chain, U, free, physical):
-            def f(A, wrench, y, U=U):
+            def f(A, wrench, y):
                 weights = jnp.zeros(chain.n, y.dtype).at[physical].set(y[:-3])
                 return self._agent_power(chain, *U.at[:, free].set(A), wrench, weights, y[-3:])
 
-            return f, partial(f, U=U.at[1].set(0.0))  # the other: the fixed DOFs' velocities zero
+            return f
 
         return (
             power(params.human, Uh, HUMAN_FREE, HUMAN_PHYSICAL),
@@ -729,12 +725,8 @@ class LiftProblem:
         yh_bar, yr_bar, yb_bar = ybar[:13], ybar[13:23], ybar[23:35]
         g_wr = yb_bar[6:] + Jr_wr.T @ yr_bar  # total ∂L/∂w_r: directly (the couples) and via the robot
         w_r = Y[29:35]
-        hPP, hPw, hww = _block_hessian(
-            lambda A, w: human_power[0](A, w, yh_bar), Ah, w, lambda A, w: human_power[1](A, w, yh_bar)
-        )
-        rPP, rPw, rww = _block_hessian(
-            lambda A, w: robot_power[0](A, w, yr_bar), Ar, w_r, lambda A, w: robot_power[1](A, w, yr_bar)
-        )
+        hPP, hPw, hww = _block_hessian(lambda A, w: human_power(A, w, yh_bar), Ah, w)
+        rPP, rPw, rww = _block_hessian(lambda A, w: robot_power(A, w, yr_bar), Ar, w_r)
         yb_total = jnp.concatenate([yb_bar[:6], g_wr])
         bPP, bPw, bww = _block_hessian(lambda B, w: yb_total @ box(B, w), B, w)
 
