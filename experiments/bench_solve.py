@@ -17,6 +17,7 @@ Run it on an otherwise idle machine; the figures in experiments/README.md say wh
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 import platform
@@ -71,6 +72,7 @@ def varied_tasks(n: int, seed: int = 0):
 def summary(results):
     return {
         "converged": sum(r.converged for r in results),
+        "statuses": dict(collections.Counter(r.status for r in results)),
         "iterations_median": statistics.median(r.iterations for r in results),
         "objective": [r.objective for r in results],
         "max_violation": max(r.max_violation for r in results),
