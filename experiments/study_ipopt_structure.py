@@ -24,11 +24,10 @@ from jaxlift.cli import start_cpu_backend
 start_cpu_backend()  # thread pools of one thread, as the CLI
 
 import jax  # noqa: E402
-import numpy as np  # noqa: E402
 from bench_solve import varied_tasks  # noqa: E402
 
-from jaxlift.lift import _jitted  # noqa: E402
-from jaxlift.problem import ProblemConfig, make_params, stack_params  # noqa: E402
+from jaxlift.lift import _inputs  # noqa: E402
+from jaxlift.problem import ProblemConfig  # noqa: E402
 from jaxlift.solvers.ipopt import _compiled, _sparsity, solve_ipopt  # noqa: E402
 from jaxlift.task import paper_task  # noqa: E402
 
@@ -41,10 +40,7 @@ def main() -> None:
     parser.add_argument("--out", default="experiments/results/ipopt_structure.json")
     args = parser.parse_args()
     config = ProblemConfig(n_ctrl=args.n_ctrl, n_time=args.n_time)
-    problem, initial_guess, _ = _jitted(config)
-    tasks = [paper_task()] + varied_tasks(args.tasks - 1)
-    params = [make_params(t) for t in tasks]
-    starts = np.asarray(initial_guess(stack_params(params)))
+    problem, _, params, _, starts, _ = _inputs([paper_task()] + varied_tasks(args.tasks - 1), config)
     n, m = problem.n_variables, problem.n_eq + problem.n_ineq
     fns, _ = _compiled(problem, True)
     jac_rows, _, hess_index = _sparsity(fns, params[0], starts[0], m, True)

@@ -102,8 +102,8 @@ def _block_hessian(f, P, w):
 
     v = jnp.concatenate([P.ravel(), w])
     eye = jnp.eye(n, dtype=v.dtype)
-    rows = jax.vmap(lambda e: jax.jvp(jax.grad(scalar), (v,), (e,))[1])(eye[: 2 * m])  # H[q and q̇, :]
-    K, rows = rows[m:, m : 2 * m], rows[:m]
+    hvp = jax.vmap(lambda e: jax.jvp(jax.grad(scalar), (v,), (e,))[1])(eye[: 2 * m])  # H[q and q̇, :]
+    rows, K = hvp[:m], hvp[m:, m : 2 * m]  # H[q, :] (m, n) and ∂²f/∂q̇² (m, m)
     zero = jnp.zeros((m, m), v.dtype)
     H_q = rows[:, :n_P].reshape(m, 3, m)
     H_PP = jnp.stack(  # (d, a, e, b): the rows of q̇ and q̈ are the transposed columns of q's, and K

@@ -8,7 +8,6 @@ import textwrap
 from pathlib import Path
 
 import h5py
-import jax
 import numpy as np
 import pytest
 from conftest import CACHE
@@ -55,13 +54,10 @@ def test_ipopt_sparse_pattern_holds_every_nonzero_and_changes_nothing():
     rounding: entries that are zero by structure but sums of cancelling terms); with it IPOPT
     takes the same steps as with every entry given (the same iterations and objective)."""
     pytest.importorskip("cyipopt")
-    from jaxlift.lift import _jitted
-    from jaxlift.problem import make_params
+    from jaxlift.lift import _inputs
     from jaxlift.solvers.ipopt import _compiled, _sparsity, solve_ipopt
 
-    problem, initial_guess, _ = _jitted(SMALL)
-    params = make_params(paper_variants()[0])
-    x0 = np.asarray(initial_guess(jax.tree_util.tree_map(lambda a: np.asarray(a)[None], params))[0])
+    problem, _, (params,), _, (x0,), _ = _inputs(paper_variants()[:1], SMALL)
     fns, _ = _compiled(problem, True)
     m = problem.n_eq + problem.n_ineq
     jac_rows, jac_cols, hess_index = _sparsity(fns, params, x0, m, True)
