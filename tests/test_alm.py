@@ -234,8 +234,10 @@ def test_equality_scaling_solves_nearly_dependent_equalities():
     Warm-started from that solution's duals (mapped into the scaled equalities by Lᵀ), the solve
     ends within three iterations at the same point."""
     a, functions = nearly_dependent(1e-3)
-    plain = _solve_from(functions, alm.Settings(equality_scaling=None, max_iterations=300), jnp.zeros(3))
-    forced = alm.Settings(equality_scaling=1e-8, equality_scaling_below=1.0, max_iterations=300)
+    # the augmented Lagrangian throughout (no Newton phase), whose penalty the scaling is for
+    al = {"newton_barrier": None, "max_iterations": 300}
+    plain = _solve_from(functions, alm.Settings(equality_scaling=None, **al), jnp.zeros(3))
+    forced = alm.Settings(equality_scaling=1e-8, equality_scaling_below=1.0, **al)
     scaled = _solve_from(functions, forced, jnp.zeros(3))
     assert int(plain.status) == int(scaled.status) == alm.CONVERGED
     assert float(plain.penalty) >= 1e5 and float(scaled.penalty) == alm.Settings().penalty_init
@@ -253,8 +255,8 @@ def test_equality_scaling_is_decided_per_instance_by_the_conditioning_at_x0():
     """An instance whose J_c has σ_min/σ_max below ``equality_scaling_below`` (default 1e-4) at x0
     is preconditioned — ρ stays at its start where the plain solve's grows — and a
     well-conditioned one runs exactly as without the preconditioner (same iterates, bit for bit)."""
-    settings = alm.Settings(equality_scaling=1e-12, max_iterations=300)
-    plain = alm.Settings(equality_scaling=None, max_iterations=300)
+    settings = alm.Settings(equality_scaling=1e-12, max_iterations=300, newton_barrier=None)
+    plain = alm.Settings(equality_scaling=None, max_iterations=300, newton_barrier=None)
     x0 = jnp.array([0.2, -0.3, 0.1])
     a, ill = nearly_dependent(1e-4)
     auto = _solve_from(ill, settings, x0)
@@ -268,3 +270,26 @@ def test_equality_scaling_is_decided_per_instance_by_the_conditioning_at_x0():
     assert int(one.status) == alm.CONVERGED
     for name in ("x", "lam", "z", "objective", "iterations", "penalty"):
         np.testing.assert_array_equal(np.asarray(getattr(one, name)), np.asarray(getattr(other, name)))
+
+
+def test_newton_phase_solves_the_equalities_with_their_multipliers():
+    """Once μ and the violation are small the equalities' multipliers join the Newton system
+    (phase 1): on nearly dependent rows (σ_min/σ_max ≈ 4e-4, not preconditioned) that reaches
+    the true solution in fewer iterations than the augmented Lagrangian alone, whose penalty
+    has to grow to 1e6 and which stops 7e-4 away; the returned ``lam + penalty · c`` are KKT
+    multipliers of ``c``.  With a fallback threshold no δ stays under (phase 2, the augmented
+    Lagrangian again from the Newton phase's multipliers) the solve still converges there."""
+    a, functions = nearly_dependent(1e-3)
+    al = _solve_from(functions, alm.Settings(max_iterations=300, newton_barrier=None), jnp.zeros(3))
+    newton = _solve_from(functions, alm.Settings(max_iterations=300), jnp.zeros(3))
+    assert int(al.status) == int(newton.status) == alm.CONVERGED
+    assert int(al.phase) == 0 and int(newton.phase) == 1
+    assert int(newton.iterations) < int(al.iterations)
+    assert np.asarray(newton.x) == pytest.approx([1 / 3, 1 / 3, 1 / 3], abs=1e-8)
+    assert _dual_residual(functions, a, newton) <= 1e-9
+    assert float(newton.penalty) < float(al.penalty)
+
+    back = _solve_from(functions, alm.Settings(max_iterations=300, newton_fallback=-1.0), jnp.zeros(3))
+    assert int(back.status) == alm.CONVERGED and int(back.phase) == 2
+    assert np.asarray(back.x) == pytest.approx([1 / 3, 1 / 3, 1 / 3], abs=1e-5)
+    assert _dual_residual(functions, a, back) <= 1e-6

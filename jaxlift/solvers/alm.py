@@ -34,6 +34,24 @@ by the fraction-to-the-boundary rule and accepted by a backtracking line search 
 filter (reduce ``θ = ‖G + s‖₁`` or ``φ = Φ − μ Σ log s``; Armijo on φ near feasibility); μ
 follows the Fiacco-McCormick rule ``μ ← max(μ_min, min(0.2 μ, μ^1.5))``.
 
+**Endgame: Newton steps on the equalities.**  The augmented Lagrangian moves λ only when an
+inner problem is solved, and on the lifting NLP the inner problems near the solution crawl (the
+violation sat at ~4e-4 for hundreds of iterations while the inner KKT error wandered,
+``experiments/README.md``).  So once μ ≤ ``Settings.newton_barrier`` and the violation ≤
+``Settings.newton_violation`` (phase 1) the multipliers of c̃ join the Newton system, as in
+IPOPT: ``[H J̃ᵀ; J̃ 0] [dx; dλ] = [rhs; −c̃]`` with ``H = W + ρ' J̃ᵀJ̃ + δI`` (ρ' = max(ρ,
+``newton_penalty``); adding ρ' J̃ᵀ × the second row to the first changes no step, and makes H
+positive definite wherever the Hessian is on the null space of J̃ and ρ' is large enough), solved
+by the Schur complement ``J̃ H⁻¹ J̃ᵀ`` (m_eq × m_eq) with H's Cholesky factor; λ ← λ + α dλ every
+iteration.  The line search is then IPOPT's: θ = ‖c‖₁ + ‖G + s‖₁, φ = f − μ Σ log s, Armijo
+on φ under its switching condition; δ starts from 0 after every step; a preconditioned instance
+refactors L at every iteration.  From far away the Newton multipliers of nearly dependent rows
+run away (tried from the start on the default configuration: y ~ 1e20, δ ~ 1e24 within 20
+iterations); so the phase starts only near feasibility, and where δ exceeds
+``Settings.newton_fallback`` it ends for good (phase 2: the augmented Lagrangian again, from λ
+with λ + ρc̃ = the Newton multipliers).  On the lifting NLP the phase takes the paper's task from
+~400 iterations to ~115.
+
 Why not the textbook PHR augmented Lagrangian on the inequalities too: on the lifting NLP its
 inner problems are only C¹ across hundreds of active torque, couple and bound constraints, and
 Levenberg-Marquardt / Newton / L-BFGS inner solves stalled at violations of ~1e-4 (measured,
@@ -123,6 +141,16 @@ class Settings(NamedTuple):
     equality_scaling_below: precondition an instance whose J_c at ``x0`` has σ_min/σ_max below
         this (default 1e-4: the default configuration's ~2e-6 is below, the small
         configuration's (6 / 5) ~3e-3 is not and it runs as without the preconditioner).
+    newton_barrier, newton_violation: the switch to Newton steps on the equalities (module
+        docstring, "Endgame"): once μ ≤ ``newton_barrier`` and the violation ≤
+        ``newton_violation`` after a step, the multipliers of ``c`` become variables of the
+        Newton system (a primal-dual interior-point step, as IPOPT's) instead of waiting for
+        the augmented-Lagrangian updates.  None: never (the plain augmented Lagrangian).
+    newton_fallback: back to the augmented Lagrangian for good when δ exceeds this in the
+        Newton phase (the multipliers of nearly dependent equalities running away).
+    newton_penalty: the Newton phase's matrix is ``W + ρ' J̃ᵀJ̃`` with ρ' = max(ρ, this): the
+        step does not depend on ρ', but the larger it is, the fewer directions off the
+        equalities' null space need δ for a positive definite matrix.
     """
 
     tol_violation: float = 1e-6
@@ -145,6 +173,10 @@ class Settings(NamedTuple):
     equality_scaling: float | None = 1e-3
     equality_scaling_below: float = 1e-4
     regularization_growth: float = 8.0
+    newton_barrier: float | None = 1e-5
+    newton_violation: float = 1e-3
+    newton_fallback: float = 10.0
+    newton_penalty: float = 1e4
 
 
 class State(NamedTuple):
@@ -157,7 +189,8 @@ class State(NamedTuple):
     Newton iterations.  eq_violation_last: ``‖c‖∞`` at the last update.  regularization: the last
     δ.  theta_init: the first slack infeasibility.  acceptable_count: iterations in a row at the
     acceptable level (``Settings.tol_acceptable``).  halvings: how often the line search halved
-    the last step.
+    the last step.  phase: 0 augmented Lagrangian, 1 Newton steps on the equalities, 2 back to
+    the augmented Lagrangian for good (``Settings.newton_fallback``).
     """
 
     x: jax.Array
@@ -177,6 +210,7 @@ class State(NamedTuple):
     theta_init: jax.Array
     acceptable_count: jax.Array
     halvings: jax.Array
+    phase: jax.Array | int = 0
 
 
 class Duals(NamedTuple):
@@ -415,6 +449,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
     # the equalities the solver works on: c̃ = L⁻¹ c (module docstring); L is carried
     raw0 = raw_first_order(x0)
     preconditioned = settings.equality_scaling is not None
+    newton_possible = settings.newton_barrier is not None and raw0[2].shape[0] > 0
     # whether this instance's equalities are preconditioned is decided once, at x0
     scaling_on = _ill_conditioned(raw0[4], settings.equality_scaling_below) if preconditioned else None
     L0 = _equality_scaling(raw0[4], settings.equality_scaling, scaling_on)
@@ -435,12 +470,15 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         f, grad, c, G, Jc, JG, parts = raw
         return f, grad, scaled(c, L), G, scaled(Jc, L), JG, parts
 
-    def kkt(grad, c, G, Jc, JG, lam, rho, z, s, mus):
-        """The inner problem's KKT errors at each barrier value in ``mus`` (dual and
-        complementarity scaled as IPOPT does); the dual residual is computed once."""
-        dual = grad + Jc.T @ (lam + rho * c) + JG.transpose_times(z)
+    def kkt(grad, G, Jc, JG, nu, z, s, mus, eq_error):
+        """The KKT errors at each barrier value in ``mus`` (dual and complementarity scaled as
+        IPOPT does) with equality multipliers ``nu`` (of the c the solver works on) and
+        ``eq_error`` (0, or ``‖c‖∞`` where the equalities are part of the Newton system); the
+        dual residual is computed once."""
+        dual = grad + Jc.T @ nu + JG.transpose_times(z)
         scale = jnp.maximum(100.0, jnp.mean(jnp.abs(z))) / 100.0
         base = jnp.maximum(jnp.max(jnp.abs(dual)) / scale, jnp.max(jnp.abs(G + s)))
+        base = jnp.maximum(base, eq_error)
         return [jnp.maximum(base, jnp.max(jnp.abs(s * z - mu)) / scale) for mu in mus]
 
     def step(carry):
@@ -450,19 +488,45 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         x, s, z, lam = state.x, state.s, state.z, state.lam
         rho, mu = state.penalty, state.barrier
         m_g = G.shape[0] - 2 * n
+        # Newton phase: lam are the multipliers themselves (of c̃), else the AL's estimates
+        newton = state.phase == 1
+        rho = jnp.where(newton, jnp.maximum(rho, settings.newton_penalty), rho)
         lam_shift = lam + rho * c
         sigma = z / s
-        W = _newton_matrix(functions, x, multiplier_of_c(lam_shift, L_eq), z[:m_g], sigma, JG, params, parts)
+        hessian_multipliers = multiplier_of_c(jnp.where(newton, lam, lam_shift), L_eq)
+        W = _newton_matrix(functions, x, hessian_multipliers, z[:m_g], sigma, JG, params, parts)
         W = W + rho * Jc.T @ Jc
-        r_d = grad + Jc.T @ lam_shift + JG.transpose_times(z)
         r_g = G + s
         r_s = s * z - mu
-        rhs = -r_d - JG.transpose_times((z * r_g - r_s) / s)
+        # the same right-hand side in both phases: in the Newton phase ρ J̃ᵀ (J̃ dx + c̃) = 0,
+        # added to the first block row, augments the matrix by ρ J̃ᵀJ̃ without changing the step
+        rhs = -(grad + Jc.T @ lam_shift + JG.transpose_times(z)) - JG.transpose_times((z * r_g - r_s) / s)
 
+        # in the Newton phase IPOPT's rule throughout (δ = 0 first): its cut steps come from the
+        # curvature of c, not from a poor quadratic model
         delta, L = _regularized_cholesky(
-            W, state.regularization, state.halvings == 0, settings.regularization_growth
+            W, state.regularization, (state.halvings == 0) | newton, settings.regularization_growth
         )
         dx = jax.scipy.linalg.cho_solve((L, True), rhs)
+
+        def newton_step():
+            """(dx, dλ) of ``[H J̃ᵀ; J̃ 0] [dx; dλ] = [rhs; −c̃]`` by the Schur complement
+            ``S = J̃ H⁻¹ J̃ᵀ`` (H = W + ρ J̃ᵀJ̃ + δI factored as L Lᵀ)."""
+            # L⁻¹ J̃ᵀ one column at a time: a triangular solve with many right-hand sides may be
+            # split over OpenBLAS's threads, or not, depending on what else runs (the last bits
+            # then depend on the load); single ones never are
+            A = jax.lax.map(lambda row: jax.scipy.linalg.solve_triangular(L, row, lower=True), Jc)
+            S = A @ A.T
+            L_S = jnp.linalg.cholesky(S)
+            ridge = 1e-8 * jnp.trace(S) / S.shape[0] * jnp.eye(S.shape[0], dtype=S.dtype)
+            L_S = jnp.where(jnp.all(jnp.isfinite(L_S)), L_S, jnp.linalg.cholesky(S + ridge))
+            dlam = jax.scipy.linalg.cho_solve((L_S, True), Jc @ dx + c)
+            return dx - jax.scipy.linalg.cho_solve((L, True), Jc.T @ dlam), dlam
+
+        if newton_possible:
+            dx, dlam = jax.lax.cond(newton, newton_step, lambda: (dx, jnp.zeros_like(c)))
+        else:
+            dlam = jnp.zeros_like(c)
         JG_dx = JG.times(dx)
         ds = -r_g - JG_dx
         dz = sigma * JG_dx + (z * r_g - r_s) / s
@@ -476,15 +540,21 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         alpha_p = max_step(s, ds)
         alpha_d = max_step(z, dz)
 
-        # line search over the halvings of the step: accept one that reduces the slack
-        # infeasibility θ or the barrier function φ (a filter holding only the current iterate);
-        # near feasibility φ must satisfy Armijo
+        # line search over the halvings of the step: accept one that reduces the infeasibility
+        # θ or the barrier function φ (a filter holding only the current iterate); near
+        # feasibility φ must satisfy Armijo.  AL phase: θ = ‖G + s‖₁, φ includes the penalty;
+        # Newton phase (IPOPT's): θ = ‖c‖₁ + ‖G + s‖₁, φ = f − μ Σ log s, Armijo under IPOPT's
+        # switching condition
         def barrier_function(f, c, s):
-            return f + lam @ c + 0.5 * rho * (c @ c) - mu * jnp.sum(jnp.log(s))
+            penalty_terms = jnp.where(newton, 0.0, lam @ c + 0.5 * rho * (c @ c))
+            return f + penalty_terms - mu * jnp.sum(jnp.log(s))
 
-        theta0 = jnp.sum(jnp.abs(r_g))
+        def infeasibility(c_raw, r_g):
+            return jnp.sum(jnp.abs(r_g)) + jnp.where(newton, jnp.sum(jnp.abs(c_raw)), 0.0)
+
+        theta0 = infeasibility(unscaled(c, L_eq), r_g)
         phi0 = barrier_function(f, c, s)
-        slope = (grad + Jc.T @ lam_shift) @ dx - mu * jnp.sum(ds / s)
+        slope = (grad + jnp.where(newton, 0.0, 1.0) * (Jc.T @ lam_shift)) @ dx - mu * jnp.sum(ds / s)
         alphas = alpha_p * 0.5 ** jnp.arange(settings.line_search_steps, dtype=x.dtype)
 
         def trial(alpha):
@@ -492,14 +562,16 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
             ft, ct, gt = _values(functions, xt, params)
             Gt = jnp.concatenate([gt, bounds(xt)])
             st = s + alpha * ds
-            return jnp.sum(jnp.abs(Gt + st)), barrier_function(ft, scaled(ct, L_eq), st)
+            return infeasibility(ct, Gt + st), barrier_function(ft, scaled(ct, L_eq), st)
 
-        small = theta0 <= 1e-6 * jnp.maximum(1.0, state.theta_init)
+        scale_theta = jnp.maximum(1.0, state.theta_init)
+        small = theta0 <= jnp.where(newton, 1e-4, 1e-6) * scale_theta
 
         def accepted(alpha, theta, phi):
             armijo = phi <= phi0 + 1e-4 * alpha * slope
             filter_ok = (theta <= (1.0 - 1e-5) * theta0) | (phi <= phi0 - 1e-5 * theta0)
-            ok = jnp.where(small & (slope < 0.0), armijo, filter_ok)
+            switching = alpha * jnp.maximum(-slope, 0.0) ** 2.3 > theta0**1.1
+            ok = jnp.where(small & (slope < 0.0) & (switching | ~newton), armijo, filter_ok)
             return ok & jnp.isfinite(theta) & jnp.isfinite(phi) & (theta <= jnp.maximum(1e4, 10.0 * theta0))
 
         def search(carry):
@@ -519,6 +591,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         x_new = x + alpha * dx
         s_new = s + alpha * ds
         z_new = z + jnp.where(finite_step, alpha_d, 0.0) * dz
+        lam_step = lam + alpha * jnp.where(finite_step, dlam, 0.0)
         raw_new = raw_first_order(x_new)
         first_new = scale_first_order(raw_new, L_eq)
         f_n, grad_n, c_n, G_n, Jc_n, JG_n, _ = first_new
@@ -526,10 +599,14 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         s_new = jnp.maximum(s_new, jnp.maximum(-G_n, 1e-14))
         z_new = jnp.clip(z_new, mu / (1e10 * s_new), 1e10 * mu / s_new)
 
-        # at μ, and the original problem's (μ = 0; its equality multipliers are λ + ρc)
-        error_mu, error_0 = kkt(grad_n, c_n, G_n, Jc_n, JG_n, lam, rho, z_new, s_new, (mu, 0.0))
+        # at μ, and the original problem's (μ = 0; its equality multipliers are λ + ρc in the AL
+        # phase, the Newton step's in the Newton phase)
+        rho = state.penalty  # the AL's ρ from here on (the Newton phase's ρ' only shaped the step)
+        nu = jnp.where(newton, lam_step, lam + rho * c_n)
+        eq_error = jnp.where(newton, jnp.max(jnp.abs(raw_new[2]), initial=0.0), 0.0)
+        error_mu, error_0 = kkt(grad_n, G_n, Jc_n, JG_n, nu, z_new, s_new, (mu, 0.0), eq_error)
         # the KKT multipliers of c this test used (before λ and ρ are updated below)
-        kkt_multipliers = multiplier_of_c(lam + rho * c_n, L_eq)
+        kkt_multipliers = multiplier_of_c(nu, L_eq)
         violation = _violation(raw_new[2], G_n)
         iterations = state.iterations + 1
 
@@ -542,11 +619,11 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         # and, where ‖c‖ did not shrink enough, ρ
         c_norm = jnp.max(jnp.abs(c_n), initial=0.0)
         omega = jnp.maximum(settings.tol_stationarity, 0.1 * jnp.minimum(1.0, c_norm))
-        multipliers_done = barrier_done | (error_mu <= omega)
+        multipliers_done = (barrier_done | (error_mu <= omega)) & ~newton
         lam_next = jnp.clip(lam + rho * c_n, -settings.multiplier_max, settings.multiplier_max)
         grow_rho = (c_norm > settings.shrink * state.eq_violation_last) & (c_norm > settings.tol_violation)
         rho_next = jnp.where(grow_rho, jnp.minimum(rho * settings.penalty_factor, settings.penalty_max), rho)
-        lam = jnp.where(multipliers_done, lam_next, lam)
+        lam = jnp.where(multipliers_done, lam_next, jnp.where(newton, lam_step, lam))
         rho = jnp.where(multipliers_done, rho_next, rho)
         eq_last = jnp.where(multipliers_done, c_norm, state.eq_violation_last)
         mu = jnp.where(barrier_done, mu_next, mu)
@@ -561,8 +638,19 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
                 return L_new, lam_new, rescaled, jnp.max(jnp.abs(rescaled[2]), initial=0.0)
 
             L_eq, lam, first_new, eq_last = jax.lax.cond(
-                multipliers_done & scaling_on, refactor, lambda: (L_eq, lam, first_new, eq_last)
+                (multipliers_done | newton) & scaling_on, refactor, lambda: (L_eq, lam, first_new, eq_last)
             )
+        # into the Newton phase with the KKT multipliers just tested (in the current L's terms);
+        # out of it for good when δ runs away, with λ such that λ + ρc̃ are its multipliers
+        phase = state.phase
+        if newton_possible:
+            near = (mu <= settings.newton_barrier) & (violation <= settings.newton_violation)
+            to_newton = (phase == 0) & near
+            back = newton & ((delta > settings.newton_fallback) | ~jnp.all(jnp.isfinite(lam)))
+            lam_newton = L_eq.T @ kkt_multipliers if preconditioned else kkt_multipliers
+            lam_back = jnp.where(jnp.all(jnp.isfinite(lam)), lam - rho * first_new[2], 0.0)
+            lam = jnp.where(to_newton, lam_newton, jnp.where(back, lam_back, lam))
+            phase = jnp.where(to_newton, 1, jnp.where(back, 2, phase))
 
         finite = jnp.isfinite(f_n) & jnp.all(jnp.isfinite(x_new)) & jnp.isfinite(violation)
         feasible = violation <= settings.tol_violation
@@ -590,12 +678,13 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         )
         if DEBUG:  # λ, ρ, μ as updated by this iteration; dual, comp scaled as in kkt()
             z_scale = jnp.maximum(100.0, jnp.mean(jnp.abs(z_new))) / 100.0
-            dual_n = grad_n + Jc_n.T @ (lam + rho * c_n) + JG_n.transpose_times(z_new)
+            dual_n = grad_n + Jc_n.T @ nu + JG_n.transpose_times(z_new)
             jax.debug.print(
-                "it {i} f {f:.6f} viol {v:.2e} kkt_mu {e:.2e} kkt {k:.2e} mu {m:.1e} rho {r:.1e} "
+                "it {i} phase {ph} f {f:.6f} viol {v:.2e} kkt_mu {e:.2e} kkt {k:.2e} mu {m:.1e} rho {r:.1e} "
                 "alpha {a:.2e} alpha_d {ad:.2e} delta {d:.1e} dual {du:.1e} comp {co:.1e} slack {sl:.1e} "
                 "ceq {ce:.1e}",
                 i=iterations,
+                ph=phase,
                 f=f_n,
                 v=violation,
                 e=error_mu,
@@ -628,6 +717,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
             theta_init=state.theta_init,
             acceptable_count=acceptable,
             halvings=tried - 1,
+            phase=phase,
         )
         return (new_state, first_new, kkt_multipliers, L_eq) if preconditioned else (new_state, first_new)
 
@@ -661,16 +751,17 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         theta_init=jnp.sum(jnp.abs(G0 + s0)),
         acceptable_count=jnp.asarray(0),
         halvings=jnp.asarray(0),
+        phase=jnp.asarray(0),
     )
     carry = (initial, first0, jnp.zeros_like(c0), L0) if preconditioned else (initial, first0)
     state, last, *extra = jax.lax.while_loop(lambda carry: carry[0].status == RUNNING, step, carry)
-    if not preconditioned:
-        return state
+    if not preconditioned:  # reported such that lam + penalty · c are the KKT multipliers
+        return state._replace(lam=jnp.where(state.phase == 1, state.lam - state.penalty * last[2], state.lam))
     # lam for c itself, such that lam + penalty · c are the KKT multipliers of c the last
     # convergence test used (an instance left unscaled returns what the plain solver would)
     nu, L_last = extra
     lam = nu - state.penalty * unscaled(last[2], L_last)
-    return state._replace(lam=jnp.where(scaling_on, lam, state.lam))
+    return state._replace(lam=jnp.where(scaling_on | (state.phase == 1), lam, state.lam))
 
 
 def _ill_conditioned(Jc, below: float):
