@@ -278,7 +278,8 @@ def test_newton_phase_solves_the_equalities_with_their_multipliers():
     the true solution in fewer iterations than the augmented Lagrangian alone, whose penalty
     has to grow to 1e6 and which stops 7e-4 away; the returned ``lam + penalty · c`` are KKT
     multipliers of ``c``.  With a fallback threshold no δ stays under (phase 2, the augmented
-    Lagrangian again from the Newton phase's multipliers) the solve still converges there."""
+    Lagrangian again from the Newton phase's multipliers, and no second try: that needs δ ≤
+    threshold / 10) the solve still converges there."""
     a, functions = nearly_dependent(1e-3)
     al = _solve_from(functions, alm.Settings(max_iterations=300, newton_barrier=None), jnp.zeros(3))
     newton = _solve_from(functions, alm.Settings(max_iterations=300), jnp.zeros(3))

@@ -48,8 +48,9 @@ on φ under its switching condition; δ starts from 0 after every step; a precon
 refactors L at every iteration.  From far away the Newton multipliers of nearly dependent rows
 run away (tried from the start on the default configuration: y ~ 1e20, δ ~ 1e24 within 20
 iterations); so the phase starts only near feasibility, and where δ exceeds
-``Settings.newton_fallback`` it ends for good (phase 2: the augmented Lagrangian again, from λ
-with λ + ρc̃ = the Newton multipliers).  On the lifting NLP the phase takes the paper's task from
+``Settings.newton_fallback`` it ends (the augmented Lagrangian again, from λ with λ + ρc̃ = the
+Newton multipliers) until the switch's conditions hold again with δ ≤ ``newton_fallback`` / 10,
+for ``Settings.newton_tries`` phases at most.  On the lifting NLP the phase takes the paper's task from
 ~400 iterations to ~115.
 
 Why not the textbook PHR augmented Lagrangian on the inequalities too: on the lifting NLP its
@@ -146,8 +147,11 @@ class Settings(NamedTuple):
         ``newton_violation`` after a step, the multipliers of ``c`` become variables of the
         Newton system (a primal-dual interior-point step, as IPOPT's) instead of waiting for
         the augmented-Lagrangian updates.  None: never (the plain augmented Lagrangian).
-    newton_fallback: back to the augmented Lagrangian for good when δ exceeds this in the
-        Newton phase (the multipliers of nearly dependent equalities running away).
+    newton_fallback: back to the augmented Lagrangian when δ exceeds this in the Newton phase
+        (the multipliers of nearly dependent equalities running away, or a region where the
+        Hessian is far from convex on the equalities' null space).
+    newton_tries: Newton phases at most; after a fallback the next starts when the switch's
+        conditions hold again with δ ≤ ``newton_fallback`` / 10.
     newton_penalty: the Newton phase's matrix is ``W + ρ' J̃ᵀJ̃`` with ρ' = max(ρ, this): the
         step does not depend on ρ', but the larger it is, the fewer directions off the
         equalities' null space need δ for a positive definite matrix.
@@ -177,6 +181,7 @@ class Settings(NamedTuple):
     newton_violation: float = 1e-3
     newton_fallback: float = 10.0
     newton_penalty: float = 1e4
+    newton_tries: int = 3
 
 
 class State(NamedTuple):
@@ -189,8 +194,9 @@ class State(NamedTuple):
     Newton iterations.  eq_violation_last: ``‖c‖∞`` at the last update.  regularization: the last
     δ.  theta_init: the first slack infeasibility.  acceptable_count: iterations in a row at the
     acceptable level (``Settings.tol_acceptable``).  halvings: how often the line search halved
-    the last step.  phase: 0 augmented Lagrangian, 1 Newton steps on the equalities, 2 back to
-    the augmented Lagrangian for good (``Settings.newton_fallback``).
+    the last step.  phase: even: augmented Lagrangian, odd: Newton steps on the equalities
+    (0 before the first Newton phase, 2 after its fallback, 3 in the second, ...:
+    ``Settings.newton_tries``).
     """
 
     x: jax.Array
@@ -489,7 +495,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         rho, mu = state.penalty, state.barrier
         m_g = G.shape[0] - 2 * n
         # Newton phase: lam are the multipliers themselves (of c̃), else the AL's estimates
-        newton = state.phase == 1
+        newton = state.phase % 2 == 1
         rho = jnp.where(newton, jnp.maximum(rho, settings.newton_penalty), rho)
         lam_shift = lam + rho * c
         sigma = z / s
@@ -641,16 +647,17 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
                 (multipliers_done | newton) & scaling_on, refactor, lambda: (L_eq, lam, first_new, eq_last)
             )
         # into the Newton phase with the KKT multipliers just tested (in the current L's terms);
-        # out of it for good when δ runs away, with λ such that λ + ρc̃ are its multipliers
+        # out of it when δ runs away, with λ such that λ + ρc̃ are its multipliers
         phase = state.phase
         if newton_possible:
             near = (mu <= settings.newton_barrier) & (violation <= settings.newton_violation)
-            to_newton = (phase == 0) & near
+            near = near & (delta <= 0.1 * settings.newton_fallback)
+            to_newton = (phase % 2 == 0) & (phase < 2 * settings.newton_tries) & near
             back = newton & ((delta > settings.newton_fallback) | ~jnp.all(jnp.isfinite(lam)))
             lam_newton = L_eq.T @ kkt_multipliers if preconditioned else kkt_multipliers
             lam_back = jnp.where(jnp.all(jnp.isfinite(lam)), lam - rho * first_new[2], 0.0)
             lam = jnp.where(to_newton, lam_newton, jnp.where(back, lam_back, lam))
-            phase = jnp.where(to_newton, 1, jnp.where(back, 2, phase))
+            phase = jnp.where(to_newton | back, phase + 1, phase)
 
         finite = jnp.isfinite(f_n) & jnp.all(jnp.isfinite(x_new)) & jnp.isfinite(violation)
         feasible = violation <= settings.tol_violation
@@ -756,12 +763,13 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
     carry = (initial, first0, jnp.zeros_like(c0), L0) if preconditioned else (initial, first0)
     state, last, *extra = jax.lax.while_loop(lambda carry: carry[0].status == RUNNING, step, carry)
     if not preconditioned:  # reported such that lam + penalty · c are the KKT multipliers
-        return state._replace(lam=jnp.where(state.phase == 1, state.lam - state.penalty * last[2], state.lam))
+        newton = state.phase % 2 == 1
+        return state._replace(lam=jnp.where(newton, state.lam - state.penalty * last[2], state.lam))
     # lam for c itself, such that lam + penalty · c are the KKT multipliers of c the last
     # convergence test used (an instance left unscaled returns what the plain solver would)
     nu, L_last = extra
     lam = nu - state.penalty * unscaled(last[2], L_last)
-    return state._replace(lam=jnp.where(scaling_on | (state.phase == 1), lam, state.lam))
+    return state._replace(lam=jnp.where(scaling_on | (state.phase % 2 == 1), lam, state.lam))
 
 
 def _ill_conditioned(Jc, below: float):
