@@ -116,7 +116,7 @@ class Settings(NamedTuple):
     tol_stationarity: KKT error (scaled ∞-norm of the Lagrangian's gradient and of ``s z``) at
         convergence.
     max_iterations: Newton iterations before ``iteration_limit`` (default 1000: the lifting NLP's
-        default configuration takes 229-713 on the paper's task and 8 varied ones).
+        default configuration takes 105-540 on the paper's task and 64 varied ones).
     penalty_init, penalty_factor, penalty_max: start, growth and cap of the equality penalty ρ.
     shrink: ``‖c‖∞`` must fall below ``shrink`` × its value at the last update, else ρ grows.
     multiplier_max: safeguard on ``|λ|``.
