@@ -277,9 +277,9 @@ def test_newton_phase_solves_the_equalities_with_their_multipliers():
     (phase 1): on nearly dependent rows (σ_min/σ_max ≈ 4e-4, not preconditioned) that reaches
     the true solution in fewer iterations than the augmented Lagrangian alone, whose penalty
     has to grow to 1e6 and which stops 7e-4 away; the returned ``lam + penalty · c`` are KKT
-    multipliers of ``c``.  With a fallback threshold no δ stays under (phase 2, the augmented
-    Lagrangian again from the Newton phase's multipliers, and no second try: that needs δ ≤
-    threshold / 10) the solve still converges there."""
+    multipliers of ``c``.  With a fallback threshold no δ stays under and one try, the Newton
+    phase falls back at once (phase 2: the augmented Lagrangian again, from its multipliers, for
+    good) and the solve still converges there."""
     a, functions = nearly_dependent(1e-3)
     al = _solve_from(functions, alm.Settings(max_iterations=300, newton_barrier=None), jnp.zeros(3))
     newton = _solve_from(functions, alm.Settings(max_iterations=300), jnp.zeros(3))
@@ -290,7 +290,8 @@ def test_newton_phase_solves_the_equalities_with_their_multipliers():
     assert _dual_residual(functions, a, newton) <= 1e-9
     assert float(newton.penalty) < float(al.penalty)
 
-    back = _solve_from(functions, alm.Settings(max_iterations=300, newton_fallback=-1.0), jnp.zeros(3))
+    once = alm.Settings(max_iterations=300, newton_fallback=-1.0, newton_tries=1)
+    back = _solve_from(functions, once, jnp.zeros(3))
     assert int(back.status) == alm.CONVERGED and int(back.phase) == 2
     assert np.asarray(back.x) == pytest.approx([1 / 3, 1 / 3, 1 / 3], abs=1e-5)
     assert _dual_residual(functions, a, back) <= 1e-6

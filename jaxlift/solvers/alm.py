@@ -34,24 +34,24 @@ by the fraction-to-the-boundary rule and accepted by a backtracking line search 
 filter (reduce ``θ = ‖G + s‖₁`` or ``φ = Φ − μ Σ log s``; Armijo on φ near feasibility); μ
 follows the Fiacco-McCormick rule ``μ ← max(μ_min, min(0.2 μ, μ^1.5))``.
 
-**Endgame: Newton steps on the equalities.**  The augmented Lagrangian moves λ only when an
-inner problem is solved, and on the lifting NLP the inner problems near the solution crawl (the
+**Endgame: Newton steps on the equalities.** The augmented Lagrangian moves λ only when an inner
+problem is solved, and on the lifting NLP the inner problems near the solution crawl (the
 violation sat at ~4e-4 for hundreds of iterations while the inner KKT error wandered,
-``experiments/README.md``).  So once μ ≤ ``Settings.newton_barrier`` and the violation ≤
-``Settings.newton_violation`` (phase 1) the multipliers of c̃ join the Newton system, as in
-IPOPT: ``[H J̃ᵀ; J̃ 0] [dx; dλ] = [rhs; −c̃]`` with ``H = W + ρ' J̃ᵀJ̃ + δI`` (ρ' = max(ρ,
-``newton_penalty``); adding ρ' J̃ᵀ × the second row to the first changes no step, and makes H
-positive definite wherever the Hessian is on the null space of J̃ and ρ' is large enough), solved
-by the Schur complement ``J̃ H⁻¹ J̃ᵀ`` (m_eq × m_eq) with H's Cholesky factor; λ ← λ + α dλ every
-iteration.  The line search is then IPOPT's: θ = ‖c‖₁ + ‖G + s‖₁, φ = f − μ Σ log s, Armijo
-on φ under its switching condition; δ starts from 0 after every step; a preconditioned instance
-refactors L at every iteration.  From far away the Newton multipliers of nearly dependent rows
-run away (tried from the start on the default configuration: y ~ 1e20, δ ~ 1e24 within 20
-iterations); so the phase starts only near feasibility, and where δ exceeds
-``Settings.newton_fallback`` it ends (the augmented Lagrangian again, from λ with λ + ρc̃ = the
-Newton multipliers) until the switch's conditions hold again with δ ≤ ``newton_fallback`` / 10,
-for ``Settings.newton_tries`` phases at most.  On the lifting NLP the phase takes the paper's task from
-~400 iterations to ~115.
+``experiments/README.md``). So once μ ≤ ``Settings.newton_barrier`` and the violation ≤
+``Settings.newton_violation`` (and δ ≤ ``newton_start_regularization``; phase 1) the multipliers
+of c̃ join the Newton system, as in IPOPT: ``[H J̃ᵀ; J̃ 0] [dx; dλ] = [rhs; −c̃]`` with ``H = W
++ ρ' J̃ᵀJ̃ + δI`` (ρ' = max(ρ, ``newton_penalty``); adding ρ' J̃ᵀ × the second row to the first
+changes no step, and makes H positive definite wherever the Hessian is on the null space of J̃
+and ρ' is large enough), solved by the Schur complement ``J̃ H⁻¹ J̃ᵀ`` (m_eq × m_eq) with H's
+Cholesky factor; λ ← λ + α dλ every iteration. The line search is then IPOPT's: θ = ‖c‖₁ + ‖G +
+s‖₁, φ = f − μ Σ log s, Armijo on φ under its switching condition; δ starts from 0 after every
+step; a preconditioned instance refactors L at every iteration. From far away the Newton
+multipliers of nearly dependent rows run away (tried from the start on the default
+configuration: y ~ 1e20, δ ~ 1e24 within 20 iterations); so the phase starts only near
+feasibility, and where δ exceeds ``Settings.newton_fallback`` it ends (the augmented Lagrangian
+again, from λ with λ + ρc̃ = the Newton multipliers) until the switch's conditions hold again (δ
+≤ ``Settings.newton_start_regularization`` among them), for ``Settings.newton_tries`` phases at
+most. On the lifting NLP the phase takes the paper's task from ~400 iterations to ~115.
 
 Why not the textbook PHR augmented Lagrangian on the inequalities too: on the lifting NLP its
 inner problems are only C¹ across hundreds of active torque, couple and bound constraints, and
@@ -143,15 +143,18 @@ class Settings(NamedTuple):
         this (default 1e-4: the default configuration's ~2e-6 is below, the small
         configuration's (6 / 5) ~3e-3 is not and it runs as without the preconditioner).
     newton_barrier, newton_violation: the switch to Newton steps on the equalities (module
-        docstring, "Endgame"): once μ ≤ ``newton_barrier`` and the violation ≤
-        ``newton_violation`` after a step, the multipliers of ``c`` become variables of the
-        Newton system (a primal-dual interior-point step, as IPOPT's) instead of waiting for
-        the augmented-Lagrangian updates.  None: never (the plain augmented Lagrangian).
+        docstring, "Endgame"): once μ ≤ ``newton_barrier``, the violation ≤ ``newton_violation``
+        and δ ≤ ``newton_start_regularization`` after a step, the multipliers of ``c`` become
+        variables of the Newton system (a primal-dual interior-point step, as IPOPT's) instead
+        of waiting for the augmented-Lagrangian updates. None: never (the plain augmented
+        Lagrangian).
     newton_fallback: back to the augmented Lagrangian when δ exceeds this in the Newton phase
         (the multipliers of nearly dependent equalities running away, or a region where the
         Hessian is far from convex on the equalities' null space).
     newton_tries: Newton phases at most; after a fallback the next starts when the switch's
-        conditions hold again with δ ≤ ``newton_fallback`` / 10.
+        conditions hold again.
+    newton_start_regularization: a Newton phase starts only where the last δ is at most this
+        (default 1, a tenth of ``newton_fallback``: not in a region it would leave at once).
     newton_penalty: the Newton phase's matrix is ``W + ρ' J̃ᵀJ̃`` with ρ' = max(ρ, this): the
         step does not depend on ρ', but the larger it is, the fewer directions off the
         equalities' null space need δ for a positive definite matrix.
@@ -182,6 +185,7 @@ class Settings(NamedTuple):
     newton_fallback: float = 10.0
     newton_penalty: float = 1e4
     newton_tries: int = 3
+    newton_start_regularization: float = 1.0
 
 
 class State(NamedTuple):
@@ -651,7 +655,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         phase = state.phase
         if newton_possible:
             near = (mu <= settings.newton_barrier) & (violation <= settings.newton_violation)
-            near = near & (delta <= 0.1 * settings.newton_fallback)
+            near = near & (delta <= settings.newton_start_regularization)
             to_newton = (phase % 2 == 0) & (phase < 2 * settings.newton_tries) & near
             back = newton & ((delta > settings.newton_fallback) | ~jnp.all(jnp.isfinite(lam)))
             lam_newton = L_eq.T @ kkt_multipliers if preconditioned else kkt_multipliers
