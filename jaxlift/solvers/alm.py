@@ -510,8 +510,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         r_s = s * z - mu
         # the same right-hand side in both phases: in the Newton phase ρ J̃ᵀ (J̃ dx + c̃) = 0,
         # added to the first block row, augments the matrix by ρ J̃ᵀJ̃ without changing the step
-        shifted_grad = grad + Jc.T @ lam_shift  # ∇ of f + λᵀc̃ + ½ρ‖c̃‖²
-        rhs = -(shifted_grad + JG.transpose_times(z)) - JG.transpose_times((z * r_g - r_s) / s)
+        rhs = -(grad + Jc.T @ lam_shift + JG.transpose_times(z)) - JG.transpose_times((z * r_g - r_s) / s)
 
         # in the Newton phase IPOPT's rule throughout (δ = 0 first): its cut steps come from the
         # curvature of c, not from a poor quadratic model
@@ -565,7 +564,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
 
         theta0 = infeasibility(unscaled(c, L_eq), r_g)
         phi0 = barrier_function(f, c, s)
-        slope = jnp.where(newton, grad, shifted_grad) @ dx - mu * jnp.sum(ds / s)
+        slope = (grad + jnp.where(newton, 0.0, 1.0) * (Jc.T @ lam_shift)) @ dx - mu * jnp.sum(ds / s)
         alphas = alpha_p * 0.5 ** jnp.arange(settings.line_search_steps, dtype=x.dtype)
 
         def trial(alpha):
