@@ -227,6 +227,43 @@ def _dual_residual(functions, a, state):
     return float(jnp.max(jnp.abs(dual)))
 
 
+def maratos():
+    """Powell's example of the Maratos effect: min 2(x₁² + x₂² − 1) − x₁ s.t. x₁² + x₂² = 1;
+    solution (1, 0), multiplier −3/2.  From a point on the circle a full Newton step raises both
+    the objective and the violation."""
+    return alm.Functions(
+        objective=lambda x, p: 2.0 * (x[0] ** 2 + x[1] ** 2 - 1.0) - x[0],
+        eq=lambda x, p: jnp.array([x[0] ** 2 + x[1] ** 2 - 1.0]),
+        ineq=lambda x, p: jnp.zeros(0),
+    )
+
+
+def test_second_order_correction_keeps_the_newton_phases_whole_steps():
+    """In the Newton phase (entered after the first iteration here) the whole step from (cos 1,
+    sin 1) is rejected; without the second-order correction the line search halves it, with it
+    the corrected step is taken whole and ends 5× closer to the circle; and the solve converges
+    to the solution and its multiplier."""
+    functions = maratos()
+    lo, hi = -10 * jnp.ones(2), 10 * jnp.ones(2)
+    start = {"newton_barrier": 1.0, "newton_violation": 1.0, "newton_start_regularization": 1e3}
+    x0 = jnp.array([np.cos(1.0), np.sin(1.0)])
+
+    def run(**settings):
+        s = alm.Settings(barrier_init=1e-6, **start, **settings)
+        return jax.jit(lambda x0: alm.solve(functions, x0, None, lo, hi, s))(x0)
+
+    plain, corrected = run(max_iterations=2, second_order_correction=False), run(max_iterations=2)
+    assert int(plain.phase) == int(corrected.phase) == 1
+    assert int(plain.halvings) >= 1 and int(corrected.halvings) == 0
+    assert float(corrected.violation) <= 0.2 * float(plain.violation)
+
+    solved = run(max_iterations=100)
+    assert int(solved.status) == alm.CONVERGED
+    assert np.asarray(solved.x) == pytest.approx([1.0, 0.0], abs=1e-6)
+    multiplier = solved.lam + solved.penalty * functions.eq(solved.x, None)
+    assert np.asarray(multiplier) == pytest.approx([-1.5], abs=1e-6)
+
+
 def test_equality_scaling_solves_nearly_dependent_equalities():
     """Rows 1e-3 apart (σ_min/σ_max ≈ 4e-4): on ``c`` the penalty has to grow to 1e5 before they
     hold; on ``L⁻¹ c`` (``equality_scaling``, forced on) ρ stays at its start, the solution is the

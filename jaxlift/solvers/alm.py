@@ -155,6 +155,9 @@ class Settings(NamedTuple):
         conditions hold again.
     newton_start_regularization: a Newton phase starts only where the last δ is at most this
         (default 1, a tenth of ``newton_fallback``: not in a region it would leave at once).
+    second_order_correction: in the Newton phase, where the whole step is rejected and raises
+        θ, try once the step corrected for the equalities' curvature (IPOPT's second-order
+        correction) before halving.
     newton_penalty: the Newton phase's matrix is ``W + ρ' J̃ᵀJ̃`` with ρ' = max(ρ, this): the
         step does not depend on ρ', but the larger it is, the fewer directions off the
         equalities' null space need δ for a positive definite matrix.
@@ -186,6 +189,7 @@ class Settings(NamedTuple):
     newton_penalty: float = 1e4
     newton_tries: int = 3
     newton_start_regularization: float = 1.0
+    second_order_correction: bool = True
 
 
 class State(NamedTuple):
@@ -520,8 +524,9 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         dx = jax.scipy.linalg.cho_solve((L, True), rhs)
 
         def newton_step():
-            """(dx, dλ) of ``[H J̃ᵀ; J̃ 0] [dx; dλ] = [rhs; −c̃]`` by the Schur complement
-            ``S = J̃ H⁻¹ J̃ᵀ`` (H = W + ρ J̃ᵀJ̃ + δI factored as L Lᵀ)."""
+            """The Cholesky factor of the Schur complement ``S = J̃ H⁻¹ J̃ᵀ`` (H = W + ρ J̃ᵀJ̃ + δI
+            factored as L Lᵀ), with which :func:`constrained` solves ``[H J̃ᵀ; J̃ 0] [dx; dλ] =
+            [rhs; −c̃]``."""
             # L⁻¹ J̃ᵀ one column at a time: a triangular solve with many right-hand sides may be
             # split over OpenBLAS's threads, or not, depending on what else runs (the last bits
             # then depend on the load); single ones never are
@@ -530,16 +535,27 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
             L_S = jnp.linalg.cholesky(S)
             ridge = 1e-8 * jnp.trace(S) / S.shape[0] * jnp.eye(S.shape[0], dtype=S.dtype)
             L_S = jnp.where(jnp.all(jnp.isfinite(L_S)), L_S, jnp.linalg.cholesky(S + ridge))
-            dlam = jax.scipy.linalg.cho_solve((L_S, True), Jc @ dx + c)
-            return dx - jax.scipy.linalg.cho_solve((L, True), Jc.T @ dlam), dlam
+            return L_S
 
+        def constrained(L_S, c_target, free=None):
+            """(dx, dλ) with ``J̃ dx = −c_target`` from the factors of the Newton phase; ``free``:
+            H⁻¹ times the first block row's right-hand side (default that of ``c_target = c̃``)."""
+            free = dx_free if free is None else free
+            dlam = jax.scipy.linalg.cho_solve((L_S, True), Jc @ free + c_target)
+            return free - jax.scipy.linalg.cho_solve((L, True), Jc.T @ dlam), dlam
+
+        dx_free = dx  # the step of the inner problem (the AL's), H⁻¹ rhs
         if newton_possible:
-            dx, dlam = jax.lax.cond(newton, newton_step, lambda: (dx, jnp.zeros_like(c)))
+            L_S = jax.lax.cond(newton, newton_step, lambda: jnp.eye(c.shape[0], dtype=x.dtype))
+            dx, dlam = jax.lax.cond(newton, lambda: constrained(L_S, c), lambda: (dx, jnp.zeros_like(c)))
         else:
             dlam = jnp.zeros_like(c)
-        JG_dx = JG.times(dx)
-        ds = -r_g - JG_dx
-        dz = sigma * JG_dx + (z * r_g - r_s) / s
+
+        def dual_step(dx):
+            JG_dx = JG.times(dx)
+            return -r_g - JG_dx, sigma * JG_dx + (z * r_g - r_s) / s
+
+        ds, dz = dual_step(dx)
 
         tau = jnp.maximum(settings.boundary_fraction, 1.0 - mu)
 
@@ -567,12 +583,16 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         slope = (grad + jnp.where(newton, 0.0, 1.0) * (Jc.T @ lam_shift)) @ dx - mu * jnp.sum(ds / s)
         alphas = alpha_p * 0.5 ** jnp.arange(settings.line_search_steps, dtype=x.dtype)
 
-        def trial(alpha):
+        def trial_along(dx, ds, alpha):
             xt = x + alpha * dx
             ft, ct, gt = _values(functions, xt, params)
             Gt = jnp.concatenate([gt, bounds(xt)])
             st = s + alpha * ds
-            return infeasibility(ct, Gt + st), barrier_function(ft, scaled(ct, L_eq), st)
+            ct_scaled = scaled(ct, L_eq)
+            return infeasibility(ct, Gt + st), barrier_function(ft, ct_scaled, st), ct_scaled
+
+        def trial(alpha):
+            return trial_along(dx, ds, alpha)[:2]
 
         scale_theta = jnp.maximum(1.0, state.theta_init)
         small = theta0 <= jnp.where(newton, 1e-4, 1e-6) * scale_theta
@@ -589,14 +609,46 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
             theta, phi = trial(alphas[k])
             return k + 1, accepted(alphas[k], theta, phi), phi
 
-        # the first acceptable step of the halvings, tried one after another (the last if none is)
+        # the whole step first; in the Newton phase, where it is rejected and raised θ, one
+        # second-order correction (IPOPT's): the same matrix, the equalities' right-hand side
+        # α c̃(x) + c̃(x + α dx), so that the step follows their curvature (the Maratos effect:
+        # without it, steps near the solution were cut to 2⁻⁷-2⁻⁸ for hundreds of iterations)
+        theta1, phi1, c1 = trial_along(dx, ds, alphas[0])
+        whole = accepted(alphas[0], theta1, phi1)
+        corrected, alpha_c = jnp.asarray(False), alphas[0]
+        with_correction = newton_possible and settings.second_order_correction
+        if with_correction:
+
+            def correction():
+                # the first block row carries ρ' J̃ᵀ × the target (the augmentation): ρ' J̃ᵀ c_soc
+                c_soc = alphas[0] * c + c1
+                free = dx_free - jax.scipy.linalg.cho_solve((L, True), rho * (Jc.T @ (c_soc - c)))
+                dx_c, dlam_c = constrained(L_S, c_soc, free)
+                ds_c, dz_c = dual_step(dx_c)
+                alpha_c = max_step(s, ds_c)
+                theta_c, phi_c, _ = trial_along(dx_c, ds_c, alpha_c)
+                ok = accepted(alphas[0], theta_c, phi_c) & jnp.all(jnp.isfinite(dx_c))
+                return ok, dx_c, dlam_c, ds_c, dz_c, alpha_c, phi_c
+
+            def no_correction():
+                return jnp.asarray(False), dx, dlam, ds, dz, alphas[0], phi1
+
+            soc = newton & ~whole & (theta1 >= theta0) & jnp.isfinite(theta1)
+            corrected, dx_c, dlam_c, ds_c, dz_c, alpha_c, phi_c = jax.lax.cond(soc, correction, no_correction)
+        # then the halvings, tried one after another (the last if none is acceptable)
         tried, _, phi_step = jax.lax.while_loop(
             lambda carry: ~carry[1] & (carry[0] < settings.line_search_steps),
             search,
-            (jnp.asarray(0), jnp.asarray(False), jnp.asarray(jnp.nan, x.dtype)),
+            (jnp.asarray(1), whole | corrected, phi1),
         )
+        if with_correction:
+            dx, dlam, ds, dz = (
+                jnp.where(corrected, a, b) for a, b in ((dx_c, dx), (dlam_c, dlam), (ds_c, ds), (dz_c, dz))
+            )
+            alpha_d = jnp.where(corrected, max_step(z, dz_c), alpha_d)
+            phi_step = jnp.where(corrected, phi_c, phi_step)
         finite_step = jnp.all(jnp.isfinite(dx)) & jnp.isfinite(phi_step)
-        alpha = jnp.where(finite_step, alphas[tried - 1], 0.0)
+        alpha = jnp.where(finite_step, jnp.where(corrected, alpha_c, alphas[tried - 1]), 0.0)
 
         x_new = x + alpha * dx
         s_new = s + alpha * ds
