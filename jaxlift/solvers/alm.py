@@ -44,8 +44,11 @@ of c̃ join the Newton system, as in IPOPT: ``[H J̃ᵀ; J̃ 0] [dx; dλ] = [rhs
 changes no step, and makes H positive definite wherever the Hessian is on the null space of J̃
 and ρ' is large enough), solved by the Schur complement ``J̃ H⁻¹ J̃ᵀ`` (m_eq × m_eq) with H's
 Cholesky factor; λ ← λ + α dλ every iteration. The line search is then IPOPT's: θ = ‖c‖₁ + ‖G +
-s‖₁, φ = f − μ Σ log s, Armijo on φ under its switching condition; δ starts from 0 after every
-step; a preconditioned instance refactors L at every iteration. From far away the Newton
+s‖₁, φ = f − μ Σ log s, Armijo on φ under its switching condition, and IPOPT's second-order
+correction (where the whole step is rejected and raises θ, the step for the equalities'
+right-hand side α c̃(x) + c̃(x + α dx) is tried once before halving; ``Settings.
+second_order_correction``); δ starts from 0 after every step; a preconditioned instance
+refactors L at every iteration. From far away the Newton
 multipliers of nearly dependent rows run away (tried from the start on the default
 configuration: y ~ 1e20, δ ~ 1e24 within 20 iterations); so the phase starts only near
 feasibility, and where δ exceeds ``Settings.newton_fallback`` it ends (the augmented Lagrangian
