@@ -1,8 +1,9 @@
 """The batched solver with and without its Newton phase on the equalities (issue 3).
 
 Solves the paper's task followed by the first ``--tasks`` − 1 of bench_solve's seeded tasks in one
-batch on 2 CPU devices, once per variant of ``alm.Settings`` (``--variants``: the default, and the
-augmented Lagrangian alone with ``newton_barrier=None``), and prints per variant the iteration
+batch on 2 CPU devices, once per variant of ``alm.Settings`` (``VARIANTS``: the default, the
+Newton phase without its second-order correction, and the augmented Lagrangian alone with
+``newton_barrier=None``), and prints per variant the iteration
 sum and median, the statuses, and the objectives against IPOPT's from a bench_solve results file
 (the paper's task first, then its 64 tasks).  Iterations do not depend on the machine's load.
 
@@ -28,7 +29,11 @@ from jaxlift.problem import ProblemConfig
 from jaxlift.solvers import alm
 from jaxlift.task import paper_task
 
-VARIANTS = {"newton phase (default)": {}, "augmented Lagrangian alone": {"newton_barrier": None}}
+VARIANTS = {
+    "newton phase (default)": {},
+    "newton phase without the second-order correction": {"second_order_correction": False},
+    "augmented Lagrangian alone": {"newton_barrier": None},
+}
 
 
 def main() -> None:

@@ -183,6 +183,9 @@ SHARDED_SCRIPT = textwrap.dedent(
     one = alm.solve_batch(sphere, x0, p, lo, hi, devices=jax.devices()[:1])
     vmapped = jax.jit(jax.vmap(lambda x, q, a, b: alm.solve(sphere, x, q, a, b)))(x0, p, lo, hi)
     assert (np.asarray(two.status) == alm.CONVERGED).all(), two.status
+    # padded: the padding dropped on the host, not by an all-gather across the devices (which
+    # aborts the process when one device finishes > 40 s after the other)
+    assert all(isinstance(a, np.ndarray) for a in jax.tree_util.tree_leaves(two))
     for name in alm.State._fields:
         a, b, c = (np.asarray(getattr(s, name)) for s in (two, one, vmapped))
         assert np.array_equal(a, b, equal_nan=True) and np.array_equal(a, c, equal_nan=True), name

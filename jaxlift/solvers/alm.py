@@ -615,7 +615,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         # the whole step first; in the Newton phase, where it is rejected and raised θ, one
         # second-order correction (IPOPT's): the same matrix, the equalities' right-hand side
         # α c̃(x) + c̃(x + α dx), so that the step follows their curvature (the Maratos effect:
-        # without it, steps near the solution were cut to 2⁻⁷-2⁻⁸ for hundreds of iterations)
+        # a whole Newton step that raises both f and ‖c‖ near a solution)
         theta1, phi1, c1 = trial_along(dx, ds, alphas[0])
         whole = accepted(alphas[0], theta1, phi1)
         corrected, alpha_c = jnp.asarray(False), alphas[0]
@@ -889,8 +889,17 @@ def _shards(args, devices) -> list:
 
 def _gather(outs: list, devices, batch: int) -> State:
     """The devices' :class:`State` s (leaves (per, ...), one per device) as one State whose leaves
-    (batch, ...) are sharded over ``devices``; the padding beyond ``batch`` dropped."""
+    (batch, ...) are sharded over ``devices`` — or, where the batch was padded, NumPy arrays
+    without the padding: dropping it from a sharded array is an all-gather across the devices,
+    whose participants wait at most 40 s for each other before XLA aborts the process, and one
+    device may finish its shard minutes after the other (seen: a 65-task batch of the lifting NLP
+    on 2 devices)."""
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    if sum(jax.tree_util.tree_leaves(o)[0].shape[0] for o in outs) != batch:
+        return jax.tree_util.tree_map(
+            lambda *parts: np.concatenate([np.asarray(p) for p in parts])[:batch], *outs
+        )
 
     sharding = NamedSharding(Mesh(np.array(devices), ("tasks",)), PartitionSpec("tasks"))
 
@@ -898,9 +907,7 @@ def _gather(outs: list, devices, batch: int) -> State:
         shape = (sum(p.shape[0] for p in parts), *parts[0].shape[1:])
         return jax.make_array_from_single_device_arrays(shape, sharding, list(parts))
 
-    out = jax.tree_util.tree_map(leaf, *outs)
-    total = jax.tree_util.tree_leaves(out)[0].shape[0]
-    return out if total == batch else jax.tree_util.tree_map(lambda a: a[:batch], out)
+    return jax.tree_util.tree_map(leaf, *outs)
 
 
 def _batched(functions: Functions, settings: Settings):
@@ -926,7 +933,8 @@ def compiled_batch_for(functions: Functions, settings: Settings, x0, params, lo,
     """Compile (ahead of time) the batched solve for arrays shaped like these — x0, lo, hi
     (batch, n), params leaves (batch, ...) — split over ``devices`` (default all); returns
     ``run(x0, params, lo, hi, duals=None) -> State`` (leaves (batch, ...), sharded over the
-    devices) for such batches; ``duals`` (:class:`Duals`, leaves (batch, ...)) warm-start some or
+    devices; NumPy where the batch was padded, :func:`_gather`) for such batches; ``duals``
+    (:class:`Duals`, leaves (batch, ...)) warm-start some or
     all instances, the same program either way.  The batch is padded to a multiple of the device
     count (``_pad``: copies of its first instance that stop at once) and cut into one
     consecutive shard per device; each device runs the single-device program of its shard
@@ -968,7 +976,8 @@ def solve_batch(
     """Solve a batch (leading axis of ``x0``, ``params``, ``lo``, ``hi``; x0, lo, hi (batch, n))
     split over ``devices`` (default: all local devices) as in :func:`compiled_batch_for`, the
     instances of a shard one after another, the shards at the same time (compiled on first use
-    per device).  Returns the :class:`State` (leaves (batch, ...), sharded over the devices); each
+    per device).  Returns the :class:`State` (leaves (batch, ...), sharded over the devices; NumPy
+    where the batch was padded, :func:`_gather`); each
     instance's is that of :func:`solve` alone, whatever the device count."""
     batch = int(np.shape(x0)[0])
     devices, pad = _devices_and_padding(batch, devices)
