@@ -891,9 +891,9 @@ def _gather(outs: list, devices, batch: int) -> State:
     """The devices' :class:`State` s (leaves (per, ...), one per device) as one State whose leaves
     (batch, ...) are sharded over ``devices`` — or, where the batch was padded, NumPy arrays
     without the padding: dropping it from a sharded array is an all-gather across the devices,
-    whose participants wait at most 40 s for each other before XLA aborts the process, and one
-    device may finish its shard minutes after the other (seen: a 65-task batch of the lifting NLP
-    on 2 devices)."""
+    whose first participant waits in one of XLA's pool threads for the others, at most 40 s
+    before XLA aborts the process (seen once: a 65-task batch of the lifting NLP on 2 devices,
+    experiments/README.md)."""
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     if sum(jax.tree_util.tree_leaves(o)[0].shape[0] for o in outs) != batch:
