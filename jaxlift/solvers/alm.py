@@ -547,10 +547,14 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
             dlam = jax.scipy.linalg.cho_solve((L_S, True), Jc @ free + c_target)
             return free - jax.scipy.linalg.cho_solve((L, True), Jc.T @ dlam), dlam
 
+        def newton_branch():
+            L_S = newton_step()
+            return (L_S, *constrained(L_S, c))
+
         dx_free = dx  # the step of the inner problem (the AL's), H⁻¹ rhs
         if newton_possible:
-            L_S = jax.lax.cond(newton, newton_step, lambda: jnp.eye(c.shape[0], dtype=x.dtype))
-            dx, dlam = jax.lax.cond(newton, lambda: constrained(L_S, c), lambda: (dx, jnp.zeros_like(c)))
+            al_branch = (jnp.eye(c.shape[0], dtype=x.dtype), dx, jnp.zeros_like(c))
+            L_S, dx, dlam = jax.lax.cond(newton, newton_branch, lambda: al_branch)
         else:
             dlam = jnp.zeros_like(c)
 
