@@ -5,7 +5,8 @@ the paper's task after compiling; batch throughput (lifts per second) for the gi
 on 1 and on all CPU devices; and IPOPT solving the same tasks one by one (same NLP, same start,
 same chain-rule derivatives, given their nonzero pattern unless ``--ipopt-structure dense``);
 with ``--workers N``, each batch also on a local Dask cluster of N
-worker processes pinned to a core each (what ``build-db --workers N`` starts).  The process's
+worker processes pinned to a core each (what ``build-db --workers N`` starts), one chunk per
+worker or (``--chunk K``) chunks of K handed out as the workers become free (build-db's way).  The process's
 thread pools have one thread (``jaxlift.cli.start_cpu_backend``, as the CLI).  Iterations,
 objectives and violations are recorded beside the times.  Prints a Markdown table and writes JSON.
 
@@ -37,15 +38,16 @@ def _device_count() -> int:
     return max(known.devices) if known.devices else (os.cpu_count() or 1)
 
 
-# single-threaded Eigen, as the CLI.  (The sharded solve's former hang was not Eigen's: batched
-# LAPACK kernels blocking the intra-op pool, see jaxlift/solvers/alm.py's module docstring.)
+# XLA's CPU flags as the CLI's (jaxlift.cli.xla_cpu_flags; IPOPT's JAX derivatives run with them
+# too).  (The sharded solve's former hang was not Eigen's: batched LAPACK kernels blocking the
+# intra-op pool, see jaxlift/solvers/alm.py's module docstring.)
 os.environ["XLA_FLAGS"] = (
-    os.environ.get("XLA_FLAGS", "")
-    + f" --xla_force_host_platform_device_count={_device_count()} --xla_cpu_multi_thread_eigen=false"
-)
+    os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={_device_count()}"
+).strip()
 
-from jaxlift.cli import start_cpu_backend  # noqa: E402
+from jaxlift.cli import start_cpu_backend, xla_cpu_flags  # noqa: E402
 
+xla_cpu_flags()
 start_cpu_backend()  # thread pools of one thread, as the CLI
 
 import jax  # noqa: E402
@@ -80,11 +82,13 @@ def summary(results):
     }
 
 
-def on_workers(n_workers: int, batches, config) -> list[dict]:
+def on_workers(n_workers: int, batches, config, chunk: int = 0) -> list[dict]:
     """Each batch on a local Dask cluster of ``n_workers`` pinned worker processes
-    (``jaxlift.cluster``), split into one chunk per worker, all submitted at once; warmed up first
-    (each worker compiles the program its chunk runs, without solving), then timed from submit to
-    the last result."""
+    (``jaxlift.cluster``): split into one chunk per worker (``chunk`` 0), or into chunks of
+    ``chunk`` tasks that the scheduler hands to the workers as they become free (what
+    ``build-db --workers`` does, its ``--batch``); all submitted at once; warmed up first (each
+    worker compiles the program its chunks run, without solving), then timed from submit to the
+    last result."""
     from distributed import Client, wait
 
     from jaxlift.build import solve_chunk
@@ -95,25 +99,30 @@ def on_workers(n_workers: int, batches, config) -> list[dict]:
         client.register_plugin(WorkerSetup(pin=True))
         addresses = list(client.scheduler_info()["workers"])
         for batch in batches:
-            if batch % n_workers:
+            size = chunk or batch // n_workers
+            if batch % size or (not chunk and batch % n_workers):
                 continue
-            tasks, size = varied_tasks(batch), batch // n_workers
-            chunks = [tasks[k * size : (k + 1) * size] for k in range(n_workers)]
-
-            def on_each_worker(function, chunks=chunks, **kwargs):
-                return [
-                    client.submit(function, chunk, config, workers=[a], pure=False, **kwargs)
-                    for chunk, a in zip(chunks, addresses, strict=True)
-                ]
-
-            # warm-up: each worker compiles the program its chunk runs (lift.compile_tasks, the
+            tasks = varied_tasks(batch)
+            chunks = [tasks[k * size : (k + 1) * size] for k in range(batch // size)]
+            # warm-up: each worker compiles the program a chunk runs (lift.compile_tasks, the
             # cache solve_chunk's solve_tasks uses), without solving
-            wait(on_each_worker(compile_tasks))
+            warm = [
+                client.submit(compile_tasks, chunks[k % len(chunks)], config, workers=[a], pure=False)
+                for k, a in enumerate(addresses)
+            ]
+            wait(warm)
             t0 = time.perf_counter()
-            results = [r for f in on_each_worker(solve_chunk, batch=size) for r in f.result()]
+            if chunk:  # anywhere, as workers become free
+                futures = [client.submit(solve_chunk, c, config, batch=size, pure=False) for c in chunks]
+            else:  # one chunk per worker
+                futures = [
+                    client.submit(solve_chunk, c, config, batch=size, workers=[a], pure=False)
+                    for c, a in zip(chunks, addresses, strict=True)
+                ]
+            results = [r for f in futures for r in f.result()]
             wall = time.perf_counter() - t0
-            row = {"solver": "alm", "tasks": batch, "devices": 1, "workers": n_workers, "wall_s": wall}
-            rows.append(row | {"lifts_per_s": batch / wall} | summary(results))
+            row = {"solver": "alm", "tasks": batch, "devices": 1, "workers": n_workers, "chunk": size}
+            rows.append(row | {"wall_s": wall, "lifts_per_s": batch / wall} | summary(results))
             print(rows[-1], flush=True)
     return rows
 
@@ -139,6 +148,13 @@ def main() -> None:
         default=0,
         help="also solve each batch on a local Dask cluster of this many worker processes, pinned to "
         "a core each (build-db --workers), each worker one chunk of batch/workers tasks (0: skip)",
+    )
+    parser.add_argument(
+        "--chunk",
+        type=int,
+        default=0,
+        help="with --workers: chunks of this many tasks, handed to the workers as they become free "
+        "(build-db's --batch; default 0: one chunk of batch/workers tasks per worker)",
     )
     parser.add_argument("--out", default="experiments/results/solve.json")
     args = parser.parse_args()
@@ -185,7 +201,7 @@ def main() -> None:
             )
             print(record["rows"][-1], flush=True)
     if args.workers:
-        record["rows"] += on_workers(args.workers, args.batches, config)
+        record["rows"] += on_workers(args.workers, args.batches, config, args.chunk)
     if args.ipopt:
         tasks = varied_tasks(args.ipopt)
         options = {"structure": args.ipopt_structure}

@@ -17,9 +17,9 @@ from __future__ import annotations
 
 import argparse
 
-from jaxlift.cli import single_threaded_products, start_cpu_backend
+from jaxlift.cli import start_cpu_backend, xla_cpu_flags
 
-single_threaded_products()  # as the CLI
+xla_cpu_flags()  # as the CLI
 start_cpu_backend()
 
 import jax  # noqa: E402

@@ -31,7 +31,7 @@ import textwrap
 import time
 from pathlib import Path
 
-from jaxlift.cli import SINGLE_THREADED_PRODUCTS
+SINGLE_THREADED_PRODUCTS = "--xla_cpu_multi_thread_eigen=false"  # the variant this study measured
 
 CASE = textwrap.dedent(
     """

@@ -14,8 +14,8 @@ import sys
 
 RUN = """
 import json, statistics, sys, time
-from jaxlift.cli import single_threaded_products, start_cpu_backend
-single_threaded_products()
+from jaxlift.cli import xla_cpu_flags, start_cpu_backend
+xla_cpu_flags()
 start_cpu_backend()
 from jaxlift import dynamics
 dynamics.SCAN_UNROLL = int(sys.argv[1])

@@ -47,24 +47,40 @@ def enable_compilation_cache(directory: Path = CACHE_DIR, min_compile_time_s: fl
     jax.config.update("jax_persistent_cache_enable_xla_caches", "none")
 
 
-SINGLE_THREADED_PRODUCTS = "--xla_cpu_multi_thread_eigen=false"
+XLA_CPU_FLAGS = {
+    "xla_cpu_multi_thread_eigen": "false",
+    "xla_cpu_experimental_ynn_fusion_type": "",
+    "xla_backend_extra_options": "xla_cpu_small_while_loop_byte_threshold=1000000000",
+}
+"""What :func:`xla_cpu_flags` adds to ``XLA_FLAGS``, flag name → value."""
 
 
-def single_threaded_products() -> bool:
-    """Run each of XLA's CPU matrix products on one thread (``--xla_cpu_multi_thread_eigen=false``
-    added to ``XLA_FLAGS``) unless ``XLA_FLAGS`` already sets that flag.  The lifting NLP's
-    products are small (~800 × 200 at most): spread over XLA's thread pool they cost more than
-    they gain (the default configuration's paper task and 7 variants solve 1.2× faster on one
-    device; ``experiments/README.md``, "Threads and cores").  The flag is read when JAX starts
-    its CPU backend, so this acts only before that; returns whether it did (False also when the
-    flag was already set)."""
+def xla_cpu_flags() -> bool:
+    """Add :data:`XLA_CPU_FLAGS` to ``XLA_FLAGS``, each one that ``XLA_FLAGS`` does not already
+    name, before JAX starts its CPU backend (it reads them then: this acts only before that);
+    returns whether it added any.  The lifting NLP's kernels are small (matrices ~800 × 200 at
+    most, 4 × 4 and 6 × 6 in the dynamics' link scans), so what costs is their number, not their
+    arithmetic (~7000 thunks per solver iteration on the default configuration):
+
+    * ``xla_cpu_multi_thread_eigen=false``: each matrix product on one thread; spread over
+      XLA's pool they cost more than they gain (the paper's task and 7 variants 1.2× faster on
+      one device; ``experiments/README.md``, "Threads and cores").
+    * ``xla_cpu_experimental_ynn_fusion_type=`` (none) and ``xla_backend_extra_options=
+      xla_cpu_small_while_loop_byte_threshold=1000000000``: small matrix products stay XLA's
+      own instead of library (YNNPACK) calls, and every loop made of such operations (the link
+      scans, whatever their bytes) is compiled into one kernel instead of a thunk per operation
+      per step (jaxlib 0.10's default threshold is 1 kB): ~1600 thunks per iteration, the solve
+      ~1.2× faster, the same lifts to the last digits that matter (``experiments/README.md``,
+      "XLA's thunks").  Neither flag alone changes the count much."""
     from jax._src import xla_bridge
 
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_multi_thread_eigen" in flags or xla_bridge.backends_are_initialized():
+    if xla_bridge.backends_are_initialized():
         return False
-    os.environ["XLA_FLAGS"] = f"{flags} {SINGLE_THREADED_PRODUCTS}".strip()
-    return True
+    flags = os.environ.get("XLA_FLAGS", "")
+    missing = [f"--{name}={value}" for name, value in XLA_CPU_FLAGS.items() if name not in flags]
+    if missing:
+        os.environ["XLA_FLAGS"] = " ".join([flags, *missing]).strip()
+    return bool(missing)
 
 
 def run_all_threads_on(cores) -> None:
@@ -960,7 +976,7 @@ def main(argv: list[str] | None = None) -> int:
             import jax
 
             jax.config.update("jax_num_cpu_devices", devices)
-        single_threaded_products()
+        xla_cpu_flags()
         enable_compilation_cache()
         start_cpu_backend()
         return args.func(args)

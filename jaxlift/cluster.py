@@ -45,7 +45,7 @@ CONNECT_TIMEOUT_S = 10.0
 class WorkerSetup(WorkerPlugin):
     """Prepares each worker process (also the ones that join or restart later): float64 JAX,
     single-threaded matrix products and thread pools of one thread
-    (:func:`jaxlift.cli.single_threaded_products`, :func:`jaxlift.cli.start_cpu_backend`, as the
+    (:func:`jaxlift.cli.xla_cpu_flags`, :func:`jaxlift.cli.start_cpu_backend`, as the
     CLI) and the persistent compilation cache in ``cache_dir`` (``None``: the worker's own default,
     ``$JAXLIFT_CACHE_DIR`` or ``~/.cache/jaxlift/jax``).  ``pin``: run worker ``k`` (its Dask name,
     0, 1, ... in a ``LocalCluster``) on core ``k`` mod the cores it may use, every thread of it —
@@ -64,11 +64,11 @@ class WorkerSetup(WorkerPlugin):
         from jaxlift.cli import (
             CACHE_DIR,
             enable_compilation_cache,
-            single_threaded_products,
             start_cpu_backend,
+            xla_cpu_flags,
         )
 
-        single_threaded_products()
+        xla_cpu_flags()
         enable_compilation_cache(CACHE_DIR if self.cache_dir is None else Path(self.cache_dir))
         if self.pin and isinstance(worker.name, int):
             pin_to_core(worker.name)

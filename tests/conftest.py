@@ -6,9 +6,9 @@ import pytest
 
 import jaxlift  # noqa: F401  (turns on float64)
 from jaxlift import models
-from jaxlift.cli import enable_compilation_cache, single_threaded_products, start_cpu_backend
+from jaxlift.cli import enable_compilation_cache, start_cpu_backend, xla_cpu_flags
 
-single_threaded_products()  # as the CLI does; the processes the tests start inherit XLA_FLAGS
+xla_cpu_flags()  # as the CLI does; the processes the tests start inherit XLA_FLAGS
 
 CACHE = Path(os.environ.get("JAXLIFT_TEST_CACHE", Path(__file__).resolve().parents[1] / ".jax_cache"))
 enable_compilation_cache(CACHE, min_compile_time_s=0.2)  # as the CLI, with smaller programs kept too

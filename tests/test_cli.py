@@ -1,10 +1,12 @@
 """The command line: --help, --version, the models command and its errors."""
 
+import json
 import os
 import subprocess
 import sys
 
 import jaxlift
+from jaxlift.cli import XLA_CPU_FLAGS
 
 
 def run(*args):
@@ -55,21 +57,30 @@ def test_solver_ipopt_without_cyipopt_is_one_line_and_exit_2(tmp_path):
     assert not out_db.exists() and not (tmp_path / "paper").exists()
 
 
-def test_single_threaded_products_only_before_jax_starts_and_never_over_a_users_flag():
+def test_xla_cpu_flags_only_before_jax_starts_and_never_over_a_users_flag():
     script = (
-        "import os, jax; from jaxlift.cli import single_threaded_products as s; "
+        "import json, os, jax; from jaxlift.cli import xla_cpu_flags as s; "
         "first = s(); flags = os.environ.get('XLA_FLAGS'); jax.devices(); "
-        "print(first, repr(flags), s(), repr(os.environ.get('XLA_FLAGS')))"
+        "print(json.dumps([first, flags, s(), os.environ.get('XLA_FLAGS')]))"
     )
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    run = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True)
-    flag = "'--xla_cpu_multi_thread_eigen=false'"
-    assert run.stdout.split() == ["True", flag, "False", flag], run.stderr[-2000:]
+
+    def started_with(xla_flags=None):
+        extra = {} if xla_flags is None else {"XLA_FLAGS": xla_flags}
+        out = subprocess.run([sys.executable, "-c", script], env=env | extra, capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr[-2000:]
+        return json.loads(out.stdout)
+
+    ours = [f"--{name}={value}" for name, value in XLA_CPU_FLAGS.items()]
+    assert started_with() == [True, " ".join(ours), False, " ".join(ours)]
+    # a user's value of one flag stays, the others are added; all named: nothing changes
     users = "--xla_cpu_multi_thread_eigen=true"
-    run = subprocess.run(
-        [sys.executable, "-c", script], env=env | {"XLA_FLAGS": users}, capture_output=True, text=True
+    expected = " ".join([users, *(f for f in ours if "eigen" not in f)])
+    assert started_with(users) == [True, expected, False, expected]
+    every = "--xla_cpu_multi_thread_eigen=true --xla_cpu_experimental_ynn_fusion_type= " + (
+        "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=0"
     )
-    assert run.stdout.split() == ["False", repr(users), "False", repr(users)], run.stderr[-2000:]
+    assert started_with(every) == [False, every, False, every]
 
 
 POOL_SCRIPT = """

@@ -111,9 +111,9 @@ SHARDED_SCRIPT = textwrap.dedent(
     import os, sys
     os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
     from pathlib import Path
-    from jaxlift.cli import enable_compilation_cache, single_threaded_products, start_cpu_backend
+    from jaxlift.cli import enable_compilation_cache, xla_cpu_flags, start_cpu_backend
 
-    single_threaded_products()  # as the tests' own process (conftest)
+    xla_cpu_flags()  # as the tests' own process (conftest)
     import jax
     import numpy as np
     from jaxlift.lift import solve_tasks
