@@ -70,7 +70,7 @@ def xla_cpu_flags() -> bool:
       own instead of library (YNNPACK) calls, and every loop made of such operations (the link
       scans, whatever their bytes) is compiled into one kernel instead of a thunk per operation
       per step (jaxlib 0.10's default threshold is 1 kB): ~1600 thunks per iteration, the solve
-      ~1.2× faster, the same lifts to the last digits that matter (``experiments/README.md``,
+      1.14-1.4× faster (noisy VM), the same lifts to the last digits that matter (``experiments/README.md``,
       "XLA's thunks").  Neither flag alone changes the count much."""
     from jax._src import xla_bridge
 
