@@ -100,7 +100,7 @@ def on_workers(n_workers: int, batches, config, chunk: int = 0) -> list[dict]:
         addresses = list(client.scheduler_info()["workers"])
         for batch in batches:
             size = chunk or batch // n_workers
-            if batch % size or (not chunk and batch % n_workers):
+            if (not chunk and batch % n_workers) or batch % size:  # (batch 1 on 2 workers: size 0)
                 continue
             tasks = varied_tasks(batch)
             chunks = [tasks[k * size : (k + 1) * size] for k in range(batch // size)]
@@ -112,13 +112,12 @@ def on_workers(n_workers: int, batches, config, chunk: int = 0) -> list[dict]:
             ]
             wait(warm)
             t0 = time.perf_counter()
-            if chunk:  # anywhere, as workers become free
-                futures = [client.submit(solve_chunk, c, config, batch=size, pure=False) for c in chunks]
-            else:  # one chunk per worker
-                futures = [
-                    client.submit(solve_chunk, c, config, batch=size, workers=[a], pure=False)
-                    for c, a in zip(chunks, addresses, strict=True)
-                ]
+            # with chunks: anywhere, as workers become free; else chunk k on worker k
+            where = [None if chunk else [addresses[k]] for k in range(len(chunks))]
+            futures = [
+                client.submit(solve_chunk, c, config, batch=size, workers=w, pure=False)
+                for c, w in zip(chunks, where, strict=True)
+            ]
             results = [r for f in futures for r in f.result()]
             wall = time.perf_counter() - t0
             row = {"solver": "alm", "tasks": batch, "devices": 1, "workers": n_workers, "chunk": size}
