@@ -459,7 +459,7 @@ def main() -> int:
     for name, solve in (("filter step", _solve_ipm), ("alm (shipped)", shipped)):
         alm._solve = solve
         lift._COMPILED.clear()
-        alm._CACHE.clear()
+        alm._EXECUTABLES.clear()
         lift.solve_tasks(tasks, config)  # compile
         t0 = time.perf_counter()
         res = lift.solve_tasks(tasks, config)

@@ -154,7 +154,7 @@ class ChunkTiming:
 
     @property
     def solve_s(self) -> float:
-        """Seconds the worker spent solving the chunk (padding, solve, evaluation)."""
+        """Seconds the worker spent solving the chunk (solve, evaluation)."""
         return self.finished - self.started
 
     @property
@@ -188,9 +188,8 @@ def solve_chunk(
 ) -> list:
     """Solve ``tasks`` (1 to ``batch`` :class:`~jaxlift.task.LiftTask`) in one batched solver call.
 
-    For ``solver="alm"`` the call is padded to ``batch`` tasks with copies of the last one, so that
-    every chunk has the same shape and the solver compiles once per process; the padding's results
-    are dropped.  Returns ``len(tasks)`` :class:`~jaxlift.lift.LiftResult`.  This is what a Dask
+    The batched solver's program does not depend on the chunk's size (it compiles once per
+    process and device).  Returns ``len(tasks)`` :class:`~jaxlift.lift.LiftResult`.  This is what a Dask
     worker runs for each chunk (:mod:`jaxlift.cluster`), and what the in-process build runs.
     """
     from jaxlift.lift import solve_tasks
@@ -198,9 +197,7 @@ def solve_chunk(
     tasks = list(tasks)
     if not 1 <= len(tasks) <= batch:
         raise ValueError(f"a chunk holds 1 to {batch} tasks, got {len(tasks)}")
-    padded = tasks + [tasks[-1]] * (batch - len(tasks)) if solver == "alm" else tasks
-    results = solve_tasks(padded, config, solver=solver, settings=settings, devices=devices)
-    return results[: len(tasks)]
+    return solve_tasks(tasks, config, solver=solver, settings=settings, devices=devices)
 
 
 def in_process_solver(config, *, batch: int, solver: str, settings: alm.Settings, devices=None):
@@ -334,10 +331,10 @@ def build_database(
 ) -> BuildReport:
     """Solve every lift of ``grid`` that ``out`` does not hold, here, and append them to ``out``.
 
-    batch: lifts per solver call (the last batch is padded with copies of its last task, so that
-    every call has the same shape and compiles once).  devices: JAX devices to shard each batch
-    over (default: all).  solver: ``"alm"`` (batched) or ``"ipopt"`` (one by one).  Lifts that do
-    not converge are stored with their status.  Returns a :class:`BuildReport`.  On a Dask
+    batch: lifts per solver call (the last one may hold fewer; the solver compiles once whatever
+    the size).  devices: JAX devices to share each batch's lifts among (default: all).  solver:
+    ``"alm"`` (batched) or ``"ipopt"`` (one by one).  Lifts that do not converge are stored with
+    their status.  Returns a :class:`BuildReport`.  On a Dask
     cluster: :func:`jaxlift.cluster.build_database_on_cluster`.
     """
     return run_build(

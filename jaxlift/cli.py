@@ -376,7 +376,7 @@ def cmd_build_db(args) -> int:
             raise JaxliftError(f"--workers must be a positive integer, got {args.workers}")
         if args.devices is not None:
             raise JaxliftError(
-                "--devices shards a batch in this process; on a cluster each worker solves its "
+                "--devices shares a batch among devices in this process; on a cluster each worker solves its "
                 "chunks on one device: start more workers instead"
             )
         if args.connect_timeout <= 0:
@@ -842,7 +842,7 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--out", default="db/lifts.h5", metavar="FILE.h5", help="default: db/lifts.h5")
     build.add_argument("--batch", type=int, default=8, help="lifts per batched solve (default 8)")
     build.add_argument(
-        "--devices", type=int, metavar="N", help="CPU devices to shard each batch over (default: 1)"
+        "--devices", type=int, metavar="N", help="CPU devices to share each batch among (default: 1)"
     )
     build.add_argument("--solver", choices=["alm", "ipopt"], default="alm", help="default: alm (batched)")
     where = build.add_mutually_exclusive_group()

@@ -1,7 +1,7 @@
 """Solve lift tasks: task → problem → solver → :class:`LiftResult` (the row a database stores).
 
 ``solve_tasks`` solves a batch in one compiled call of the batched solver
-(:mod:`jaxlift.solvers.alm`, sharded over the JAX devices) or one by one with IPOPT
+(:mod:`jaxlift.solvers.alm`, the tasks shared among the JAX devices) or one by one with IPOPT
 (:mod:`jaxlift.solvers.ipopt`); ``solve_task`` is the one-task case.
 """
 
@@ -197,6 +197,7 @@ def warm_start(
 
 
 _COMPILED: dict = {}
+_FUNCTIONS: dict = {}
 
 
 def _inputs(tasks: list[LiftTask], config: ProblemConfig, x0=None):
@@ -212,15 +213,16 @@ def _inputs(tasks: list[LiftTask], config: ProblemConfig, x0=None):
 
 
 def _batched_solve(config, settings, problem, x0, batch, lo, hi, devices):
-    """``(run, compile_s)``: the batched solver's compiled program for a batch like this one
-    (``alm.compiled_batch_for``; cached per configuration, settings, batch size and devices) and
-    the seconds its compile took (0 when cached)."""
-    key = (config, settings, len(x0), None if devices is None else tuple(devices))
+    """``(run, compile_s)``: the batched solver's compiled program for batches of any size with
+    tasks like these (``alm.compiled_batch_for``; cached per configuration, settings and devices)
+    and the seconds its compile took (0 when cached)."""
+    key = (config, settings, None if devices is None else tuple(devices))
     compile_s = 0.0
     if key not in _COMPILED:
         t0 = time.perf_counter()
-        functions = problem.solver_functions()
-        _COMPILED[key] = alm.compiled_batch_for(functions, settings, x0, batch, lo, hi, devices)
+        if config not in _FUNCTIONS:  # one object per configuration: alm caches its programs by it
+            _FUNCTIONS[config] = problem.solver_functions()
+        _COMPILED[key] = alm.compiled_batch_for(_FUNCTIONS[config], settings, x0, batch, lo, hi, devices)
         compile_s = time.perf_counter() - t0
     return _COMPILED[key], compile_s
 
@@ -252,8 +254,8 @@ def solve_tasks(
     devices=None,
     ipopt_options: dict | None = None,
 ) -> list[LiftResult]:
-    """Solve ``tasks`` (one compiled batched call for ``solver="alm"``, sharded over ``devices``
-    — default all JAX devices; one IPOPT run per task for ``"ipopt"``).
+    """Solve ``tasks`` (one batched call for ``solver="alm"``, the tasks shared among ``devices``
+    as they free — default all JAX devices; one IPOPT run per task for ``"ipopt"``).
 
     x0: (len(tasks), n_variables) starting points; default :meth:`LiftProblem.initial_guess`.
     duals: the batched solver's starting multipliers (:class:`~jaxlift.solvers.alm.Duals`,

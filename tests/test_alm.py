@@ -130,14 +130,22 @@ def test_batched_least_squares_with_a_bad_instance():
         assert x == pytest.approx(expected, abs=1e-5)
 
 
-def test_sharded_batch_equals_vmapped_batch():
+def test_batch_equals_each_instance_alone_and_compiles_once_for_any_batch_size():
     p = jnp.linspace(-1.0, 1.0, 5)
     x0 = jnp.tile(jnp.array([0.6, 0.1]), (5, 1))
     lo, hi = jnp.full((5, 2), -1e20), jnp.full((5, 2), 1e20)
-    sharded = alm.solve_batch(circle(), x0, p, lo, hi)
-    vmapped = jax.vmap(lambda x, q, a, b: alm.solve(circle(), x, q, a, b))(x0, p, lo, hi)
-    assert np.allclose(np.asarray(sharded.x), np.asarray(vmapped.x), atol=1e-10)
-    assert (np.asarray(sharded.status) == alm.CONVERGED).all()
+    functions = circle()
+    batch = alm.solve_batch(functions, x0, p, lo, hi)
+    assert (np.asarray(batch.status) == alm.CONVERGED).all()
+    alone = jax.jit(lambda x, q, a, b: alm.solve(functions, x, q, a, b))
+    for k in range(5):
+        assert np.array_equal(np.asarray(batch.x[k]), np.asarray(alone(x0[k], p[k], lo[k], hi[k]).x))
+    vmapped = jax.vmap(lambda x, q, a, b: alm.solve(functions, x, q, a, b))(x0, p, lo, hi)
+    assert np.allclose(np.asarray(batch.x), np.asarray(vmapped.x), atol=1e-10)
+    compiled = len(alm._EXECUTABLES)
+    two = alm.solve_batch(functions, x0[3:], p[3:], lo[3:], hi[3:])  # another batch size
+    assert len(alm._EXECUTABLES) == compiled  # nothing compiled
+    assert np.array_equal(np.asarray(two.x), np.asarray(batch.x[3:]))
 
 
 def test_combined_evaluation_gives_the_same_solution_as_separate_functions():
@@ -175,19 +183,19 @@ SHARDED_SCRIPT = textwrap.dedent(
         eq=lambda x, p: jnp.array([x @ x - 1.0]),
         ineq=lambda x, p: jnp.array([x[-1] - 0.1]),
     )
-    p = jnp.array([0.5, 1.0, 2.0, 4.0, 3.0])  # 5: padded to 6, different trip counts per device
+    p = jnp.array([0.5, 1.0, 2.0, 4.0, 3.0])  # 5 on 2 devices, different trip counts
     x0 = jnp.full((5, n), 0.05)
     lo, hi = jnp.full((5, n), -0.2), jnp.full((5, n), 1e20)
     assert len(jax.devices()) == 2
     two = alm.solve_batch(sphere, x0, p, lo, hi)
     one = alm.solve_batch(sphere, x0, p, lo, hi, devices=jax.devices()[:1])
-    vmapped = jax.jit(jax.vmap(lambda x, q, a, b: alm.solve(sphere, x, q, a, b)))(x0, p, lo, hi)
+    alone = jax.jit(lambda x, q, a, b: alm.solve(sphere, x, q, a, b))
+    alone = [alone(x0[k], p[k], lo[k], hi[k]) for k in range(5)]
     assert (np.asarray(two.status) == alm.CONVERGED).all(), two.status
-    # padded: the padding dropped on the host, not by an all-gather across the devices (which
-    # aborts the process when one device finishes > 40 s after the other)
     assert all(isinstance(a, np.ndarray) for a in jax.tree_util.tree_leaves(two))
     for name in alm.State._fields:
-        a, b, c = (np.asarray(getattr(s, name)) for s in (two, one, vmapped))
+        a, b = (np.asarray(getattr(s, name)) for s in (two, one))
+        c = np.stack([np.asarray(getattr(s, name)) for s in alone])
         assert np.array_equal(a, b, equal_nan=True) and np.array_equal(a, c, equal_nan=True), name
     print("ok", np.asarray(two.iterations).tolist())
     """

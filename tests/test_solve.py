@@ -88,6 +88,7 @@ def test_compile_tasks_compiles_what_solve_tasks_runs(solved):
     reports no compile time."""
     tasks, results = solved
     assert compile_tasks(tasks, SMALL) == 0.0
+    assert compile_tasks(tasks[:3], SMALL) == 0.0  # the program does not depend on the batch size
     again = solve_tasks(tasks[:1] * len(tasks), SMALL)
     assert again[0].compile_time_s == 0.0 and again[0].iterations == results[0].iterations
 
@@ -102,10 +103,10 @@ def test_restarts_keep_the_better_result(solved):
     assert any(a.objective < b.objective for a, b in zip(again, results, strict=True))
 
 
-# the solved fixture's 8 tasks on 2 devices (a shard of 4 each), in a fresh interpreter (the device
-# count must be set before JAX starts), then on one device in two batches of 4: the program of a
-# shard, compiled once (the persistent cache holds device 0's from the sharded solve).  Before the
-# fix in jaxlift/solvers/alm.py the sharded solve hung (module docstring there)
+# the solved fixture's 8 tasks on 2 devices, in a fresh interpreter (the device count must be set
+# before JAX starts), then on one device in two batches of 4: one program of one instance, compiled
+# once per device (the persistent cache holds device 0's).  Before the fix in
+# jaxlift/solvers/alm.py the sharded solve hung (module docstring there)
 SHARDED_SCRIPT = textwrap.dedent(
     """
     import os, sys

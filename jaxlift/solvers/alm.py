@@ -1,8 +1,8 @@
 """A batched augmented-Lagrangian solver in pure JAX, with interior-point inner iterations.
 
 Solves ``min f(x)  s.t.  c(x) = 0,  g(x) <= 0,  lo <= x <= hi`` for one instance inside one
-``lax.while_loop``; ``vmap`` it over instances (each runs its own iterations and keeps its own
-status) and shard the batch over devices with :func:`solve_batch`.
+``lax.while_loop``; solve a batch of instances (each runs its own iterations and keeps its own
+status) over one or more devices with :func:`solve_batch`.
 
 **Equalities: augmented Lagrangian.**  The inner problems minimise ``Φ = f + λᵀc + ½ρ‖c‖²``;
 once an inner problem is solved to a tolerance that follows ``‖c‖`` (an inexact ALM) ``λ ← λ +
@@ -68,15 +68,17 @@ gradient with equality multipliers ``λ + ρc``, complementarity ``s z``; scaled
 a constraint that is always active with a zero gradient (its z grows without bound) would hide
 the dual residual: the problem must not have one (:class:`jaxlift.problem.LiftProblem` has none).
 
-**Batches: one instance after another on each device.**  :func:`solve` batches with
-:func:`jax.custom_batching.sequential_vmap`: under ``vmap`` the instances are solved one after
-another (``lax.map``), each as it would be alone.  :func:`solve_batch` cuts the batch into one
-shard per device and runs the same single-device program on each, the devices at the same time.
-So a batch costs the sum of its instances' iterations (not the batch size times the slowest
-one's), an instance's result does not depend on the device count (in one process: XLA sizes its
-CPU thread pool to at least the device count, and the pool's size moves last bits;
+**Batches: one instance after another on each device.**  :func:`solve_batch` (and the ``run``
+of :func:`compiled_batch_for`) compiles :func:`solve` for *one* instance, once per problem shape
+and device — not per batch size — and hands a batch's instances to the devices as they free, one
+host thread per device.  So a batch costs the sum of its instances' iterations over the device
+count (not the batch size times the slowest one's, nor the slower half's), an instance's result
+does not depend on the batch, the device or the device count (in one process: XLA sizes its CPU
+thread pool to at least the device count, and the pool's size moves last bits;
 :func:`jaxlift.cli.start_cpu_backend`), and no LAPACK call sees more than one instance's
-matrices.
+matrices.  :func:`solve` itself batches with :func:`jax.custom_batching.sequential_vmap`: under a
+user's ``vmap`` the instances are solved one after another (``lax.map``), each as it would be
+alone (up to the last bits: XLA compiles the loop's body a little differently).
 
 Why not ``vmap`` in lockstep sharded with ``shard_map``: (1) it hung.  jaxlib's CPU LAPACK kernels
 (``potrf``, ``trsm``, ``getrf``, ...; jaxlib 0.10.2) split a batch of ≥ 2 matrices with ≳ 2·10⁵
@@ -858,69 +860,43 @@ def _equality_scaling(Jc, eps: float | None, on=True):
     return jnp.where(jnp.all(jnp.isfinite(L)) & on, L, identity)
 
 
-def _devices_and_padding(batch: int, devices) -> tuple[list, int]:
-    """The devices a batch of ``batch`` instances uses (default all local ones; at most one per
-    instance) and the padding that makes the batch a multiple of their count."""
-    devices = list(devices if devices is not None else jax.local_devices())
-    n_dev = max(1, min(len(devices), batch))
-    return devices[:n_dev], (-batch) % n_dev
+def _instance(args, i: int):
+    """Instance ``i`` of batched ``args`` (a pytree of arrays with a leading batch axis)."""
+    return jax.tree_util.tree_map(lambda a: np.asarray(a)[i], args)
 
 
-def _pad(args, pad):
-    """``(x0, params, lo, hi, duals)`` (NumPy) with ``pad`` copies of the first instance appended, their
-    ``x0`` NaN: they stop before the first iteration (``non_finite``), so they cost one evaluation."""
-
-    def pad_leaf(a):
-        a = np.asarray(a)
-        return np.concatenate([a, np.repeat(a[:1], pad, axis=0)]) if pad else a
-
-    x0, *rest = jax.tree_util.tree_map(pad_leaf, args)
-    if pad:
-        x0 = x0.astype(np.result_type(x0, np.float32), copy=True)
-        x0[-pad:] = np.nan
-    return (x0, *rest)
+def _signature(args) -> tuple:
+    """What the compiled program of one instance like ``args`` depends on: the pytree's structure
+    and its leaves' shapes and dtypes."""
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    return tree, tuple((np.shape(a), np.result_type(a).str) for a in leaves)
 
 
-def _shards(args, devices) -> list:
-    """``args`` (leaves with a leading axis that is a multiple of ``len(devices)``) cut into equal
-    consecutive slices, one placed on each device."""
-    per = jax.tree_util.tree_leaves(args)[0].shape[0] // len(devices)
-    return [
-        jax.device_put(jax.tree_util.tree_map(lambda a, k=k: a[k * per : (k + 1) * per], args), d)
-        for k, d in enumerate(devices)
-    ]
+_EXECUTABLES: dict = {}
+"""Compiled single-instance programs, keyed by (functions, settings, signature, device)."""
 
 
-def _gather(outs: list, devices, batch: int) -> State:
-    """The devices' :class:`State` s (leaves (per, ...), one per device) as one State whose leaves
-    (batch, ...) are sharded over ``devices`` — or, where the batch was padded, NumPy arrays
-    without the padding: dropping it from a sharded array is an all-gather across the devices,
-    whose first participant waits in one of XLA's pool threads for the others, at most 40 s
-    before XLA aborts the process (seen once: a 65-task batch of the lifting NLP on 2 devices,
-    experiments/README.md)."""
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+def _executables(functions: Functions, settings: Settings, one_instance, devices) -> list:
+    """The compiled :func:`solve` of one instance like ``one_instance`` (``(x0, params, lo, hi,
+    duals)``, unbatched) for each of ``devices``; those not compiled yet are compiled now, at the
+    same time (one thread each; XLA's compiler releases the GIL)."""
+    from concurrent.futures import ThreadPoolExecutor
 
-    if sum(jax.tree_util.tree_leaves(o)[0].shape[0] for o in outs) != batch:
-        return jax.tree_util.tree_map(
-            lambda *parts: np.concatenate([np.asarray(p) for p in parts])[:batch], *outs
-        )
-
-    sharding = NamedSharding(Mesh(np.array(devices), ("tasks",)), PartitionSpec("tasks"))
-
-    def leaf(*parts):
-        shape = (sum(p.shape[0] for p in parts), *parts[0].shape[1:])
-        return jax.make_array_from_single_device_arrays(shape, sharding, list(parts))
-
-    return jax.tree_util.tree_map(leaf, *outs)
-
-
-def _batched(functions: Functions, settings: Settings):
-    """``jit(vmap(solve))``: one device's shard, compiled for the device its inputs are on."""
-
-    def one(x0, params, lo, hi, duals):
+    def program(x0, params, lo, hi, duals):
         return solve(functions, x0, params, lo, hi, settings, duals)
 
-    return jax.jit(jax.vmap(one))
+    signature = _signature(one_instance)
+    keys = [(functions, settings, signature, d) for d in devices]
+    missing = [(k, d) for k, d in zip(keys, devices, strict=True) if k not in _EXECUTABLES]
+    if missing:
+        jitted = jax.jit(program)
+        lowered = [(k, jitted.lower(*jax.device_put(one_instance, d))) for k, d in missing]
+        with ThreadPoolExecutor(len(lowered)) as pool:
+            for k, executable in zip(
+                (k for k, _ in lowered), pool.map(lambda kl: kl[1].compile(), lowered), strict=True
+            ):
+                _EXECUTABLES[k] = executable
+    return [_EXECUTABLES[k] for k in keys]
 
 
 def _batch_duals(functions: Functions, x0, params, duals: Duals | None) -> Duals:
@@ -933,36 +909,67 @@ def _batch_duals(functions: Functions, x0, params, duals: Duals | None) -> Duals
     return cold_duals(*sizes, batch=(np.shape(x0)[0],), dtype=dtype)
 
 
-def compiled_batch_for(functions: Functions, settings: Settings, x0, params, lo, hi, devices=None):
-    """Compile (ahead of time) the batched solve for arrays shaped like these — x0, lo, hi
-    (batch, n), params leaves (batch, ...) — split over ``devices`` (default all); returns
-    ``run(x0, params, lo, hi, duals=None) -> State`` (leaves (batch, ...), sharded over the
-    devices; NumPy where the batch was padded, :func:`_gather`) for such batches; ``duals``
-    (:class:`Duals`, leaves (batch, ...)) warm-start some or
-    all instances, the same program either way.  The batch is padded to a multiple of the device
-    count (``_pad``: copies of its first instance that stop at once) and cut into one
-    consecutive shard per device; each device runs the single-device program of its shard
-    (compiled once per device, the compiles concurrently), the shards at the same time, and the
-    padding is dropped from the result.  Each instance's result is that of :func:`solve` alone,
-    whatever the device count (module docstring)."""
+def _batch_args(functions: Functions, x0, params, lo, hi, duals: Duals | None):
+    """``(x0, params, lo, hi, duals)`` as NumPy arrays with a leading batch axis, the duals cold
+    where not given."""
+    x0 = np.asarray(x0)
+    args = jax.tree_util.tree_map(np.asarray, (x0, params, lo, hi))
+    return (*args, _batch_duals(functions, x0, params, duals))
+
+
+def _run_instances(executables: list, devices: list, args) -> State:
+    """Solve every instance of ``args`` (batched, NumPy) with the compiled single-instance
+    programs, one per device: one thread per device takes the next unsolved instance whenever its
+    device is free.  Returns the :class:`State` s stacked (NumPy, leaves (batch, ...))."""
+    import threading
     from concurrent.futures import ThreadPoolExecutor
 
-    batch = int(np.shape(x0)[0])
-    devices, pad = _devices_and_padding(batch, devices)
-    batched = _batched(functions, settings)
-    duals = _batch_duals(functions, x0, params, None)
-    lowered = [batched.lower(*shard) for shard in _shards(_pad((x0, params, lo, hi, duals), pad), devices)]
-    with ThreadPoolExecutor(len(lowered)) as pool:
-        executables = list(pool.map(lambda low: low.compile(), lowered))
+    batch = int(np.shape(args[0])[0])
+    states: list = [None] * batch
+    next_instance = iter(range(batch))
+    lock = threading.Lock()
 
-    cold = duals  # the shapes are fixed by the compile: no re-tracing per batch
+    def work(executable, device):
+        while True:
+            with lock:
+                i = next(next_instance, None)
+            if i is None:
+                return
+            out = executable(*jax.device_put(_instance(args, i), device))
+            states[i] = jax.tree_util.tree_map(np.asarray, out)  # waits for the device
+
+    with ThreadPoolExecutor(len(executables)) as pool:
+        for done in [pool.submit(work, e, d) for e, d in zip(executables, devices, strict=True)]:
+            done.result()
+    return jax.tree_util.tree_map(lambda *leaves: np.stack(leaves), *states)
+
+
+def _devices(devices, batch: int) -> list:
+    """The devices a batch of ``batch`` instances uses: ``devices`` (default all local ones), at
+    most one per instance."""
+    devices = list(devices if devices is not None else jax.local_devices())
+    return devices[: max(1, min(len(devices), batch))]
+
+
+def compiled_batch_for(functions: Functions, settings: Settings, x0, params, lo, hi, devices=None):
+    """Compile (ahead of time) the solve of one instance like those of this batch — x0, lo, hi
+    (batch, n), params leaves (batch, ...) — for each of ``devices`` (default all; at most one
+    per instance), the compiles at the same time; returns ``run(x0, params, lo, hi, duals=None)
+    -> State`` (NumPy, leaves (batch, ...)) for batches of **any** size with instances like
+    these.  ``duals`` (:class:`Duals`, leaves (batch, ...)) warm-start some or all instances,
+    the same program either way.  ``run`` hands the instances to the devices as they free (one
+    host thread per device), so a batch costs the sum of its instances' iterations over the
+    device count, whatever their spread; each instance's result is that of :func:`solve` alone
+    (jitted), whichever device ran it.  One compile per problem shape and device: the program
+    does not depend on the batch size."""
+    devices = _devices(devices, int(np.shape(x0)[0]))
+    args = _batch_args(functions, x0, params, lo, hi, None)
+    _executables(functions, settings, _instance(args, 0), devices)
 
     def run(x0, params, lo, hi, duals=None):
-        duals = cold if duals is None else _batch_duals(functions, x0, params, duals)
-        shards = _shards(_pad((x0, params, lo, hi, duals), pad), devices)
-        # dispatched asynchronously: the devices solve their shards at the same time
-        outs = [executable(*shard) for executable, shard in zip(executables, shards, strict=True)]
-        return _gather(outs, devices, batch)
+        args = _batch_args(functions, x0, params, lo, hi, duals)
+        used = _devices(devices, int(np.shape(x0)[0]))
+        return _run_instances(_executables(functions, settings, _instance(args, 0), used), used, args)
 
     return run
 
@@ -978,19 +985,8 @@ def solve_batch(
     duals: Duals | None = None,
 ) -> State:
     """Solve a batch (leading axis of ``x0``, ``params``, ``lo``, ``hi``; x0, lo, hi (batch, n))
-    split over ``devices`` (default: all local devices) as in :func:`compiled_batch_for`, the
-    instances of a shard one after another, the shards at the same time (compiled on first use
-    per device).  Returns the :class:`State` (leaves (batch, ...), sharded over the devices; NumPy
-    where the batch was padded, :func:`_gather`); each
-    instance's is that of :func:`solve` alone, whatever the device count."""
-    batch = int(np.shape(x0)[0])
-    devices, pad = _devices_and_padding(batch, devices)
-    key = (functions, settings)
-    if key not in _CACHE:
-        _CACHE[key] = _batched(functions, settings)
-    duals = _batch_duals(functions, x0, params, duals)
-    outs = [_CACHE[key](*shard) for shard in _shards(_pad((x0, params, lo, hi, duals), pad), devices)]
-    return _gather(outs, devices, batch)
-
-
-_CACHE: dict = {}
+    over ``devices`` (default: all local devices) as :func:`compiled_batch_for`'s ``run`` does,
+    compiling on first use per problem shape and device.  Returns the :class:`State` (NumPy,
+    leaves (batch, ...)); each instance's is that of :func:`solve` alone, whatever the device
+    count."""
+    return compiled_batch_for(functions, settings, x0, params, lo, hi, devices)(x0, params, lo, hi, duals)
