@@ -202,10 +202,17 @@ SHARDED_SCRIPT = textwrap.dedent(
 )
 
 
-def test_sharded_solve_on_two_devices_finishes_and_equals_one_device():
+def _fresh_interpreter_env() -> dict:
+    """The environment of a fresh interpreter that sets its own XLA_FLAGS (the device count) and
+    imports this tree's jaxlift."""
     root = str(Path(__file__).resolve().parents[1])
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
     env.pop("XLA_FLAGS", None)
+    return env
+
+
+def test_sharded_solve_on_two_devices_finishes_and_equals_one_device():
+    env = _fresh_interpreter_env()
     try:
         run = subprocess.run(
             [sys.executable, "-c", SHARDED_SCRIPT], capture_output=True, text=True, env=env, timeout=240
@@ -214,6 +221,62 @@ def test_sharded_solve_on_two_devices_finishes_and_equals_one_device():
         pytest.fail("the sharded solve on 2 devices hung (no result in 240 s)")
     assert run.returncode == 0, run.stderr[-3000:]
     assert run.stdout.startswith("ok"), run.stdout
+
+
+# A long batch of the circle problem on 2 devices, interrupted: the devices start no new instance,
+# and the process stops within seconds instead of solving the rest of the batch.
+INTERRUPTED_SCRIPT = textwrap.dedent(
+    """
+    import os
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+    import time
+    import jax
+    import jax.numpy as jnp
+    import jaxlift  # noqa: F401  (float64)
+    from jaxlift.solvers import alm
+
+    circle = alm.Functions(
+        objective=lambda x, p: jnp.sum((x - jnp.array([2.0, p])) ** 2),
+        eq=lambda x, p: jnp.array([x @ x - 1.0]),
+        ineq=lambda x, p: jnp.array([x[0] - 0.8]),
+    )
+    n = 200_000
+    x0, p = jnp.tile(jnp.array([0.6, 0.1]), (n, 1)), jnp.linspace(-1.0, 1.0, n)
+    lo, hi = jnp.full((n, 2), -1e20), jnp.full((n, 2), 1e20)
+    alm.solve_batch(circle, x0[:2], p[:2], lo[:2], hi[:2])  # compiled for both devices
+    t0 = time.perf_counter()
+    alm.solve_batch(circle, x0[:200], p[:200], lo[:200], hi[:200])
+    print("ready", (time.perf_counter() - t0) / 200 * n, flush=True)  # the whole batch's seconds
+    alm.solve_batch(circle, x0, p, lo, hi)
+    print("finished", flush=True)
+    """
+)
+
+
+def test_an_interrupted_batch_stops_within_seconds():
+    import signal
+    import time
+
+    env = _fresh_interpreter_env()
+    command = [sys.executable, "-c", INTERRUPTED_SCRIPT]
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        ready = proc.stdout.readline()
+        assert ready.startswith("ready"), proc.communicate()[1][-3000:]
+        whole_batch_s = float(ready.split()[1])
+        assert whole_batch_s > 30  # so that stopping within 10 s means it stopped early
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        t0 = time.monotonic()
+        try:
+            out, err = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            pytest.fail("the interrupted batch went on solving (no exit within 60 s of Ctrl-C)")
+        assert time.monotonic() - t0 < 10
+    finally:
+        proc.kill()
+    assert proc.returncode != 0 and "finished" not in out
+    assert "KeyboardInterrupt" in err, err[-3000:]
 
 
 def nearly_dependent(gap: float):

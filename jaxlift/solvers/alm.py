@@ -927,20 +927,30 @@ def _run_instances(executables: list, devices: list, args) -> State:
     batch = int(np.shape(args[0])[0])
     states: list = [None] * batch
     next_instance = iter(range(batch))
-    lock = threading.Lock()
+    lock, stop = threading.Lock(), threading.Event()
 
     def work(executable, device):
-        while True:
-            with lock:
-                i = next(next_instance, None)
-            if i is None:
-                return
-            out = executable(*jax.device_put(_instance(args, i), device))
-            states[i] = jax.tree_util.tree_map(np.asarray, out)  # waits for the device
+        try:
+            while not stop.is_set():
+                with lock:
+                    i = next(next_instance, None)
+                if i is None:
+                    return
+                out = executable(*jax.device_put(_instance(args, i), device))
+                states[i] = jax.tree_util.tree_map(np.asarray, out)  # waits for the device
+        except BaseException:
+            stop.set()  # the other devices start no new instance
+            raise
 
-    with ThreadPoolExecutor(len(executables)) as pool:
+    pool = ThreadPoolExecutor(len(executables))
+    try:
         for done in [pool.submit(work, e, d) for e, d in zip(executables, devices, strict=True)]:
             done.result()
+    except BaseException:  # e.g. Ctrl-C: wait only for the instances being solved
+        stop.set()
+        raise
+    finally:
+        pool.shutdown(wait=True)
     return jax.tree_util.tree_map(lambda *leaves: np.stack(leaves), *states)
 
 
