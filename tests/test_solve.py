@@ -117,15 +117,19 @@ SHARDED_SCRIPT = textwrap.dedent(
     xla_cpu_flags()  # as the tests' own process (conftest)
     import jax
     import numpy as np
-    from jaxlift.lift import solve_tasks
+    from jaxlift.lift import compile_tasks, solve_tasks
     from jaxlift.problem import ProblemConfig
+    from jaxlift.solvers import alm
     from jaxlift.task import paper_variants
 
     enable_compilation_cache(Path(sys.argv[1]), min_compile_time_s=0.2)  # as conftest
     assert start_cpu_backend()  # as conftest
     assert len(jax.devices()) == 2
     tasks, config = paper_variants(), ProblemConfig(n_ctrl=6, n_time=5)
-    two = solve_tasks(tasks, config, devices=jax.devices())
+    compile_tasks(tasks[:1], config, devices=jax.devices())  # compiled for one task: one device
+    two = solve_tasks(tasks, config, devices=jax.devices())  # the same run, now on both
+    used = {device for *_, device in alm._EXECUTABLES}
+    assert used == set(jax.devices()), used
     one = [r for half in (tasks[:4], tasks[4:]) for r in solve_tasks(half, config, devices=jax.devices()[:1])]
     for name, results in (("two", two), ("one", one)):
         np.save(f"{sys.argv[2]}_{name}.npy", np.stack([r.x for r in results]))

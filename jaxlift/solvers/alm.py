@@ -954,10 +954,8 @@ def _run_instances(executables: list, devices: list, args) -> State:
     return jax.tree_util.tree_map(lambda *leaves: np.stack(leaves), *states)
 
 
-def _devices(devices, batch: int) -> list:
-    """The devices a batch of ``batch`` instances uses: ``devices`` (default all local ones), at
-    most one per instance."""
-    devices = list(devices if devices is not None else jax.local_devices())
+def _devices(devices: list, batch: int) -> list:
+    """The devices a batch of ``batch`` instances uses: ``devices``, at most one per instance."""
     return devices[: max(1, min(len(devices), batch))]
 
 
@@ -966,19 +964,20 @@ def compiled_batch_for(functions: Functions, settings: Settings, x0, params, lo,
     (batch, n), params leaves (batch, ...) — for each of ``devices`` (default all; at most one
     per instance), the compiles at the same time; returns ``run(x0, params, lo, hi, duals=None)
     -> State`` (NumPy, leaves (batch, ...)) for batches of **any** size with instances like
-    these.  ``duals`` (:class:`Duals`, leaves (batch, ...)) warm-start some or all instances,
-    the same program either way.  ``run`` hands the instances to the devices as they free (one
-    host thread per device), so a batch costs the sum of its instances' iterations over the
-    device count, whatever their spread; each instance's result is that of :func:`solve` alone
+    these (a larger batch uses more of ``devices``, compiling for them on first use).
+    ``duals`` (:class:`Duals`, leaves (batch, ...)) warm-start some or all instances, the same
+    program either way.  ``run`` hands the instances to the devices as they free (one host
+    thread per device), so a batch costs the sum of its instances' iterations over the device
+    count, whatever their spread; each instance's result is that of :func:`solve` alone
     (jitted), whichever device ran it.  One compile per problem shape and device: the program
     does not depend on the batch size."""
-    devices = _devices(devices, int(np.shape(x0)[0]))
+    every = list(devices if devices is not None else jax.local_devices())
     args = _batch_args(functions, x0, params, lo, hi, None)
-    _executables(functions, settings, _instance(args, 0), devices)
+    _executables(functions, settings, _instance(args, 0), _devices(every, int(np.shape(x0)[0])))
 
     def run(x0, params, lo, hi, duals=None):
         args = _batch_args(functions, x0, params, lo, hi, duals)
-        used = _devices(devices, int(np.shape(x0)[0]))
+        used = _devices(every, int(np.shape(x0)[0]))  # a larger batch than the compile's: more devices
         return _run_instances(_executables(functions, settings, _instance(args, 0), used), used, args)
 
     return run
