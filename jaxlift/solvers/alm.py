@@ -890,31 +890,28 @@ def _executables(functions: Functions, settings: Settings, one_instance, devices
     missing = [(k, d) for k, d in zip(keys, devices, strict=True) if k not in _EXECUTABLES]
     if missing:
         jitted = jax.jit(program)
-        lowered = [(k, jitted.lower(*jax.device_put(one_instance, d))) for k, d in missing]
+        lowered = [jitted.lower(*jax.device_put(one_instance, d)) for _, d in missing]
         with ThreadPoolExecutor(len(lowered)) as pool:
-            for k, executable in zip(
-                (k for k, _ in lowered), pool.map(lambda kl: kl[1].compile(), lowered), strict=True
-            ):
-                _EXECUTABLES[k] = executable
+            compiled = list(pool.map(lambda low: low.compile(), lowered))
+        _EXECUTABLES.update(zip((k for k, _ in missing), compiled, strict=True))
     return [_EXECUTABLES[k] for k in keys]
 
 
-def _batch_duals(functions: Functions, x0, params, duals: Duals | None) -> Duals:
-    """``duals`` (leaves (batch, ...)), or cold ones for the batch ``x0`` (batch, n)."""
-    dtype = np.asarray(x0).dtype if np.issubdtype(np.asarray(x0).dtype, np.floating) else np.float64
-    if duals is not None:
-        return Duals(*(np.asarray(a, dtype) for a in duals))
-    first = jax.tree_util.tree_map(lambda a: a[0], params)
-    sizes = dual_sizes(functions, jnp.asarray(x0[0], dtype), first)
-    return cold_duals(*sizes, batch=(np.shape(x0)[0],), dtype=dtype)
+def _float_dtype(x0: np.ndarray):
+    """The dtype of the solve: ``x0``'s if floating, else float64."""
+    return x0.dtype if np.issubdtype(x0.dtype, np.floating) else np.float64
 
 
-def _batch_args(functions: Functions, x0, params, lo, hi, duals: Duals | None):
-    """``(x0, params, lo, hi, duals)`` as NumPy arrays with a leading batch axis, the duals cold
-    where not given."""
+def _batch_args(x0, params, lo, hi, duals: Duals | None, sizes: tuple[int, int]):
+    """``(x0, params, lo, hi, duals)`` as NumPy arrays with a leading batch axis; ``duals`` cold
+    (:func:`cold_duals` of ``sizes`` = :func:`dual_sizes`) where not given."""
     x0 = np.asarray(x0)
-    args = jax.tree_util.tree_map(np.asarray, (x0, params, lo, hi))
-    return (*args, _batch_duals(functions, x0, params, duals))
+    dtype = _float_dtype(x0)
+    if duals is None:
+        duals = cold_duals(*sizes, batch=(x0.shape[0],), dtype=dtype)
+    else:
+        duals = Duals(*(np.asarray(a, dtype) for a in duals))
+    return (*jax.tree_util.tree_map(np.asarray, (x0, params, lo, hi)), duals)
 
 
 def _run_instances(executables: list, devices: list, args) -> State:
@@ -972,11 +969,14 @@ def compiled_batch_for(functions: Functions, settings: Settings, x0, params, lo,
     (jitted), whichever device ran it.  One compile per problem shape and device: the program
     does not depend on the batch size."""
     every = list(devices if devices is not None else jax.local_devices())
-    args = _batch_args(functions, x0, params, lo, hi, None)
-    _executables(functions, settings, _instance(args, 0), _devices(every, int(np.shape(x0)[0])))
+    x0 = np.asarray(x0)
+    first = jax.tree_util.tree_map(lambda a: np.asarray(a)[0], params)
+    sizes = dual_sizes(functions, jnp.asarray(x0[0], _float_dtype(x0)), first)  # traced once, not per run
+    args = _batch_args(x0, params, lo, hi, None, sizes)
+    _executables(functions, settings, _instance(args, 0), _devices(every, int(x0.shape[0])))
 
     def run(x0, params, lo, hi, duals=None):
-        args = _batch_args(functions, x0, params, lo, hi, duals)
+        args = _batch_args(x0, params, lo, hi, duals, sizes)
         used = _devices(every, int(np.shape(x0)[0]))  # a larger batch than the compile's: more devices
         return _run_instances(_executables(functions, settings, _instance(args, 0), used), used, args)
 
