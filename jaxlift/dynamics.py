@@ -211,6 +211,37 @@ def weighted_inverse_dynamics(
     return total, jnp.concatenate([base[None], jnp.concatenate([frames, bottom], axis=1)])
 
 
+def velocity_hessian(chain: Chain, frames, weights):
+    """``∂²(weights · τ)/∂q̇²`` (n, n) of :func:`inverse_dynamics` at the world frames ``frames``
+    (n+1, 4, 4) of its ``q`` (:func:`~jaxlift.kinematics.forward_kinematics`): it depends on
+    ``q`` and ``weights`` (n,) alone, since τ is quadratic in q̇ and gravity and wrenches do not
+    see it.
+
+    In world twists ``S_i = A_{i-1} Q_i A_{i-1}⁻¹`` (so ``∂A_l/∂q_i = S_i A_l`` for i ≤ l),
+    ``C_l = Ä_l = (Σ_{i≤l} (q̈_i S_i + q̇_i² S_i²) + 2 Σ_{i<k≤l} q̇_i q̇_k S_i S_k) A_l`` and
+    ``V_l = Y_l A_l`` with ``Y_l = Σ_{i≤l} y_i S_i``, so the velocity part of ``yᵀτ = Σ_l
+    ⟨V_l I_l, C_l⟩`` (:func:`weighted_inverse_dynamics`) has the Hessian ``K_ik = 2 ⟨Z_k, S_i
+    S_k⟩`` for i ≤ k (symmetric), ``Z_k = Σ_{l≥k} Y_l A_l I_l A_lᵀ`` and ``⟨X, Y⟩ = tr(X Yᵀ)``:
+    O(n²) 4x4 products, no recursion to differentiate (a Newton matrix's ``q̇`` block).
+    """
+    dtype = jnp.result_type(frames, weights, float)
+    frames, weights = jnp.asarray(frames, dtype), jnp.asarray(weights, dtype)
+    prismatic = jnp.asarray(chain.is_prismatic)[:, None, None]
+    A = frames[:-1]  # A_{i-1}: the frame joint i moves about or along
+    R, p = A[:, :3, :3], A[:, :3, 3]
+    bottom = jnp.broadcast_to(jnp.array([0.0, 0.0, 0.0, 1.0], dtype), (chain.n, 1, 4))
+    inverse = jnp.concatenate(
+        [jnp.concatenate([jnp.swapaxes(R, 1, 2), -jnp.einsum("nji,nj->ni", R, p)[..., None]], 2), bottom], 1
+    )
+    S = _times_generator(prismatic, A) @ inverse
+    inertia = pseudo_inertia(chain.mass, chain.com, chain.inertia)
+    world_inertia = frames[1:] @ inertia @ jnp.swapaxes(frames[1:], 1, 2)
+    Y = jnp.cumsum(weights[:, None, None] * S, axis=0)
+    Z = jnp.cumsum((Y @ world_inertia)[::-1], axis=0)[::-1]
+    G = jnp.einsum("kab,ikab->ik", Z, jnp.einsum("iab,kbc->ikac", S, S))
+    return 2.0 * (jnp.triu(G) + jnp.triu(G, 1).T)
+
+
 def inverse_dynamics_batch(chain: Chain, q, qd, qdd, *, gravity=GRAVITY, wrench: Wrench | None = None,
                            chunk_size: int = 64):
     """:func:`inverse_dynamics` over a leading batch axis: ``q``, ``qd``, ``qdd`` (N, n) → (N, n).

@@ -51,7 +51,13 @@ import numpy as np
 from jaxlift import models
 from jaxlift.arrays import namespace
 from jaxlift.bspline import basis, basis_at, static_map
-from jaxlift.dynamics import GRAVITY, Wrench, inverse_dynamics_with_frames, weighted_inverse_dynamics
+from jaxlift.dynamics import (
+    GRAVITY,
+    Wrench,
+    inverse_dynamics_with_frames,
+    velocity_hessian,
+    weighted_inverse_dynamics,
+)
 from jaxlift.errors import JaxliftError
 from jaxlift.kinematics import (
     forward_kinematics,
@@ -85,14 +91,15 @@ def _jacobian(f, *args, rows: slice = slice(None)):
     return y, tuple(jnp.pad(J, [(start, n - stop)] + [(0, 0)] * (J.ndim - 1)) for J in Js)
 
 
-def _block_hessian(f, P, w):
+def _block_hessian(f, P, w, K=None):
     """Hessian of a block's scalar ``f(P, w)`` w.r.t. (P (3, n): q, q̇, q̈; w (6,): a wrench), as
     ``(H_PP (3, n, 3, n), H_Pw (3, n, 6), H_ww (6, 6))``, for ``f`` of the form of a weighted
     inverse dynamics: ``f = ½ q̇ᵀ K(q) q̇ + l(q) q̇ + h(q, q̈, w)`` with ``h`` linear in (q̈, w)
     jointly (τ = M(q) q̈ + c(q, q̇) + g(q) + J(q)ᵀ w, c quadratic in q̇; tips and grasp points
     depend on q alone).  So the second derivatives vanish among (q̈, w) and between q̇ and (q̈, w);
-    the rows of q and of q̇ come from Hessian-vector products along them (forward over reverse, in
-    one batch of 2n directions; of q̇'s only the block ``K = ∂²f/∂q̇²`` is kept)."""
+    the rows of q come from Hessian-vector products along them (forward over reverse, one batch),
+    and ``K = ∂²f/∂q̇²`` (n, n) is taken as given (the agents':
+    :func:`~jaxlift.dynamics.velocity_hessian`) or else from n more products along q̇."""
     m = P.shape[1]
     n_P = P.size
     n = n_P + w.shape[0]
@@ -102,8 +109,11 @@ def _block_hessian(f, P, w):
 
     v = jnp.concatenate([P.ravel(), w])
     eye = jnp.eye(n, dtype=v.dtype)
-    hvp = jax.vmap(lambda e: jax.jvp(jax.grad(scalar), (v,), (e,))[1])(eye[: 2 * m])  # H[q and q̇, :]
-    rows, K = hvp[:m], hvp[m:, m : 2 * m]  # H[q, :] (m, n) and ∂²f/∂q̇² (m, m)
+    directions = m if K is not None else 2 * m
+    hvp = jax.vmap(lambda e: jax.jvp(jax.grad(scalar), (v,), (e,))[1])(eye[:directions])  # H[q (, q̇), :]
+    rows = hvp[:m]  # H[q, :] (m, n)
+    if K is None:
+        K = hvp[m:, m : 2 * m]
     zero = jnp.zeros((m, m), v.dtype)
     H_q = rows[:, :n_P].reshape(m, 3, m)
     H_PP = jnp.stack(  # (d, a, e, b): the rows of q̇ and q̈ are the transposed columns of q's, and K
@@ -617,21 +627,30 @@ class LiftProblem:
         return (human, Uh[:, HUMAN_FREE]), (robot, Ur[:, ROBOT_ARM]), (box, jnp.stack([qb, qbd, qbdd])), w
 
     def _agent_powers(self, u, params: LiftParams):
-        """``y · human(A_h, w)`` and ``y · robot(A_r, w_r)`` of :meth:`_blocks` as functions of
-        ``(A, wrench, y)``, by :meth:`_agent_power`."""
+        """For the human and the robot, ``(power, velocity_hessian)``: ``power(A, wrench, y) = y ·
+        human(A_h, w)`` (or ``robot(A_r, w_r)``) of :meth:`_blocks`, by :meth:`_agent_power`, and
+        ``velocity_hessian(y)`` its ``∂²/∂q̇²`` over the block's DOFs (it depends on q alone, which
+        is ``u``'s: :func:`~jaxlift.dynamics.velocity_hessian`)."""
         qh, qhd, qhdd, qr, qrd, qrdd, *_ = self._split_inputs(u, params)
         Uh, Ur = jnp.stack([qh, qhd, qhdd]), jnp.stack([qr, qrd, qrdd])
 
-        def power(chain, U, free, physical):
-            def f(A, wrench, y):
-                weights = jnp.zeros(chain.n, y.dtype).at[physical].set(y[:-3])
-                return self._agent_power(chain, *U.at[:, free].set(A), wrench, weights, y[-3:])
+        def agent(chain, U, free, physical):
+            def tau_weights(y):
+                return jnp.zeros(chain.n, y.dtype).at[physical].set(y[:-3])
 
-            return f
+            def power(A, wrench, y):
+                return self._agent_power(chain, *U.at[:, free].set(A), wrench, tau_weights(y), y[-3:])
+
+            frames = forward_kinematics(chain, U[0])
+
+            def velocity(y):
+                return velocity_hessian(chain, frames, tau_weights(y))[free, free]
+
+            return power, velocity
 
         return (
-            power(params.human, Uh, HUMAN_FREE, HUMAN_PHYSICAL),
-            power(params.robot, Ur, ROBOT_ARM, ROBOT_ARM),
+            agent(params.human, Uh, HUMAN_FREE, HUMAN_PHYSICAL),
+            agent(params.robot, Ur, ROBOT_ARM, ROBOT_ARM),
         )
 
     def _flat_outputs(self, Y, sqrt_weight, params: LiftParams):
@@ -697,7 +716,7 @@ class LiftProblem:
             point = self._point_jacobians(u, params, residual_rows_only=True)
         Y, J_A, J_B, J_w, Jr_wr = point
         (_, Ah), (_, Ar), (box, B), w = self._blocks(u, params)
-        human_power, robot_power = self._agent_powers(u, params)
+        (human_power, human_velocity), (robot_power, robot_velocity) = self._agent_powers(u, params)
 
         def lagrangian(Y):
             r, c, g = self._flat_outputs(Y, sqrt_weight, params)
@@ -725,8 +744,9 @@ class LiftProblem:
         yh_bar, yr_bar, yb_bar = ybar[:13], ybar[13:23], ybar[23:35]
         g_wr = yb_bar[6:] + Jr_wr.T @ yr_bar  # total ∂L/∂w_r: directly (the couples) and via the robot
         w_r = Y[29:35]
-        hPP, hPw, hww = _block_hessian(lambda A, w: human_power(A, w, yh_bar), Ah, w)
-        rPP, rPw, rww = _block_hessian(lambda A, w: robot_power(A, w, yr_bar), Ar, w_r)
+        K_h, K_r = human_velocity(yh_bar), robot_velocity(yr_bar)
+        hPP, hPw, hww = _block_hessian(lambda A, w: human_power(A, w, yh_bar), Ah, w, K_h)
+        rPP, rPw, rww = _block_hessian(lambda A, w: robot_power(A, w, yr_bar), Ar, w_r, K_r)
         yb_total = jnp.concatenate([yb_bar[:6], g_wr])
         bPP, bPw, bww = _block_hessian(lambda B, w: yb_total @ box(B, w), B, w)
 

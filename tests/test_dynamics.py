@@ -19,6 +19,7 @@ from jaxlift.dynamics import (
     inverse_dynamics,
     inverse_dynamics_with_frames,
     pseudo_inertia,
+    velocity_hessian,
     weighted_inverse_dynamics,
 )
 from jaxlift.kinematics import forward_kinematics
@@ -226,3 +227,22 @@ def test_weighted_inverse_dynamics_and_frames(chains, name):
     ours = jax.jit(jax.hessian(lambda v: weighted_inverse_dynamics(chain, *state(v), y, wrench=wrench)[0]))(v)
     reference = jax.jit(jax.hessian(lambda v: y @ inverse_dynamics(chain, *state(v), wrench=wrench)))(v)
     assert np.allclose(ours, reference, rtol=0, atol=1e-10 * (1 + np.abs(reference).max()))
+
+
+@pytest.mark.parametrize("name", CHAINS)
+def test_velocity_hessian_is_the_autodiff_hessian_in_the_velocities(chains, name):
+    """velocity_hessian (closed form in world twists) equals ∂²(y · τ)/∂q̇² by autodiff of the
+    two-scan inverse dynamics, with gravity and a wrench (neither enters), at random states."""
+    chain = chains[name]
+    rng = np.random.default_rng(5)
+    reference_of = jax.jit(
+        jax.hessian(lambda qd, q, qdd, y, w: y @ inverse_dynamics(chain, q, qd, qdd, wrench=w))
+    )
+    for _ in range(3):
+        q, qd, qdd = random_state(chain, rng)
+        y = rng.normal(size=chain.n)
+        wrench = Wrench(*random_wrench(rng))
+        reference = np.asarray(reference_of(qd, q, qdd, y, wrench))
+        ours = np.asarray(velocity_hessian(chain, forward_kinematics(chain, q), y))
+        assert np.abs(reference).max() > 1e-3  # not trivially zero
+        assert np.allclose(ours, reference, rtol=0, atol=1e-12 * (1 + np.abs(reference).max()))
