@@ -214,8 +214,9 @@ def _inputs(tasks: list[LiftTask], config: ProblemConfig, x0=None):
 
 def _batched_solve(config, settings, problem, x0, batch, lo, hi, devices):
     """``(run, compile_s)``: the batched solver's compiled program for batches of any size with
-    tasks like these (``alm.compiled_batch_for``; cached per configuration, settings and devices)
-    and the seconds its compile took (0 when cached)."""
+    tasks like these (an ``alm.CompiledBatch``; cached per configuration, settings and devices),
+    compiled for every device a batch of this size uses, and the seconds its compiles took (0
+    when there was nothing to compile)."""
     key = (config, settings, None if devices is None else tuple(devices))
     compile_s = 0.0
     if key not in _COMPILED:
@@ -224,7 +225,8 @@ def _batched_solve(config, settings, problem, x0, batch, lo, hi, devices):
             _FUNCTIONS[config] = problem.solver_functions()
         _COMPILED[key] = alm.compiled_batch_for(_FUNCTIONS[config], settings, x0, batch, lo, hi, devices)
         compile_s = time.perf_counter() - t0
-    return _COMPILED[key], compile_s
+    # a batch larger than the first may use more devices: compiled here, so that the time counts
+    return _COMPILED[key], compile_s + _COMPILED[key].compile_for(int(np.shape(x0)[0]))
 
 
 def compile_tasks(

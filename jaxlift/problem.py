@@ -596,7 +596,9 @@ class LiftProblem:
     # with c quadratic in q̇, the tips and grasp points depend on q alone, w_r = G_r(q)⁻¹ (τ_box −
     # G_h(q) w) — so only q and q̇ need Hessian-vector products, and the rest vanishes
     # (_block_hessian).  The agents' ȳ · τ is evaluated by weighted_inverse_dynamics
-    # (one recursion, no torques).  x maps to A and B through the B-spline bases, to w by a scale.
+    # (one recursion, no torques), and its q̇ block ∂²/∂q̇² in closed form (velocity_hessian), so
+    # their products run along q only.  x maps to A and B through the B-spline bases, to w by a
+    # scale.
 
     def _bases(self, params: LiftParams):
         """(n_time, 3, n_free) basis of the agents' and (n_time, 3, n_free_box − 2) of the box's

@@ -187,6 +187,8 @@ SHARDED_SCRIPT = textwrap.dedent(
     x0 = jnp.full((5, n), 0.05)
     lo, hi = jnp.full((5, n), -0.2), jnp.full((5, n), 1e20)
     assert len(jax.devices()) == 2
+    run = alm.compiled_batch_for(sphere, alm.Settings(), x0[:1], p[:1], lo[:1], hi[:1])  # one device
+    assert run.compile_for(1) == 0 and run.compile_for(5) > 0 and run.compile_for(5) == 0
     two = alm.solve_batch(sphere, x0, p, lo, hi)
     one = alm.solve_batch(sphere, x0, p, lo, hi, devices=jax.devices()[:1])
     alone = jax.jit(lambda x, q, a, b: alm.solve(sphere, x, q, a, b))

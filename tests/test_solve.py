@@ -127,9 +127,12 @@ SHARDED_SCRIPT = textwrap.dedent(
     assert len(jax.devices()) == 2
     tasks, config = paper_variants(), ProblemConfig(n_ctrl=6, n_time=5)
     compile_tasks(tasks[:1], config, devices=jax.devices())  # compiled for one task: one device
+    assert len({device for *_, device in alm._EXECUTABLES}) == 1
     two = solve_tasks(tasks, config, devices=jax.devices())  # the same run, now on both
     used = {device for *_, device in alm._EXECUTABLES}
     assert used == set(jax.devices()), used
+    assert two[0].compile_time_s > 0  # the second device's compile, counted where it happened
+    assert compile_tasks(tasks, config, devices=jax.devices()) == 0
     one = [r for half in (tasks[:4], tasks[4:]) for r in solve_tasks(half, config, devices=jax.devices()[:1])]
     for name, results in (("two", two), ("one", one)):
         np.save(f"{sys.argv[2]}_{name}.npy", np.stack([r.x for r in results]))

@@ -95,6 +95,7 @@ instances to other iterates and local solutions than on one device.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -702,15 +703,19 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         if preconditioned:
             # the metric follows J_c: refactor at the new iterate with each multiplier update,
             # the multipliers of c kept (λ̃ ← L_newᵀ L⁻ᵀ λ̃) and ‖c̃‖ of the growth rule re-measured
+            # (only what L changes passes through the cond: its outputs are copied)
             def refactor():
                 L_new = _equality_scaling(raw_new[4], settings.equality_scaling)
-                rescaled = scale_first_order(raw_new, L_new)
+                c_new, Jc_new = scaled(raw_new[2], L_new), scaled(raw_new[4], L_new)
                 lam_new = L_new.T @ multiplier_of_c(lam, L_eq)
-                return L_new, lam_new, rescaled, jnp.max(jnp.abs(rescaled[2]), initial=0.0)
+                return L_new, lam_new, c_new, Jc_new, jnp.max(jnp.abs(c_new), initial=0.0)
 
-            L_eq, lam, first_new, eq_last = jax.lax.cond(
-                (multipliers_done | newton) & scaling_on, refactor, lambda: (L_eq, lam, first_new, eq_last)
+            L_eq, lam, c_new, Jc_new, eq_last = jax.lax.cond(
+                (multipliers_done | newton) & scaling_on,
+                refactor,
+                lambda: (L_eq, lam, first_new[2], first_new[4], eq_last),
             )
+            first_new = (*first_new[:2], c_new, first_new[3], Jc_new, *first_new[5:])
         # into the Newton phase with the KKT multipliers just tested (in the current L's terms);
         # out of it when δ runs away, with λ such that λ + ρc̃ are its multipliers
         phase = state.phase
@@ -876,17 +881,21 @@ _EXECUTABLES: dict = {}
 """Compiled single-instance programs, keyed by (functions, settings, signature, device)."""
 
 
-def _executables(functions: Functions, settings: Settings, one_instance, devices) -> list:
-    """The compiled :func:`solve` of one instance like ``one_instance`` (``(x0, params, lo, hi,
-    duals)``, unbatched) for each of ``devices``; those not compiled yet are compiled now, at the
-    same time (one thread each; XLA's compiler releases the GIL)."""
+def _keys(functions: Functions, settings: Settings, one_instance, devices) -> list:
+    return [(functions, settings, _signature(one_instance), d) for d in devices]
+
+
+def _compile(functions: Functions, settings: Settings, one_instance, devices) -> bool:
+    """Compile :func:`solve` of one instance like ``one_instance`` (``(x0, params, lo, hi,
+    duals)``, unbatched) for each of ``devices`` not compiled for yet (into ``_EXECUTABLES``), the
+    compiles at the same time (one thread each; XLA's compiler releases the GIL); returns whether
+    there was any."""
     from concurrent.futures import ThreadPoolExecutor
 
     def program(x0, params, lo, hi, duals):
         return solve(functions, x0, params, lo, hi, settings, duals)
 
-    signature = _signature(one_instance)
-    keys = [(functions, settings, signature, d) for d in devices]
+    keys = _keys(functions, settings, one_instance, devices)
     missing = [(k, d) for k, d in zip(keys, devices, strict=True) if k not in _EXECUTABLES]
     if missing:
         jitted = jax.jit(program)
@@ -894,7 +903,14 @@ def _executables(functions: Functions, settings: Settings, one_instance, devices
         with ThreadPoolExecutor(len(lowered)) as pool:
             compiled = list(pool.map(lambda low: low.compile(), lowered))
         _EXECUTABLES.update(zip((k for k, _ in missing), compiled, strict=True))
-    return [_EXECUTABLES[k] for k in keys]
+    return bool(missing)
+
+
+def _executables(functions: Functions, settings: Settings, one_instance, devices) -> list:
+    """The compiled programs of :func:`_compile` for each of ``devices`` (compiled now where
+    missing)."""
+    _compile(functions, settings, one_instance, devices)
+    return [_EXECUTABLES[k] for k in _keys(functions, settings, one_instance, devices)]
 
 
 def _float_dtype(x0: np.ndarray):
@@ -956,30 +972,51 @@ def _devices(devices: list, batch: int) -> list:
     return devices[: max(1, min(len(devices), batch))]
 
 
-def compiled_batch_for(functions: Functions, settings: Settings, x0, params, lo, hi, devices=None):
+class CompiledBatch:
+    """The batched solve of instances of one problem shape (:func:`compiled_batch_for`): call it
+    as ``run(x0, params, lo, hi, duals=None) -> State`` (NumPy, leaves (batch, ...)) on a batch
+    of any size — x0, lo, hi (batch, n), params leaves (batch, ...), ``duals`` (:class:`Duals`,
+    leaves (batch, ...)) warm-starting some or all instances, the same program either way.  It
+    hands the instances to the devices as they free (one host thread per device, at most one
+    device per instance), so a batch costs the sum of its instances' iterations over the device
+    count, whatever their spread; each instance's result is that of :func:`solve` alone (jitted),
+    whichever device ran it.  A batch larger than any before may use devices not compiled for
+    yet: they are compiled on first use, or ahead of time by :meth:`compile_for`."""
+
+    def __init__(self, functions: Functions, settings: Settings, devices: list, sizes, one_instance):
+        self._functions, self._settings, self._every = functions, settings, devices
+        self._sizes, self._one_instance = sizes, one_instance
+
+    def compile_for(self, batch: int) -> float:
+        """Compile the programs a batch of ``batch`` instances runs (one per device it uses) that
+        are not compiled yet, the compiles at the same time; returns the seconds that took (0
+        when there was nothing to compile)."""
+        t0 = time.perf_counter()
+        compiled = _compile(self._functions, self._settings, self._one_instance, _devices(self._every, batch))
+        return time.perf_counter() - t0 if compiled else 0.0
+
+    def __call__(self, x0, params, lo, hi, duals: Duals | None = None) -> State:
+        args = _batch_args(x0, params, lo, hi, duals, self._sizes)
+        used = _devices(self._every, int(np.shape(x0)[0]))
+        executables = _executables(self._functions, self._settings, _instance(args, 0), used)
+        return _run_instances(executables, used, args)
+
+
+def compiled_batch_for(
+    functions: Functions, settings: Settings, x0, params, lo, hi, devices=None
+) -> CompiledBatch:
     """Compile (ahead of time) the solve of one instance like those of this batch — x0, lo, hi
-    (batch, n), params leaves (batch, ...) — for each of ``devices`` (default all; at most one
-    per instance), the compiles at the same time; returns ``run(x0, params, lo, hi, duals=None)
-    -> State`` (NumPy, leaves (batch, ...)) for batches of **any** size with instances like
-    these (a larger batch uses more of ``devices``, compiling for them on first use).
-    ``duals`` (:class:`Duals`, leaves (batch, ...)) warm-start some or all instances, the same
-    program either way.  ``run`` hands the instances to the devices as they free (one host
-    thread per device), so a batch costs the sum of its instances' iterations over the device
-    count, whatever their spread; each instance's result is that of :func:`solve` alone
-    (jitted), whichever device ran it.  One compile per problem shape and device: the program
-    does not depend on the batch size."""
+    (batch, n), params leaves (batch, ...) — for each of ``devices`` (default all) this batch
+    uses (at most one per instance), the compiles at the same time; returns the
+    :class:`CompiledBatch` that solves batches of **any** size with instances like these.  One
+    compile per problem shape and device: the program does not depend on the batch size."""
     every = list(devices if devices is not None else jax.local_devices())
     x0 = np.asarray(x0)
     first = jax.tree_util.tree_map(lambda a: np.asarray(a)[0], params)
     sizes = dual_sizes(functions, jnp.asarray(x0[0], _float_dtype(x0)), first)  # traced once, not per run
-    args = _batch_args(x0, params, lo, hi, None, sizes)
-    _executables(functions, settings, _instance(args, 0), _devices(every, int(x0.shape[0])))
-
-    def run(x0, params, lo, hi, duals=None):
-        args = _batch_args(x0, params, lo, hi, duals, sizes)
-        used = _devices(every, int(np.shape(x0)[0]))  # a larger batch than the compile's: more devices
-        return _run_instances(_executables(functions, settings, _instance(args, 0), used), used, args)
-
+    one_instance = _instance(_batch_args(x0, params, lo, hi, None, sizes), 0)
+    run = CompiledBatch(functions, settings, every, sizes, one_instance)
+    run.compile_for(int(x0.shape[0]))
     return run
 
 
@@ -994,7 +1031,7 @@ def solve_batch(
     duals: Duals | None = None,
 ) -> State:
     """Solve a batch (leading axis of ``x0``, ``params``, ``lo``, ``hi``; x0, lo, hi (batch, n))
-    over ``devices`` (default: all local devices) as :func:`compiled_batch_for`'s ``run`` does,
+    over ``devices`` (default: all local devices) as :class:`CompiledBatch` does,
     compiling on first use per problem shape and device.  Returns the :class:`State` (NumPy,
     leaves (batch, ...)); each instance's is that of :func:`solve` alone, whatever the device
     count."""
