@@ -408,3 +408,18 @@ def test_newton_phase_solves_the_equalities_with_their_multipliers():
     assert int(back.status) == alm.CONVERGED and int(back.phase) == 2
     assert np.asarray(back.x) == pytest.approx([1 / 3, 1 / 3, 1 / 3], abs=1e-5)
     assert _dual_residual(functions, a, back) <= 1e-6
+
+
+@pytest.mark.parametrize("n, m", [(5, 3), (70, 11), (186, 66), (300, 1)])
+def test_forward_substitution_solves_lower_triangular_systems(n, m):
+    """alm's blocked forward substitution (the Newton phase's L⁻¹J̃ᵀ) equals SciPy's triangular
+    solve, whole blocks or not (n = 70: 32 + 32 + 6 rows; 300: blocks of 38)."""
+    import scipy.linalg
+
+    rng = np.random.default_rng(n)
+    A = rng.normal(size=(n, n))
+    L = np.linalg.cholesky(A @ A.T + n * np.eye(n))
+    B = rng.normal(size=(n, m))
+    ours = np.asarray(jax.jit(alm._forward_substitution)(jnp.asarray(L), jnp.asarray(B)))
+    reference = scipy.linalg.solve_triangular(L, B, lower=True)
+    assert np.allclose(ours, reference, rtol=0, atol=1e-13 * np.abs(reference).max())

@@ -430,6 +430,29 @@ def _with_bounds(functions: Functions, params, lo, hi):
     return bounds, first_order
 
 
+def _forward_substitution(L, B, block: int = 32):
+    """``L⁻¹ B`` for a lower-triangular ``L`` (n, n) and many right-hand sides ``B`` (n, m), in
+    XLA's own operations: blocks of ``block`` rows (at least n / 8), each a product with the rows
+    solved before it and a row-by-row substitution (one loop).  Not LAPACK's ``trsm``: with many
+    right-hand sides OpenBLAS may split it over its threads, or not, depending on what else runs,
+    and the last bits then depend on the load (the former way, one ``trsv`` per column under
+    ``lax.map``, was deterministic but ~4× slower: 0.88 vs 0.23 ms for the lifting NLP's 186 × 186
+    and 66 columns, ``experiments/README.md``)."""
+    n = L.shape[0]
+    block = max(block, -(-n // 8))
+    X = jnp.zeros_like(B)
+    for start in range(0, n, block):
+        rows = slice(start, min(start + block, n))
+        R = B[rows] - L[rows, :start] @ X[:start]
+        D = L[rows, rows]
+
+        def substitute(i, Y, R=R, D=D):
+            return Y.at[i].set((R[i] - D[i] @ Y) / D[i, i])
+
+        X = X.at[rows].set(jax.lax.fori_loop(0, R.shape[0], substitute, jnp.zeros_like(R)))
+    return X
+
+
 def _regularized_cholesky(W, delta_last, model_good, growth: float = 8.0):
     """``(δ, L)``: the first δ that makes ``W + δ I`` positive definite, and the lower Cholesky
     factor (NaN if none did up to ~1e12: 24 tries at ×8).  Where the last Newton step was taken whole
@@ -533,11 +556,8 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
             """The Cholesky factor of the Schur complement ``S = J̃ H⁻¹ J̃ᵀ`` (H = W + ρ J̃ᵀJ̃ + δI
             factored as L Lᵀ), with which :func:`constrained` solves ``[H J̃ᵀ; J̃ 0] [dx; dλ] =
             [rhs; −c̃]``."""
-            # L⁻¹ J̃ᵀ one column at a time: a triangular solve with many right-hand sides may be
-            # split over OpenBLAS's threads, or not, depending on what else runs (the last bits
-            # then depend on the load); single ones never are
-            A = jax.lax.map(lambda row: jax.scipy.linalg.solve_triangular(L, row, lower=True), Jc)
-            S = A @ A.T
+            A = _forward_substitution(L, Jc.T)  # L⁻¹ J̃ᵀ
+            S = A.T @ A
             L_S = jnp.linalg.cholesky(S)
             ridge = 1e-8 * jnp.trace(S) / S.shape[0] * jnp.eye(S.shape[0], dtype=S.dtype)
             L_S = jnp.where(jnp.all(jnp.isfinite(L_S)), L_S, jnp.linalg.cholesky(S + ridge))
