@@ -509,9 +509,13 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
             return lam_scaled
         return jax.scipy.linalg.solve_triangular(L, lam_scaled, lower=True, trans=1)
 
+    def with_equalities(first, c, Jc):
+        """``first`` (:func:`_with_bounds`'s tuple) with the equalities and their Jacobian replaced."""
+        f, grad, _, G, _, JG, parts = first
+        return f, grad, c, G, Jc, JG, parts
+
     def scale_first_order(raw, L):
-        f, grad, c, G, Jc, JG, parts = raw
-        return f, grad, scaled(c, L), G, scaled(Jc, L), JG, parts
+        return with_equalities(raw, scaled(raw[2], L), scaled(raw[4], L))
 
     def kkt(grad, G, Jc, JG, nu, z, s, mus, eq_error):
         """The KKT errors at each barrier value in ``mus`` (dual and complementarity scaled as
@@ -735,7 +739,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
                 refactor,
                 lambda: (L_eq, lam, first_new[2], first_new[4], eq_last),
             )
-            first_new = (*first_new[:2], c_new, first_new[3], Jc_new, *first_new[5:])
+            first_new = with_equalities(first_new, c_new, Jc_new)
         # into the Newton phase with the KKT multipliers just tested (in the current L's terms);
         # out of it when δ runs away, with λ such that λ + ρc̃ are its multipliers
         phase = state.phase
@@ -901,21 +905,18 @@ _EXECUTABLES: dict = {}
 """Compiled single-instance programs, keyed by (functions, settings, signature, device)."""
 
 
-def _keys(functions: Functions, settings: Settings, one_instance, devices) -> list:
-    return [(functions, settings, _signature(one_instance), d) for d in devices]
-
-
-def _compile(functions: Functions, settings: Settings, one_instance, devices) -> bool:
+def _compile(functions: Functions, settings: Settings, one_instance, devices) -> tuple[list, bool]:
     """Compile :func:`solve` of one instance like ``one_instance`` (``(x0, params, lo, hi,
     duals)``, unbatched) for each of ``devices`` not compiled for yet (into ``_EXECUTABLES``), the
-    compiles at the same time (one thread each; XLA's compiler releases the GIL); returns whether
-    there was any."""
+    compiles at the same time (one thread each; XLA's compiler releases the GIL); returns the
+    programs' keys, one per device, and whether any was compiled."""
     from concurrent.futures import ThreadPoolExecutor
 
     def program(x0, params, lo, hi, duals):
         return solve(functions, x0, params, lo, hi, settings, duals)
 
-    keys = _keys(functions, settings, one_instance, devices)
+    signature = _signature(one_instance)
+    keys = [(functions, settings, signature, d) for d in devices]
     missing = [(k, d) for k, d in zip(keys, devices, strict=True) if k not in _EXECUTABLES]
     if missing:
         jitted = jax.jit(program)
@@ -923,14 +924,14 @@ def _compile(functions: Functions, settings: Settings, one_instance, devices) ->
         with ThreadPoolExecutor(len(lowered)) as pool:
             compiled = list(pool.map(lambda low: low.compile(), lowered))
         _EXECUTABLES.update(zip((k for k, _ in missing), compiled, strict=True))
-    return bool(missing)
+    return keys, bool(missing)
 
 
 def _executables(functions: Functions, settings: Settings, one_instance, devices) -> list:
     """The compiled programs of :func:`_compile` for each of ``devices`` (compiled now where
     missing)."""
-    _compile(functions, settings, one_instance, devices)
-    return [_EXECUTABLES[k] for k in _keys(functions, settings, one_instance, devices)]
+    keys, _ = _compile(functions, settings, one_instance, devices)
+    return [_EXECUTABLES[k] for k in keys]
 
 
 def _float_dtype(x0: np.ndarray):
@@ -1012,7 +1013,8 @@ class CompiledBatch:
         are not compiled yet, the compiles at the same time; returns the seconds that took (0
         when there was nothing to compile)."""
         t0 = time.perf_counter()
-        compiled = _compile(self._functions, self._settings, self._one_instance, _devices(self._every, batch))
+        used = _devices(self._every, batch)
+        _, compiled = _compile(self._functions, self._settings, self._one_instance, used)
         return time.perf_counter() - t0 if compiled else 0.0
 
     def __call__(self, x0, params, lo, hi, duals: Duals | None = None) -> State:
