@@ -76,9 +76,31 @@ def summary(results):
         "converged": sum(r.converged for r in results),
         "statuses": dict(collections.Counter(r.status for r in results)),
         "iterations_median": statistics.median(r.iterations for r in results),
+        # per task: a batch costs the sum of its tasks' iterations over the devices
+        "iterations": [r.iterations for r in results],
         "objective": [r.objective for r in results],
         "max_violation": max(r.max_violation for r in results),
         "compile_s": sum(r.compile_time_s for r in results),  # 0 where the warm-up compiled it
+    }
+
+
+def ipopt_breakdown(config) -> dict:
+    """IPOPT on the paper's task (compiled before): its solve time, iterations, and the share
+    spent in its callbacks (our JAX derivatives, ``IpoptResult.callback_time_s``) — the part a
+    faster derivative would speed up for IPOPT as much as for the batched solver."""
+    from jaxlift.problem import LiftProblem, make_params
+    from jaxlift.solvers.ipopt import solve_ipopt
+
+    problem = LiftProblem(config)
+    params = make_params(paper_task())
+    run = solve_ipopt(problem, params, np.asarray(jax.jit(problem.initial_guess)(params)))
+    return {
+        "status": run.status,
+        "iterations": run.iterations,
+        "solve_s": run.solve_time_s,
+        "callback_s": run.callback_time_s,
+        "ms_per_iteration": 1e3 * run.solve_time_s / run.iterations,
+        "callback_ms_per_iteration": 1e3 * run.callback_time_s / run.iterations,
     }
 
 
@@ -220,6 +242,8 @@ def main() -> None:
             | summary(results)
         )
         print(record["rows"][-1], flush=True)
+        record["ipopt_paper"] = ipopt_breakdown(config)
+        print("IPOPT on the paper's task:", record["ipopt_paper"], flush=True)
         alm_rows = [r for r in record["rows"] if r["solver"] == "alm" and r["tasks"] == len(tasks)]
         if alm_rows:
             ours = np.asarray(alm_rows[-1]["objective"])
@@ -228,14 +252,16 @@ def main() -> None:
 
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(record, indent=1))
-    head = "solver | tasks | processes × devices | wall s | lifts/s | converged | median iterations"
-    print(f"\n| {head} | max violation |")
-    print("|---|---|---|---|---|---|---|---|")
+    head = "solver | tasks | processes × devices | wall s | lifts/s | converged | iterations: median / sum"
+    print(f"\n| {head} | ms per iteration per device | max violation |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in record["rows"]:
         where = f"{r.get('workers', 1)} × {r['devices']}"
+        per_iteration = 1e3 * r["wall_s"] * r.get("workers", 1) * r["devices"] / sum(r["iterations"])
         print(
             f"| {r['solver']} | {r['tasks']} | {where} | {r['wall_s']:.1f} | {r['lifts_per_s']:.3f} | "
-            f"{r['converged']}/{r['tasks']} | {r['iterations_median']} | {r['max_violation']:.1e} |"
+            f"{r['converged']}/{r['tasks']} | {r['iterations_median']} / {sum(r['iterations'])} | "
+            f"{per_iteration:.1f} | {r['max_violation']:.1e} |"
         )
     print(f"\npaper task: {record['paper']}")
     if "objective_ratio_alm_over_ipopt" in record:

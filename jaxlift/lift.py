@@ -98,15 +98,27 @@ def _problem(config: ProblemConfig) -> LiftProblem:
     return LiftProblem(config)
 
 
+def _per_instance(fn):
+    """``fn`` of one instance, jitted, as a function of batched arguments (leading axis): applied
+    to each instance in turn and the results stacked (NumPy).  One compile whatever the batch size
+    (``jit(vmap(fn))`` compiled again, ~2-4 s on the default configuration, for each new one: the
+    last chunk of a build, each batch of a benchmark); the instances cost a few ms each."""
+    jitted = jax.jit(fn)
+
+    def batched(*args):
+        n = int(np.shape(jax.tree_util.tree_leaves(args)[0])[0])
+        outs = [jax.tree_util.tree_map(np.asarray, jitted(*alm.instance_of(args, i))) for i in range(n)]
+        return jax.tree_util.tree_map(lambda *leaves: np.stack(leaves), *outs)
+
+    return batched
+
+
 def _jitted(config: ProblemConfig):
-    """The problem of ``config`` with its jitted, batched initial guess and evaluation (built once)."""
+    """The problem of ``config`` with its initial guess and evaluation of batches (built once;
+    :func:`_per_instance`)."""
     if config not in _JITTED:
         problem = _problem(config)
-        _JITTED[config] = (
-            problem,
-            jax.jit(jax.vmap(problem.initial_guess)),
-            jax.jit(jax.vmap(problem.evaluate)),
-        )
+        _JITTED[config] = (problem, _per_instance(problem.initial_guess), _per_instance(problem.evaluate))
     return _JITTED[config]
 
 

@@ -38,3 +38,4 @@ def test_hs071(hessian):
     assert result.objective == pytest.approx(17.0140173, rel=1e-7)
     assert result.x == pytest.approx([1.0, 4.7429994, 3.8211503, 1.3794082], abs=1e-6)
     assert result.max_violation <= 1e-6 and result.iterations > 0
+    assert 0.0 < result.callback_time_s < result.solve_time_s  # the callbacks are part of the run

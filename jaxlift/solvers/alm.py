@@ -889,8 +889,9 @@ def _equality_scaling(Jc, eps: float | None, on=True):
     return jnp.where(jnp.all(jnp.isfinite(L)) & on, L, identity)
 
 
-def _instance(args, i: int):
-    """Instance ``i`` of batched ``args`` (a pytree of arrays with a leading batch axis)."""
+def instance_of(args, i: int):
+    """Instance ``i`` of batched ``args`` (a pytree of arrays with a leading batch axis), as
+    NumPy arrays."""
     return jax.tree_util.tree_map(lambda a: np.asarray(a)[i], args)
 
 
@@ -970,7 +971,7 @@ def _run_instances(executables: list, devices: list, args) -> State:
                     i = next(next_instance, None)
                 if i is None:
                     return
-                out = executable(*jax.device_put(_instance(args, i), device))
+                out = executable(*jax.device_put(instance_of(args, i), device))
                 states[i] = jax.tree_util.tree_map(np.asarray, out)  # waits for the device
         except BaseException:
             stop.set()  # the other devices start no new instance
@@ -1020,7 +1021,7 @@ class CompiledBatch:
     def __call__(self, x0, params, lo, hi, duals: Duals | None = None) -> State:
         args = _batch_args(x0, params, lo, hi, duals, self._sizes)
         used = _devices(self._every, int(np.shape(x0)[0]))
-        executables = _executables(self._functions, self._settings, _instance(args, 0), used)
+        executables = _executables(self._functions, self._settings, instance_of(args, 0), used)
         return _run_instances(executables, used, args)
 
 
@@ -1036,7 +1037,7 @@ def compiled_batch_for(
     x0 = np.asarray(x0)
     first = jax.tree_util.tree_map(lambda a: np.asarray(a)[0], params)
     sizes = dual_sizes(functions, jnp.asarray(x0[0], _float_dtype(x0)), first)  # traced once, not per run
-    one_instance = _instance(_batch_args(x0, params, lo, hi, None, sizes), 0)
+    one_instance = instance_of(_batch_args(x0, params, lo, hi, None, sizes), 0)
     run = CompiledBatch(functions, settings, every, sizes, one_instance)
     run.compile_for(int(x0.shape[0]))
     return run

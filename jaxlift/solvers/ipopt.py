@@ -60,6 +60,8 @@ class IpoptResult(NamedTuple):
     objective: scaled f(x).  iterations: IPOPT's iteration count.  solve_time_s,
     compile_time_s: wall-clock seconds of the IPOPT run (finding the sparsity pattern included)
     and of jitting and warming up the derivatives (0 when they came from the cache).
+    callback_time_s: the part of ``solve_time_s`` spent in the callbacks IPOPT calls (the JAX
+    functions and the copies to NumPy; the rest is IPOPT's own work and finding the pattern).
     max_violation: max of |c_eq|, max(c_in, 0) and the bound violation at ``x``.  multipliers:
     (m,) IPOPT's multipliers of ``c = [c_eq, c_in]`` (``∇f + Jᵀ λ − z_L + z_U = 0``);
     bound_multipliers: (z_L, z_U), (n,) each.
@@ -74,6 +76,7 @@ class IpoptResult(NamedTuple):
     max_violation: float
     multipliers: np.ndarray | None = None
     bound_multipliers: tuple[np.ndarray, np.ndarray] | None = None
+    callback_time_s: float = 0.0
 
 
 def _compiled(problem, hessian: bool):
@@ -150,26 +153,34 @@ def _dense_pattern(fns, n: int, m: int, exact: bool):
 
 class _Nlp:
     """The callbacks ``cyipopt.Problem`` calls, all returning float64 NumPy arrays; ``pattern``:
-    :func:`_sparsity`'s (the entries of the Jacobian and of the Hessian IPOPT is given)."""
+    :func:`_sparsity`'s (the entries of the Jacobian and of the Hessian IPOPT is given);
+    ``callback_s``: the seconds spent in them so far."""
 
     def __init__(self, fns, params, pattern):
-        self.fns, self.params, self.iterations = fns, params, 0
+        self.fns, self.params, self.iterations, self.callback_s = fns, params, 0, 0.0
         self.jac_rows, self.jac_cols, self.hess_index = pattern
 
+    def _call(self, name, *args):
+        """``fns[name](*args, params)`` as a float64 NumPy array, its time counted."""
+        t0 = time.perf_counter()
+        out = np.asarray(self.fns[name](*args, self.params), dtype=np.float64)
+        self.callback_s += time.perf_counter() - t0
+        return out
+
     def objective(self, x):
-        return float(self.fns["f"](x, self.params))
+        return float(self._call("f", x))
 
     def gradient(self, x):
-        return np.asarray(self.fns["grad"](x, self.params))
+        return self._call("grad", x)
 
     def constraints(self, x):
-        return np.asarray(self.fns["c"](x, self.params))
+        return self._call("c", x)
 
     def jacobianstructure(self):
         return self.jac_rows, self.jac_cols
 
     def jacobian(self, x):
-        return np.asarray(self.fns["jac"](x, self.params))[self.jac_rows, self.jac_cols]
+        return self._call("jac", x)[self.jac_rows, self.jac_cols]
 
     def intermediate(self, alg_mod, iter_count, *args):
         self.iterations = int(iter_count)
@@ -183,7 +194,7 @@ class _NlpExact(_Nlp):
         return self.fns["hess_rows"][self.hess_index], self.fns["hess_cols"][self.hess_index]
 
     def hessian(self, x, lam, obj_factor):
-        return np.asarray(self.fns["hess"](x, lam, obj_factor, self.params))[self.hess_index]
+        return self._call("hess", x, lam, obj_factor)[self.hess_index]
 
 
 def solve_ipopt(
@@ -278,4 +289,5 @@ def solve_ipopt(
         max_violation=violation,
         multipliers=np.asarray(info["mult_g"]),
         bound_multipliers=(np.asarray(info["mult_x_L"]), np.asarray(info["mult_x_U"])),
+        callback_time_s=nlp.callback_s,
     )
