@@ -93,6 +93,25 @@ def test_compile_tasks_compiles_what_solve_tasks_runs(solved):
     assert again[0].compile_time_s == 0.0 and again[0].iterations == results[0].iterations
 
 
+def test_per_instance_functions_compile_once_for_any_batch_size():
+    """lift's initial guesses and evaluations of a batch: one program of one instance, applied to
+    each in turn — a batch of another size traces (and compiles) nothing new."""
+    from jaxlift.lift import _per_instance
+
+    traced = []
+
+    def scaled(x, p):
+        traced.append(np.shape(x))
+        return {"y": x * p["a"], "total": x.sum() * p["a"]}
+
+    batched = _per_instance(scaled)
+    x, a = np.arange(10.0).reshape(5, 2), np.arange(5.0) + 1.0
+    three, five = batched(x[:3], {"a": a[:3]}), batched(x, {"a": a})
+    assert traced == [(2,)]  # traced once, for one instance
+    assert np.array_equal(five["y"], x * a[:, None]) and np.array_equal(five["total"], x.sum(1) * a)
+    assert np.array_equal(three["y"], five["y"][:3])
+
+
 def test_restarts_keep_the_better_result(solved):
     tasks, results = solved
     again = solve_tasks(tasks, SMALL, restarts=1)  # its first round is the fixture's solve
