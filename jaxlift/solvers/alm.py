@@ -514,8 +514,13 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         f, grad, _, G, _, JG, parts = first
         return f, grad, c, G, Jc, JG, parts
 
+    def scaled_equalities(raw, L):
+        """``(c̃, J̃c)``: the equalities of ``raw`` (:func:`_with_bounds`'s tuple) and their Jacobian
+        in ``L``'s terms."""
+        return scaled(raw[2], L), scaled(raw[4], L)
+
     def scale_first_order(raw, L):
-        return with_equalities(raw, scaled(raw[2], L), scaled(raw[4], L))
+        return with_equalities(raw, *scaled_equalities(raw, L))
 
     def kkt(grad, G, Jc, JG, nu, z, s, mus, eq_error):
         """The KKT errors at each barrier value in ``mus`` (dual and complementarity scaled as
@@ -730,7 +735,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
             # (only what L changes passes through the cond: its outputs are copied)
             def refactor():
                 L_new = _equality_scaling(raw_new[4], settings.equality_scaling)
-                c_new, Jc_new = scaled(raw_new[2], L_new), scaled(raw_new[4], L_new)
+                c_new, Jc_new = scaled_equalities(raw_new, L_new)
                 lam_new = L_new.T @ multiplier_of_c(lam, L_eq)
                 return L_new, lam_new, c_new, Jc_new, jnp.max(jnp.abs(c_new), initial=0.0)
 
@@ -1035,7 +1040,7 @@ def compiled_batch_for(
     compile per problem shape and device: the program does not depend on the batch size."""
     every = list(devices if devices is not None else jax.local_devices())
     x0 = np.asarray(x0)
-    first = jax.tree_util.tree_map(lambda a: np.asarray(a)[0], params)
+    first = instance_of(params, 0)
     sizes = dual_sizes(functions, jnp.asarray(x0[0], _float_dtype(x0)), first)  # traced once, not per run
     one_instance = instance_of(_batch_args(x0, params, lo, hi, None, sizes), 0)
     run = CompiledBatch(functions, settings, every, sizes, one_instance)
