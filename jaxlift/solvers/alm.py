@@ -962,7 +962,7 @@ def _run_instances(executables: list, devices: list, args) -> State:
     programs, one per device: one thread per device takes the next unsolved instance whenever its
     device is free.  Returns the :class:`State` s stacked (NumPy, leaves (batch, ...))."""
     import threading
-    from concurrent.futures import ThreadPoolExecutor
+    from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 
     batch = int(np.shape(args[0])[0])
     states: list = [None] * batch
@@ -984,8 +984,11 @@ def _run_instances(executables: list, devices: list, args) -> State:
 
     pool = ThreadPoolExecutor(len(executables))
     try:
-        for done in [pool.submit(work, e, d) for e, d in zip(executables, devices, strict=True)]:
-            done.result()
+        pending = {pool.submit(work, e, d) for e, d in zip(executables, devices, strict=True)}
+        while pending:  # waits of 0.25 s at most: the main thread handles a Ctrl-C between them
+            done, pending = wait(pending, timeout=0.25, return_when=FIRST_EXCEPTION)
+            for future in done:
+                future.result()  # a device's error, raised here
     except BaseException:  # e.g. Ctrl-C: wait only for the instances being solved
         stop.set()
         raise
