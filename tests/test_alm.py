@@ -231,12 +231,13 @@ INTERRUPTED_SCRIPT = textwrap.dedent(
     """
     import os
     os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
-    import time
+    import faulthandler, signal, time
     import jax
     import jax.numpy as jnp
     import jaxlift  # noqa: F401  (float64)
     from jaxlift.solvers import alm
 
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # the test's stack dump, should it hang
     circle = alm.Functions(
         objective=lambda x, p: jnp.sum((x - jnp.array([2.0, p])) ** 2),
         eq=lambda x, p: jnp.array([x @ x - 1.0]),
@@ -273,12 +274,60 @@ def test_an_interrupted_batch_stops_within_seconds():
         try:
             out, err = proc.communicate(timeout=60)
         except subprocess.TimeoutExpired:
-            pytest.fail("the interrupted batch went on solving (no exit within 60 s of Ctrl-C)")
+            proc.send_signal(signal.SIGUSR1)  # every thread's stack to stderr, then the end
+            time.sleep(2.0)
+            proc.kill()
+            stacks = proc.communicate()[1]
+            message = "the interrupted batch went on solving (no exit within 60 s of Ctrl-C)"
+            pytest.fail(f"{message}:\n{stacks[-6000:]}")
         assert time.monotonic() - t0 < 10
     finally:
         proc.kill()
     assert proc.returncode != 0 and "finished" not in out
     assert "KeyboardInterrupt" in err, err[-3000:]
+
+
+# Ctrl-C whose KeyboardInterrupt is lost — as one raised while the main thread runs a finalizer
+# of a garbage collection is: the batch stops anyway, raises it, and gives the handler back
+LOST_INTERRUPT_SCRIPT = textwrap.dedent(
+    """
+    import signal
+    import jax
+    import numpy as np
+    import jaxlift  # noqa: F401
+    from jaxlift.solvers import alm
+
+    calls = []
+
+    def executable(x):
+        calls.append(1)
+        if len(calls) == 5:
+            try:
+                signal.getsignal(signal.SIGINT)(signal.SIGINT, None)
+            except KeyboardInterrupt:
+                pass
+        return x * 2.0
+
+    try:
+        alm._run_instances([executable], jax.devices()[:1], (np.arange(1000.0),))
+    except KeyboardInterrupt:
+        print("interrupted", len(calls), signal.getsignal(signal.SIGINT) is signal.default_int_handler)
+    else:
+        print("ran", len(calls))
+    """
+)
+
+
+def test_a_lost_keyboard_interrupt_still_stops_the_batch():
+    run = subprocess.run(
+        [sys.executable, "-c", LOST_INTERRUPT_SCRIPT],
+        capture_output=True,
+        text=True,
+        env=_fresh_interpreter_env(),
+        timeout=120,
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert run.stdout.split() == ["interrupted", "5", "True"], run.stdout
 
 
 def nearly_dependent(gap: float):

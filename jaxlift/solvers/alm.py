@@ -960,14 +960,20 @@ def _batch_args(x0, params, lo, hi, duals: Duals | None, sizes: tuple[int, int])
 def _run_instances(executables: list, devices: list, args) -> State:
     """Solve every instance of ``args`` (batched, NumPy) with the compiled single-instance
     programs, one per device: one thread per device takes the next unsolved instance whenever its
-    device is free.  Returns the :class:`State` s stacked (NumPy, leaves (batch, ...))."""
+    device is free.  Returns the :class:`State` s stacked (NumPy, leaves (batch, ...)).
+
+    Ctrl-C stops the devices from starting new instances and raises ``KeyboardInterrupt`` once
+    the instances being solved are done.  In the main thread, under Python's own SIGINT handler,
+    the handler sets the stop itself before it raises: a ``KeyboardInterrupt`` raised while the
+    main thread runs a finalizer (a garbage collection) is lost, and the batch would run on."""
+    import signal
     import threading
     from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 
     batch = int(np.shape(args[0])[0])
     states: list = [None] * batch
     next_instance = iter(range(batch))
-    lock, stop = threading.Lock(), threading.Event()
+    lock, stop, interrupted = threading.Lock(), threading.Event(), threading.Event()
 
     def work(executable, device):
         try:
@@ -982,6 +988,14 @@ def _run_instances(executables: list, devices: list, args) -> State:
             stop.set()  # the other devices start no new instance
             raise
 
+    def on_interrupt(signum, frame):
+        interrupted.set()
+        stop.set()
+        raise KeyboardInterrupt
+
+    ours = threading.current_thread() is threading.main_thread()
+    ours = ours and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    previous = signal.signal(signal.SIGINT, on_interrupt) if ours else None
     pool = ThreadPoolExecutor(len(executables))
     try:
         pending = {pool.submit(work, e, d) for e, d in zip(executables, devices, strict=True)}
@@ -989,11 +1003,15 @@ def _run_instances(executables: list, devices: list, args) -> State:
             done, pending = wait(pending, timeout=0.25, return_when=FIRST_EXCEPTION)
             for future in done:
                 future.result()  # a device's error, raised here
+        if interrupted.is_set():  # its KeyboardInterrupt was lost on the way (docstring)
+            raise KeyboardInterrupt
     except BaseException:  # e.g. Ctrl-C: wait only for the instances being solved
         stop.set()
         raise
     finally:
         pool.shutdown(wait=True)
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
     return jax.tree_util.tree_map(lambda *leaves: np.stack(leaves), *states)
 
 
