@@ -52,6 +52,7 @@ start_cpu_backend()  # thread pools of one thread, as the CLI
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
+from paper_ipopt import ipopt_breakdown  # noqa: E402
 
 from jaxlift.lift import compile_tasks, solve_tasks  # noqa: E402
 from jaxlift.problem import ProblemConfig  # noqa: E402
@@ -81,26 +82,6 @@ def summary(results):
         "objective": [r.objective for r in results],
         "max_violation": max(r.max_violation for r in results),
         "compile_s": sum(r.compile_time_s for r in results),  # 0 where the warm-up compiled it
-    }
-
-
-def ipopt_breakdown(config) -> dict:
-    """IPOPT on the paper's task (compiled before): its solve time, iterations, and the share
-    spent in its callbacks (our JAX derivatives, ``IpoptResult.callback_time_s``) — the part a
-    faster derivative would speed up for IPOPT as much as for the batched solver."""
-    from jaxlift.problem import LiftProblem, make_params
-    from jaxlift.solvers.ipopt import solve_ipopt
-
-    problem = LiftProblem(config)
-    params = make_params(paper_task())
-    run = solve_ipopt(problem, params, np.asarray(jax.jit(problem.initial_guess)(params)))
-    return {
-        "status": run.status,
-        "iterations": run.iterations,
-        "solve_s": run.solve_time_s,
-        "callback_s": run.callback_time_s,
-        "ms_per_iteration": 1e3 * run.solve_time_s / run.iterations,
-        "callback_ms_per_iteration": 1e3 * run.callback_time_s / run.iterations,
     }
 
 

@@ -32,6 +32,7 @@ start_cpu_backend()
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
+from paper_ipopt import ipopt_breakdown  # noqa: E402
 
 from jaxlift.problem import LiftProblem, ProblemConfig, make_params  # noqa: E402
 from jaxlift.solvers import alm  # noqa: E402
@@ -100,21 +101,11 @@ def ours(config, rounds: int, repeats=(1, 2, 3)) -> dict:
 
 
 def ipopt(config, rounds: int) -> dict:
-    """IPOPT on the paper's task from the same initial guess: ms per iteration and its callbacks'."""
-    from jaxlift.solvers.ipopt import solve_ipopt
-
-    problem = LiftProblem(config)
-    params = make_params(paper_task())
-    x0 = np.asarray(jax.jit(problem.initial_guess)(params))
-    solve_ipopt(problem, params, x0)  # compiles
-    runs = [solve_ipopt(problem, params, x0) for _ in range(rounds)]
-    run = sorted(runs, key=lambda r: r.solve_time_s)[len(runs) // 2]
-    return {
-        "iterations": run.iterations,
-        "solve_s": [round(r.solve_time_s, 3) for r in runs],
-        "ms_per_iteration": 1e3 * run.solve_time_s / run.iterations,
-        "callback_ms_per_iteration": 1e3 * run.callback_time_s / run.iterations,
-    }
+    """IPOPT on the paper's task from the same initial guess (``paper_ipopt.ipopt_breakdown``,
+    after one run that compiles): the median of ``rounds`` runs by solve time."""
+    ipopt_breakdown(config)  # compiles
+    runs = sorted((ipopt_breakdown(config) for _ in range(rounds)), key=lambda r: r["solve_s"])
+    return {**runs[len(runs) // 2], "solve_s": [round(r["solve_s"], 3) for r in runs]}
 
 
 def measured_ratio(bench_file: str) -> tuple[float, int]:
