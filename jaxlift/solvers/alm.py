@@ -993,9 +993,10 @@ def _run_instances(executables: list, devices: list, args) -> State:
         stop.set()
         raise KeyboardInterrupt
 
-    ours = threading.current_thread() is threading.main_thread()
-    ours = ours and signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    previous = signal.signal(signal.SIGINT, on_interrupt) if ours else None
+    install = threading.current_thread() is threading.main_thread() and (
+        signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    )
+    previous = signal.signal(signal.SIGINT, on_interrupt) if install else None
     pool = ThreadPoolExecutor(len(executables))
     try:
         pending = {pool.submit(work, e, d) for e, d in zip(executables, devices, strict=True)}
