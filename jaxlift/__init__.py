@@ -1,11 +1,13 @@
 """jaxlift: optimal human-robot collaborative lifts, many at a time, in JAX.
 
 Importing jaxlift turns on float64 in JAX (``jax_enable_x64``): the dynamics are checked to 1e-9.
+The rest of the JAX / XLA set-up (compilation cache, XLA's CPU flags, thread pools) is applied
+by the first solve, or by :func:`jaxlift.runtime.ensure` (:mod:`jaxlift.runtime`).
 """
 
-import jax
+from jaxlift import runtime as _runtime
 
-jax.config.update("jax_enable_x64", True)
+_runtime.use_float64()
 
 __version__ = "0.1.0"
 

@@ -35,6 +35,7 @@ from jaxlift.database import (
 from jaxlift.errors import JaxliftError
 from jaxlift.grid import TaskGrid
 from jaxlift.problem import make_params
+from jaxlift.runtime import ensure
 from jaxlift.solvers import alm
 
 
@@ -352,6 +353,7 @@ def build_database(
     their status.  Returns a :class:`BuildReport`.  On a Dask
     cluster: :func:`jaxlift.cluster.build_database_on_cluster`.
     """
+    ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
     return run_build(
         grid,
         out,

@@ -43,11 +43,10 @@ CONNECT_TIMEOUT_S = 10.0
 
 
 class WorkerSetup(WorkerPlugin):
-    """Prepares each worker process (also the ones that join or restart later): float64 JAX,
-    single-threaded matrix products and thread pools of one thread
-    (:func:`jaxlift.runtime.xla_cpu_flags`, :func:`jaxlift.runtime.start_cpu_backend`, as the
-    CLI) and the persistent compilation cache in ``cache_dir`` (``None``: the worker's own default,
-    ``$JAXLIFT_CACHE_DIR`` or ``~/.cache/jaxlift/jax``).  ``pin``: run worker ``k`` (its Dask name,
+    """Prepares each worker process (also the ones that join or restart later) as the CLI does,
+    with :func:`jaxlift.runtime.ensure`: float64 JAX, XLA's CPU flags, thread pools of one
+    thread and the persistent compilation cache in ``cache_dir`` (``None``: the worker's own
+    default, ``$JAXLIFT_CACHE_DIR`` or ``~/.cache/jaxlift/jax``).  ``pin``: run worker ``k`` (its Dask name,
     0, 1, ... in a ``LocalCluster``) on core ``k`` mod the cores it may use, every thread of it —
     for workers that share one machine (:func:`local_cluster`); each solve then has a core to itself
     instead of two busy threads per solve crowding each other on the same cores."""
@@ -59,19 +58,11 @@ class WorkerSetup(WorkerPlugin):
         self.pin = pin
 
     def setup(self, worker) -> None:
-        import jaxlift  # noqa: F401  (turns on float64)
-        from jaxlift.runtime import (
-            CACHE_DIR,
-            enable_compilation_cache,
-            start_cpu_backend,
-            xla_cpu_flags,
-        )
+        from jaxlift.runtime import CACHE_DIR, ensure
 
-        xla_cpu_flags()
-        enable_compilation_cache(CACHE_DIR if self.cache_dir is None else Path(self.cache_dir))
         if self.pin and isinstance(worker.name, int):
-            pin_to_core(worker.name)
-        start_cpu_backend()
+            pin_to_core(worker.name)  # first: the pools are sized by the cores the worker may use
+        ensure(cache_dir=CACHE_DIR if self.cache_dir is None else Path(self.cache_dir))
 
 
 def pin_to_core(k: int) -> int:

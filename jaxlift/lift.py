@@ -24,6 +24,7 @@ from jaxlift.problem import (
     problem_for,
     stack_params,
 )
+from jaxlift.runtime import ensure
 from jaxlift.solvers import alm
 from jaxlift.task import LiftTask
 
@@ -273,6 +274,7 @@ def compile_tasks(
     """Compile, without solving, the batched solve :func:`solve_tasks` runs for this many tasks
     with this configuration, settings and devices; returns the compile time in s (0 when
     already compiled).  (A benchmark's warm-up; :func:`solve_tasks` compiles on first use.)"""
+    ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
     problem, _, _, batch, x0, bounds = _inputs(tasks, config)
     lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
     return _batched_solve(config, settings, problem, x0, batch, lo, hi, devices)[1]
@@ -305,6 +307,7 @@ def solve_tasks(
     ``constr_viol_tol``, ``options``, ...) for ``solver="ipopt"``.
     The compile time is reported on the first result of a fresh shape (0 when cached).
     """
+    ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
     if solver not in SOLVERS:
         raise JaxliftError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if int(restarts) != restarts or restarts < 0:

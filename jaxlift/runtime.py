@@ -1,21 +1,45 @@
-"""The JAX / XLA runtime jaxlift runs on: float64 (``jaxlift`` turns it on at import), XLA's CPU
-flags, the CPU backend's thread pools, and the persistent compilation cache.
+"""The JAX / XLA runtime jaxlift runs on: float64, XLA's CPU flags, the CPU backend's thread
+pools and CPU device count, and the persistent compilation cache.
 
-The CLI, the Dask workers, the tests and the benchmarks set the process up with the same three
-calls, in this order, before anything touches JAX: :func:`xla_cpu_flags`,
-:func:`start_cpu_backend`, :func:`enable_compilation_cache` (each documents why).
+:func:`ensure` sets the process up, once: the library's entry points call it on first need
+(:func:`jaxlift.lift.solve_tasks` and :func:`~jaxlift.lift.compile_tasks`, the database build,
+the sensitivities), and so do the CLI, the Dask workers and the tests, so that a solve from a
+notebook runs as fast, and to the same bits, as ``jaxlift solve``.  What it does:
+
+* the persistent compilation cache (:func:`enable_compilation_cache`), always — unless the
+  process already names a cache directory of its own (``jax_compilation_cache_dir``);
+* where JAX's backend has not started yet: the CPU device count (``devices``), XLA's CPU flags
+  (:func:`xla_cpu_flags`) and thread pools of one thread (:func:`start_cpu_backend`), each of
+  which only acts before the backend starts;
+* where it has (the user ran JAX before jaxlift's first solve): it leaves the backend as it is
+  and says so once (a :class:`RuntimeSetupWarning`): solves work, but slower than the CLI's and
+  not to its last bits.  To have the set-up there, call :func:`ensure` before touching JAX.
+
+Float64: ``jax_enable_x64`` is process-global and must be on before jaxlift creates its first
+array (the dynamics are checked to 1e-9; a float32 array made earlier would stay float32), so
+``import jaxlift`` turns it on (:func:`use_float64`, the one place that does) rather than the
+first solve; :func:`ensure` turns it on again, for a process that switched it off meanwhile.
 """
 
 from __future__ import annotations
 
 import os
 import sys
+import warnings
 from pathlib import Path
 
 from jaxlift.errors import JaxliftError
 
 CACHE_DIR = Path(os.environ.get("JAXLIFT_CACHE_DIR", Path.home() / ".cache" / "jaxlift" / "jax"))
-"""Persistent XLA compilation cache of the CLI (override with ``JAXLIFT_CACHE_DIR``)."""
+"""Persistent XLA compilation cache of :func:`ensure` (override with ``JAXLIFT_CACHE_DIR``)."""
+
+
+def use_float64() -> None:
+    """Turn on float64 in JAX (``jax_enable_x64``, process-global); ``import jaxlift`` calls it."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+
 
 def enable_compilation_cache(directory: Path = CACHE_DIR, min_compile_time_s: float = 0.5) -> None:
     """Turn on JAX's persistent compilation cache in ``directory``, for programs that take at
@@ -88,6 +112,14 @@ def pool_threads() -> int | None:
     return _pool_threads
 
 
+def configured_threads() -> int:
+    """The thread pools' size that ``$JAXLIFT_CPU_THREADS`` asks for (default 1)."""
+    text = os.environ.get(CPU_THREADS_VARIABLE, "1")
+    if not text.strip().isdigit() or int(text) < 1:
+        raise JaxliftError(f"{CPU_THREADS_VARIABLE} must be a positive integer, got {text!r}")
+    return int(text)
+
+
 def start_cpu_backend(threads: int | None = None) -> bool:
     """Start JAX's CPU backend with thread pools of ``threads`` threads (at most the cores this
     process may use; default ``$JAXLIFT_CPU_THREADS``, else 1), then let every thread run on all
@@ -113,10 +145,7 @@ def start_cpu_backend(threads: int | None = None) -> bool:
     from jax._src import xla_bridge
 
     if threads is None:
-        text = os.environ.get(CPU_THREADS_VARIABLE, "1")
-        if not text.strip().isdigit() or int(text) < 1:
-            raise JaxliftError(f"{CPU_THREADS_VARIABLE} must be a positive integer, got {text!r}")
-        threads = int(text)
+        threads = configured_threads()
     if threads < 1:
         raise JaxliftError(f"threads must be a positive integer, got {threads}")
     if (
@@ -137,3 +166,68 @@ def start_cpu_backend(threads: int | None = None) -> bool:
         run_all_threads_on(cores)
     _pool_threads = max(len(few), len(jax.devices()))  # XLA's pool: a thread per device at least
     return True
+
+
+class RuntimeSetupWarning(UserWarning):
+    """:func:`ensure` found JAX's backend started already and left it as it was."""
+
+
+_ensured = False
+
+
+def ensure(
+    *,
+    devices: int | None = None,
+    threads: int | None = None,
+    min_threads: int = 1,
+    cache_dir: Path | None = None,
+    min_compile_time_s: float = 0.5,
+) -> bool:
+    """Set this process up for jaxlift (module docstring), the first time it is called; later
+    calls only check ``devices``.  Returns whether this call started JAX's backend with
+    jaxlift's flags and pools.
+
+    devices: CPU devices to start the backend with (``jax_num_cpu_devices``; default JAX's, 1);
+    a backend already started with another count is a :class:`JaxliftError`.  threads: the
+    pools' threads (default ``$JAXLIFT_CPU_THREADS``, else 1), at least ``min_threads``.
+    cache_dir: the compilation cache (default: the process's own if it names one, else
+    :data:`CACHE_DIR`), keeping programs that take ``min_compile_time_s`` (s) to compile."""
+    global _ensured
+    import jax
+    from jax._src import xla_bridge
+
+    if devices is not None and (isinstance(devices, bool) or devices < 1):
+        raise JaxliftError(f"devices must be a positive integer, got {devices}")
+    started = xla_bridge.backends_are_initialized()
+    if started and devices is not None and devices != jax.local_device_count():
+        raise JaxliftError(
+            f"JAX's backend has started with {jax.local_device_count()} device(s) already: "
+            f"{devices} must be asked for before anything runs on JAX"
+        )
+    if _ensured:
+        return False
+    threads = max(configured_threads() if threads is None else threads, min_threads)
+    use_float64()
+    if cache_dir is not None or jax.config.jax_compilation_cache_dir is None:
+        enable_compilation_cache(CACHE_DIR if cache_dir is None else Path(cache_dir), min_compile_time_s)
+    _ensured = True
+    if started and _pool_threads is not None:
+        return False  # started by start_cpu_backend, as the experiments do: set up already
+    if not started:
+        if devices is not None:
+            jax.config.update("jax_num_cpu_devices", devices)
+        xla_cpu_flags()
+        if start_cpu_backend(threads):
+            return True
+        if not hasattr(os, "sched_setaffinity"):
+            return False  # the pools cannot be sized here (not Linux); XLA's flags are set
+    first = "JAX's backend" if started else "SciPy's LAPACK"
+    warnings.warn(
+        f"{first} started before jaxlift set the process up: "
+        + ("XLA's CPU flags and " if started else "")
+        + "the thread pools are the defaults here (solves run slower than the CLI's and differ in their "
+        "last bits); call jaxlift.runtime.ensure() before anything else runs on JAX or SciPy to have them",
+        RuntimeSetupWarning,
+        stacklevel=3,
+    )
+    return False

@@ -67,6 +67,7 @@ import numpy as np
 
 from jaxlift.errors import JaxliftError
 from jaxlift.problem import HUMAN_PHYSICAL, ROBOT_ARM, LiftProblem, ProblemConfig, make_params
+from jaxlift.runtime import ensure
 from jaxlift.solvers import alm
 from jaxlift.task import LiftTask
 
@@ -408,6 +409,7 @@ def optimal_x(
     (``jax.jvp``, ``jax.jacobian``, ``jax.grad`` of a function of x) solves the KKT system at the
     solution.  ``jit`` and ``vmap`` it over θ.  With IPOPT it needs XLA's CPU pool to have 2 or
     more threads (:func:`jaxlift.runtime.start_cpu_backend`; a one-line error otherwise)."""
+    ensure(min_threads=2 if solver == "ipopt" else 1)  # the set-up on first need: 2 threads for IPOPT
     names = parameter_names(parameters)
     if solver not in ("ipopt", "alm"):
         raise JaxliftError(f"solver must be 'ipopt' or 'alm', got {solver!r}")
@@ -693,6 +695,7 @@ def sensitivities(
     true KKT points), or :func:`jaxlift.lift.solve_tasks` (the batched solver's points are not
     KKT points to better than ~0.1: see the module docstring and ``diagnostics``); a stored lift
     with :func:`solve_stored`."""
+    ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
     single = not isinstance(results, (list, tuple))
     results = [results] if single else list(results)
     names = parameter_names(parameters)
@@ -813,6 +816,7 @@ def _evaluate_function(config: ProblemConfig, human_sex: str):
 def evaluate_quantities(config: ProblemConfig, task: LiftTask, x) -> tuple[np.ndarray, float]:
     """:func:`lift_quantities` (m,) of the variables ``x`` (n,) for ``task`` in ``config``, and
     their largest constraint violation (scaled)."""
+    ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
     values = task_values(task)[None]
     q, violation = _evaluate_function(config, task.human_sex)(np.asarray(x, dtype=float)[None], values)
     return np.asarray(q)[0], float(violation[0])

@@ -6,16 +6,14 @@ import pytest
 
 import jaxlift  # noqa: F401  (turns on float64)
 from jaxlift import models
-from jaxlift.runtime import enable_compilation_cache, start_cpu_backend, xla_cpu_flags
-
-xla_cpu_flags()  # as the CLI does; the processes the tests start inherit XLA_FLAGS
+from jaxlift.runtime import ensure
 
 CACHE = Path(os.environ.get("JAXLIFT_TEST_CACHE", Path(__file__).resolve().parents[1] / ".jax_cache"))
-enable_compilation_cache(CACHE, min_compile_time_s=0.2)  # as the CLI, with smaller programs kept too
-# pools of 2 threads, here and in the processes the tests start (they inherit the variable): the
-# CLI's are one thread, but jaxlift.sensitivity.optimal_x with IPOPT needs two (start_cpu_backend)
+# pools of 2 threads, here and in the processes the tests start (they inherit the variable, and
+# XLA_FLAGS): the CLI's are one thread, but jaxlift.sensitivity.optimal_x with IPOPT needs two
+# (jaxlift.runtime.start_cpu_backend); the compile cache as the CLI's, with smaller programs kept too
 os.environ["JAXLIFT_CPU_THREADS"] = "2"
-assert start_cpu_backend(), "JAX or SciPy's LAPACK started before conftest"
+assert ensure(cache_dir=CACHE, min_compile_time_s=0.2), "JAX or SciPy's LAPACK started before conftest"
 
 
 # The costliest files first, in an order that gives `make test`'s two workers (--dist loadfile
