@@ -97,15 +97,15 @@ def main() -> None:
     from distributed import Client
 
     import jaxlift
-    from jaxlift import cli
+    from jaxlift import runtime
     from jaxlift.build import build_database, chunk_indices
     from jaxlift.cluster import _solve_chunk_task, build_database_on_cluster, local_cluster
     from jaxlift.database import LiftDB
     from jaxlift.grid import load_grid
     from jaxlift.solvers import alm
 
-    cache = args.cache or cli.CACHE_DIR
-    cli.enable_compilation_cache(cache)
+    cache = args.cache or runtime.CACHE_DIR
+    runtime.enable_compilation_cache(cache)
     grid = load_grid(args.grid)
     record: dict = {
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),

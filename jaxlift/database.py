@@ -464,6 +464,49 @@ class LiftDB:
             **{k: (int if k == "samples" else float)(v[i]) for k, v in self.certificates.items()}
         )
 
+    def worst_certificate(self) -> dict | None:
+        """The worst of each certificate column over the lifts that the solver converged on,
+        certified or not, column name → value (None: there are none, or the file has no
+        certificates)."""
+        if self.certificates is None:
+            return None
+        stored = (self.certificates["samples"] >= 0) & self.solver_converged
+        if not stored.any():
+            return None
+        return {
+            name: (int if name == "samples" else float)(column[stored].max())
+            for name, column in self.certificates.items()
+        }
+
+    def summary(self) -> dict:
+        """What ``jaxlift info`` shows, as JSON-ready values: path, size (bytes), lift and status
+        counts, the grid and problem configuration it was built from, solver and its settings,
+        chains, gravity (m/s²), schema and jaxlift versions, creation date and
+        :meth:`worst_certificate`."""
+        import collections
+
+        counts = collections.Counter(self.status.tolist())
+        attrs = self.attrs
+        return {
+            "path": str(self.path),
+            "size_bytes": self.path.stat().st_size,
+            "n_lifts": len(self),
+            "grid_size": int(attrs["grid_size"]) if "grid_size" in attrs else None,
+            "converged": int(counts.get("converged", 0)),
+            "converged_fraction": counts.get("converged", 0) / len(self) if len(self) else 0.0,
+            "status_counts": dict(counts),
+            "grid": json.loads(attrs["grid"]) if "grid" in attrs else None,
+            "problem_config": json.loads(attrs["problem_config"]),
+            "solver": self.solver,
+            "solver_settings": json.loads(attrs["solver_settings"]),
+            "chains": {k: f"{c['name']} ({len(c['joint_names'])} DOFs)" for k, c in self.chains.items()},
+            "gravity": np.asarray(attrs["gravity"]).tolist(),
+            "schema_version": int(attrs["schema_version"]),
+            "jaxlift_version": str(attrs["jaxlift_version"]),
+            "created": str(attrs.get("created", "")),
+            "certificate_worst": self.worst_certificate(),
+        }
+
     def splines(self, i: int) -> dict[str, np.ndarray]:
         """Row ``i``'s B-splines: ``human_control_points`` (13, n_ctrl), ``robot_control_points``
         (10, n_ctrl), ``box_control_points`` (6, n_ctrl) in rad or m, ``knots`` (n_ctrl + 4,) in s
@@ -537,3 +580,12 @@ class LiftDB:
         distances = np.sqrt(distances**2 + offset)
         indices = rows[found]
         return (indices[0], distances[0]) if single else (indices, distances)
+
+
+def read_lift(path: str | Path, index: int | None = None):
+    """Lift ``index`` (default: the first, or the only one) of a database or one-lift file, a
+    :class:`~jaxlift.lift.LiftResult`."""
+    db = LiftDB(path)
+    if len(db) == 0:
+        raise JaxliftError(f"{path} holds no lifts")
+    return db.lift(0 if index is None else index)

@@ -214,3 +214,19 @@ def load_grid(path: str | Path | None = None) -> TaskGrid:
 
         return grid_from_dict(tomllib.loads(text), "built-in default grid")
     return grid_from_dict(read_structured(path, "grid file", "TOML"), f"grid file {path}")
+
+
+def describe_config(config: ProblemConfig) -> str:
+    """``n_ctrl=…, n_time=…`` and every other setting of ``config`` that is not its default, as
+    a config file's ``[problem]`` would name them (booleans ``true`` / ``false``)."""
+    default = ProblemConfig()
+    shown = [
+        f.name
+        for f in dataclasses.fields(config)
+        if f.name in ("n_ctrl", "n_time") or getattr(config, f.name) != getattr(default, f.name)
+    ]
+
+    def value(v):
+        return str(v).lower() if isinstance(v, bool) else f"{v:g}" if isinstance(v, float) else str(v)
+
+    return ", ".join(f"{name}={value(getattr(config, name))}" for name in shown)

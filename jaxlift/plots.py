@@ -161,3 +161,94 @@ def joint_directions_figure(path: str | Path, chain: Chain, moves, *, degrees=45
         out.append(path.with_suffix(suffix))
     plt.close(fig)
     return out
+
+
+SAMPLE_HUMAN_POSTURE_DEG = {
+    "trunk_flexion": 25,
+    "trunk_rotation": 10,
+    "shoulder_abduction": 20,
+    "shoulder_flexion": 60,
+    "shoulder_internal_rotation": 20,
+    "elbow_flexion": 70,
+    "forearm_pronation": 40,
+    "wrist_flexion": 15,
+}
+"""A lifting-like posture for pictures, degrees (joints not named stay at zero)."""
+
+
+def human_sample_posture(chain: Chain) -> np.ndarray:
+    """:data:`SAMPLE_HUMAN_POSTURE_DEG` as the human chain's q (chain.n,), rad."""
+    q = np.zeros(chain.n)
+    for name, degrees in SAMPLE_HUMAN_POSTURE_DEG.items():
+        q[chain.index(name)] = np.deg2rad(degrees)
+    return q
+
+
+def model_pictures(out: str | Path, human: Chain, robot: Chain, box: Chain) -> list[Path]:
+    """The pictures of ``jaxlift models`` in the directory ``out``: the human arm at zero and at
+    :func:`human_sample_posture`, its positive joint directions, the Sawyer at zero and neutral,
+    the box (its default size) at zero and moved, and the three in the world; PNG and PDF each.
+    Returns the files written."""
+    from jaxlift.models.box import DEFAULT_SIZE
+    from jaxlift.models.sawyer import neutral_configuration
+
+    q_box = np.array([0.65, 0.0, 0.9, 0.2, -0.3, 0.5])  # m, rad
+    human_q = human_sample_posture(human)
+    out = Path(out)
+    files = []
+    files += model_figure(
+        out / "human_arm",
+        [
+            (
+                "human arm, zero posture (arrows: positive axes of joints 4-13)",
+                [(human, np.zeros(human.n), "C0", None)],
+                (15, -35),
+            ),
+            ("human arm, sample posture", [(human, human_q, "C0", None)], (15, -35)),
+        ],
+    )
+    elbow_bent = np.zeros(human.n)
+    elbow_bent[human.index("elbow_flexion")] = np.pi / 2
+    front, side, top = (10, -20), (5, -90), (60, -30)
+    moves = [
+        ("trunk_lateral_bending", np.zeros(human.n), (5, 0)),
+        ("trunk_flexion", np.zeros(human.n), side),
+        ("trunk_rotation", elbow_bent, top),
+        ("shoulder_abduction", np.zeros(human.n), (5, 0)),
+        ("shoulder_flexion", np.zeros(human.n), side),
+        ("shoulder_internal_rotation", elbow_bent, top),
+        ("elbow_flexion", np.zeros(human.n), side),
+        ("forearm_pronation", elbow_bent, front),
+        ("wrist_ulnar_deviation", np.zeros(human.n), side),
+        ("wrist_flexion", np.zeros(human.n), (5, 0)),
+    ]
+    files += joint_directions_figure(out / "human_joint_directions", human, moves)
+    files += model_figure(
+        out / "sawyer",
+        [
+            ("Sawyer, all joints at zero", [(robot, np.zeros(robot.n), "C1", None)], (20, 60)),
+            ("Sawyer, neutral pose", [(robot, neutral_configuration(), "C1", None)], (20, 60)),
+        ],
+    )
+    files += model_figure(
+        out / "box",
+        [
+            ("box at zero", [(box, np.zeros(box.n), "C2", DEFAULT_SIZE)], (25, -60)),
+            ("box moved and turned", [(box, q_box, "C2", DEFAULT_SIZE)], (25, -60)),
+        ],
+    )
+    files += model_figure(
+        out / "scene",
+        [
+            (
+                "human, Sawyer and box in the world",
+                [
+                    (human, human_q, "C0", None),
+                    (robot, neutral_configuration(), "C1", None),
+                    (box, np.array([0.65, 0.0, 0.75, 0, 0, 0]), "C2", DEFAULT_SIZE),
+                ],
+                (20, -70),
+            ),
+        ],
+    )
+    return files

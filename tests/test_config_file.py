@@ -10,14 +10,17 @@ import sys
 import tomllib
 from types import SimpleNamespace
 
+import jax
 import pytest
+from conftest import CACHE
 from fake_lifts import fake_result
 from tiny_build import TINY
 
 from jaxlift import cli
+from jaxlift.cli.solve import solve_config
 from jaxlift.database import LiftDB, write_lifts
 from jaxlift.errors import JaxliftError
-from jaxlift.grid import grid_from_dict, load_problem_config, problem_config_from_table
+from jaxlift.grid import describe_config, grid_from_dict, load_problem_config, problem_config_from_table
 from jaxlift.problem import ProblemConfig
 from jaxlift.task import paper_task
 
@@ -49,9 +52,9 @@ def test_config_file_may_be_a_grid_file(tmp_path):
 
 
 def test_describe_config_names_what_is_not_the_default():
-    assert cli.describe_config(ProblemConfig()) == "n_ctrl=9, n_time=13"
+    assert describe_config(ProblemConfig()) == "n_ctrl=9, n_time=13"
     config = ProblemConfig(n_ctrl=6, n_time=5, normalize_torques=True, robot_weight=0.5)
-    assert cli.describe_config(config) == "n_ctrl=6, n_time=5, normalize_torques=true, robot_weight=0.5"
+    assert describe_config(config) == "n_ctrl=6, n_time=5, normalize_torques=true, robot_weight=0.5"
 
 
 BAD = [
@@ -76,9 +79,8 @@ BAD = [
 
 
 @pytest.mark.parametrize("text, message", BAD)
-def test_bad_config_files_are_one_line_and_exit_2(tmp_path, monkeypatch, capsys, text, message):
+def test_bad_config_files_are_one_line_and_exit_2(tmp_path, capsys, text, message):
     """In-process (the CLI's main); the subprocess test below checks one case from outside."""
-    monkeypatch.setattr(cli, "enable_compilation_cache", lambda *a, **k: None)  # keep the tests' cache
     path, out = tmp_path / "config.toml", tmp_path / "lift.h5"
     if text is not None:
         path.write_text(text)
@@ -103,7 +105,7 @@ def test_bad_config_file_from_the_command_line(tmp_path):
     assert not out.exists()
 
 
-def test_config_must_agree_with_the_warm_start_database(tmp_path, monkeypatch, capsys):
+def test_config_must_agree_with_the_warm_start_database(tmp_path, capsys):
     db_path = write_lifts(tmp_path / "lifts.h5", [fake_result(paper_task(), 1, SMALL)])
     db = LiftDB(db_path)
     same, other = tmp_path / "same.toml", tmp_path / "other.toml"
@@ -113,9 +115,8 @@ def test_config_must_agree_with_the_warm_start_database(tmp_path, monkeypatch, c
     def args(config):
         return SimpleNamespace(config=config and str(config), warm_start=str(db_path))
 
-    assert cli._solve_config(args(same), db) == SMALL
-    assert cli._solve_config(args(None), db) == SMALL
-    monkeypatch.setattr(cli, "enable_compilation_cache", lambda *a, **k: None)
+    assert solve_config(args(same), db) == SMALL
+    assert solve_config(args(None), db) == SMALL
     out = tmp_path / "lift.h5"
     argv = ["solve", "--config", str(other), "--warm-start", str(db_path), "--out", str(out)]
     assert cli.main(argv) == 2
@@ -127,12 +128,11 @@ def test_config_must_agree_with_the_warm_start_database(tmp_path, monkeypatch, c
     )
 
 
-def test_solve_with_a_config_file_reports_it(tmp_path, monkeypatch):
+def test_solve_with_a_config_file_reports_it(tmp_path):
     """One small solve (n_ctrl 6, n_time 5: the small solver tests' programs, in the tests'
     compile cache) in JSON, then the text summary of the same solve (compiled by then).  So coarse
     a configuration leaves the grasp between time points: the solver converges and the lift is
     stored as uncertified (exit 1), its certificate in the summary."""
-    monkeypatch.setattr(cli, "enable_compilation_cache", lambda *a, **k: None)  # keep the tests' cache
     path, out = tmp_path / "small.toml", tmp_path / "lift.h5"
     path.write_text("[problem]\nn_ctrl = 6\nn_time = 5\n")
     stdout = io.StringIO()
@@ -147,3 +147,5 @@ def test_solve_with_a_config_file_reports_it(tmp_path, monkeypatch):
     with contextlib.redirect_stdout(stdout):
         assert cli.main(["solve", "--config", str(path)]) == 1
     assert f"configuration (from {path}): n_ctrl=6, n_time=5\n" in stdout.getvalue()
+    # the CLI's set-up (jaxlift.runtime.ensure) found the process set up and kept the tests' cache
+    assert jax.config.jax_compilation_cache_dir == str(CACHE)

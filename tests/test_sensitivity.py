@@ -221,13 +221,12 @@ def test_first_order_prediction_and_warm_start(base, resolved):
         s.first_order(NEW_TASK.replace(box_size=(0.45, 0.25, 0.2)))
 
 
-def test_cli_sensitivity_json_and_table(base, monkeypatch, tmp_path):
+def test_cli_sensitivity_json_and_table(base, tmp_path):
     from jaxlift import cli
 
     result, s = base
     config = tmp_path / "small.toml"
     config.write_text(SMALL_TOML)
-    monkeypatch.setattr(cli, "enable_compilation_cache", lambda *a, **k: None)  # keep the tests' cache
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         assert cli.main(["sensitivity", "--config", str(config), "--json"]) == 0

@@ -1,0 +1,217 @@
+"""The database commands: ``build-db`` (solve a grid into a database), ``query`` (the stored
+lifts nearest to a task) and ``info`` (describe a database)."""
+
+from __future__ import annotations
+
+from jaxlift import runtime
+from jaxlift.cli.common import add_task_flags, check_solver, task_from_args
+from jaxlift.errors import JaxliftError
+
+
+def add_build_db(sub) -> None:
+    """Add ``jaxlift build-db`` and its flags to the subcommands ``sub``."""
+    build = sub.add_parser("build-db", help="solve a grid of lifts into a database (resumes a partial one)")
+    build.add_argument("--grid", metavar="GRID.toml", help="the grid (default: the built-in default grid)")
+    build.add_argument("--out", default="db/lifts.h5", metavar="FILE.h5", help="default: db/lifts.h5")
+    build.add_argument("--batch", type=int, default=8, help="lifts per batched solve (default 8)")
+    build.add_argument(
+        "--devices", type=int, metavar="N", help="CPU devices to share each batch among (default: 1)"
+    )
+    build.add_argument("--solver", choices=["alm", "ipopt"], default="alm", help="default: alm (batched)")
+    where = build.add_mutually_exclusive_group()
+    where.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="solve the batches on this running Dask cluster (needs jaxlift[dask]; see the README)",
+    )
+    where.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="solve the batches on a local Dask cluster of N worker processes (needs jaxlift[dask])",
+    )
+    build.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="seconds to wait for --scheduler to answer (default 10)",
+    )
+    build.add_argument("--quiet", action="store_true", help="no progress bar")
+    build.set_defaults(func=cmd_build_db)
+
+
+def add_query(sub) -> None:
+    """Add ``jaxlift query`` and its flags to the subcommands ``sub``."""
+    query = sub.add_parser("query", help="the stored lifts nearest to a task")
+    query.add_argument("database", metavar="DB", help="a database file (.h5)")
+    add_task_flags(query)
+    query.add_argument("-k", type=int, default=1, help="how many lifts (default 1)")
+    query.add_argument("--all", action="store_true", help="include lifts that did not converge")
+    query.add_argument("--json", action="store_true", help="print one JSON object")
+    query.set_defaults(func=cmd_query)
+
+
+def add_info(sub) -> None:
+    """Add ``jaxlift info`` and its flags to the subcommands ``sub``."""
+    info = sub.add_parser("info", help="describe a database")
+    info.add_argument("database", metavar="DB", help="a database file (.h5)")
+    info.add_argument("--json", action="store_true", help="print one JSON object")
+    info.set_defaults(func=cmd_info)
+
+
+def cmd_build_db(args) -> int:
+    """Solve a grid of lifts into a database (resuming a partial one); exit 1 if any failed."""
+    from jaxlift.build import build_database, plan_build
+    from jaxlift.grid import load_grid
+
+    check_solver(args.solver)
+    on_cluster = args.scheduler is not None or args.workers is not None
+    if on_cluster:
+        if args.workers is not None and args.workers < 1:
+            raise JaxliftError(f"--workers must be a positive integer, got {args.workers}")
+        if args.devices is not None:
+            raise JaxliftError(
+                "--devices shares a batch among devices in this process; on a cluster each worker solves its "
+                "chunks on one device: start more workers instead"
+            )
+        if args.connect_timeout <= 0:
+            raise JaxliftError(f"--connect-timeout must be positive, got {args.connect_timeout:g}")
+        from jaxlift import cluster  # one-line error when distributed is not installed
+    grid = load_grid(args.grid)
+    if args.batch < 1:
+        raise JaxliftError(f"--batch must be a positive integer, got {args.batch}")
+    tasks, todo = plan_build(grid, args.out, solver=args.solver)
+    source = args.grid or "the built-in default grid"
+    axes = " x ".join(f"{n} {name}" for (name, _), n in zip(grid.axes, grid.shape, strict=True))
+    if args.scheduler is not None:
+        where = f"the Dask cluster at {args.scheduler}"
+    elif args.workers is not None:
+        where = f"a local Dask cluster of {args.workers} worker process(es)"
+    else:
+        where = f"{device_count()} CPU device(s)"
+    print(
+        f"grid {source}: {len(grid)} lifts ({axes or 'one task'}), n_ctrl={grid.config.n_ctrl}, "
+        f"n_time={grid.config.n_time}; {len(tasks) - len(todo)} stored in {args.out}, {len(todo)} to solve "
+        f"in batches of {args.batch} on {where}",
+        flush=True,
+    )
+    if on_cluster:
+        report = cluster.build_database_on_cluster(
+            grid,
+            args.out,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            batch=args.batch,
+            solver=args.solver,
+            progress=not args.quiet,
+            cache_dir=runtime.CACHE_DIR if args.workers is not None else None,
+            connect_timeout_s=args.connect_timeout,
+        )
+    else:
+        report = build_database(grid, args.out, batch=args.batch, solver=args.solver, progress=not args.quiet)
+    failed = report.n_lifts - report.n_converged
+    from jaxlift.database import LiftDB
+
+    db = LiftDB(report.path) if report.n_lifts else None
+    uncertified = int((db.solver_converged & ~db.converged).sum()) if db else 0
+    print(
+        f"{report.path}: {report.n_lifts} lifts ({report.n_converged} converged and certified, "
+        f"{uncertified} uncertified, {failed - uncertified} not converged); "
+        f"{report.n_stored_before} were stored already, {report.n_solved} solved in {report.elapsed_s:.1f} s"
+        + (f" ({report.lifts_per_second:.3f} lifts/s incl. compile)" if report.n_solved else "")
+    )
+    return 0 if failed == 0 else 1
+
+
+def device_count() -> int:
+    """The JAX devices of this process (``--devices``)."""
+    import jax
+
+    return jax.local_device_count()
+
+
+def cmd_query(args) -> int:
+    """Print the stored lifts nearest to a task."""
+    import json
+
+    from jaxlift import certify
+    from jaxlift.database import LiftDB
+
+    db = LiftDB(args.database)
+    task = task_from_args(args)
+    if args.k < 1:
+        raise JaxliftError(f"-k must be at least 1, got {args.k}")
+    indices, distances = db.nearest(task, k=args.k, converged_only=not args.all)
+    cert = db.certificate
+    rows = []
+    for i, d in zip(indices, distances, strict=True):
+        rows.append(
+            {
+                "lift": int(i),
+                "distance": float(d),
+                "status": str(db.status[i]),
+                "objective": float(db.statistics["objective"][i]),
+                "iterations": int(db.statistics["iterations"][i]),
+                "task": db.task(int(i)).to_dict(),
+                "certificate": None if cert(i) is None else cert(i)._asdict(),
+            }
+        )
+    if args.json:
+        print(json.dumps({"query": task.to_dict(), "nearest": rows}))
+        return 0
+    print(
+        f"{db.path}: {len(db)} lifts; nearest to box {task.box_mass:g} kg, "
+        f"{task.box_start} -> {task.box_goal} m, T {task.duration:g} s:"
+    )
+    for r in rows:
+        t = r["task"]
+        print(
+            f"  lift {r['lift']:6d}  distance {r['distance']:.4g}  {r['status']:10s} "
+            f"objective {r['objective']:.5g}  box {t['box_mass']:g} kg "
+            f"{tuple(t['box_start'])} -> {tuple(t['box_goal'])}  T {t['duration']:g} s"
+        )
+        if r["certificate"] is not None:
+            print(f"    {certify.summary_line(cert(r['lift']))}")
+    return 0
+
+
+def cmd_info(args) -> int:
+    """Describe a database: size, grid, converged fraction, model and versions."""
+    import collections
+    import json
+
+    from jaxlift.database import LiftDB
+
+    db = LiftDB(args.database)
+    info = db.summary()
+    counts = collections.Counter(info["status_counts"])
+    grid = info["grid"]
+    if args.json:
+        print(json.dumps(info))
+        return 0
+    print(f"{info['path']}: {info['n_lifts']} lifts, {info['size_bytes'] / 1e6:.2f} MB")
+    if info["grid_size"] is not None:
+        print(f"  grid: {info['grid_size']} lifts planned, {info['n_lifts']} stored")
+        for name, values in (grid or {}).get("axes", {}).items():
+            print(f"    {name}: {values}")
+        for name, value in (grid or {}).get("task", {}).items():
+            print(f"    {name} = {value} (fixed)")
+    status = ", ".join(f"{n} {s}" for s, n in counts.most_common())
+    share = 100 * info["converged_fraction"]
+    print(f"  converged: {info['converged']}/{info['n_lifts']} ({share:.0f} %); {status}")
+    worst = info["certificate_worst"]
+    if worst is None:
+        print("  between time points: no certificates (no solved lift, or a file written before them)")
+    else:
+        from jaxlift.certify import Certificate, summary_line
+
+        print(f"  worst of the solved lifts {summary_line(Certificate(**worst))}")
+    c = info["problem_config"]
+    print(f"  problem: n_ctrl={c['n_ctrl']}, n_time={c['n_time']}; solver {info['solver']}")
+    print(f"  models: {', '.join(info['chains'].values())}; gravity {info['gravity']} m/s²")
+    print(
+        f"  schema {info['schema_version']}, written by jaxlift {info['jaxlift_version']} "
+        f"on {info['created']}"
+    )
+    return 0
