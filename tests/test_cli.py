@@ -127,8 +127,86 @@ def test_the_library_never_imports_the_cli():
 
     import jaxlift
 
-    modules = [m.name for m in pkgutil.walk_packages(jaxlift.__path__, "jaxlift.") if m.name != "jaxlift.cli"]
+    every = [m.name for m in pkgutil.walk_packages(jaxlift.__path__, "jaxlift.")]
+    modules = [m for m in every if m.split(".")[1] not in ("cli", "__main__")]
+    assert "jaxlift.cli.solve" in every and "jaxlift.lift" in modules
     script = f"import sys\nfor m in {modules!r}: __import__(m)\nprint('jaxlift.cli' in sys.modules)"
     run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     assert run.stdout.strip() == "False"
+
+
+NOTEBOOK_SCRIPT = """
+import collections, json, os, sys, warnings
+import jax, numpy as np
+import jaxlift  # as a notebook would
+from jaxlift import ProblemConfig, paper_task, runtime
+from jaxlift.sensitivity import evaluate_quantities
+if sys.argv[1] == "user-first":
+    jax.numpy.zeros(3).block_until_ready()  # the user's own JAX work starts the backend
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    x = np.zeros(int(sys.argv[2]))
+    values, _ = evaluate_quantities(ProblemConfig(n_ctrl=6, n_time=5), paper_task(), x)
+    again = runtime.ensure()
+tids = os.listdir("/proc/self/task")
+names = collections.Counter(open(f"/proc/self/task/{t}/comm").read().strip() for t in tids)
+print(json.dumps({
+    "cache": jax.config.jax_compilation_cache_dir, "xla_flags": os.environ.get("XLA_FLAGS"),
+    "pool": runtime.pool_threads(), "eigen": names["tf_XLAEigen"], "cores": len(os.sched_getaffinity(0)),
+    "devices": jax.local_device_count(), "x64": values.dtype == np.float64, "again": again,
+    "notes": [str(w.message) for w in caught if issubclass(w.category, runtime.RuntimeSetupWarning)],
+}))
+"""
+
+
+def test_a_library_entry_point_sets_the_process_up_as_the_cli():
+    """A notebook that imports jaxlift and calls a library entry point (here the sensitivities'
+    evaluate_quantities: a small program) gets the CLI's set-up from it, once: the compile cache,
+    XLA's CPU flags, pools of one thread.  Where the user ran JAX first it keeps the cache, leaves
+    the backend as it is and says so once."""
+    from conftest import CACHE
+
+    from jaxlift.problem import LiftProblem, ProblemConfig
+
+    n = LiftProblem(ProblemConfig(n_ctrl=6, n_time=5)).counts()["n_variables"]
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXLIFT_CPU_THREADS")}
+    env["JAXLIFT_CACHE_DIR"] = str(CACHE)
+
+    def notebook(mode):
+        out = subprocess.run(
+            [sys.executable, "-c", NOTEBOOK_SCRIPT, mode, str(n)], env=env, capture_output=True, text=True
+        )
+        assert out.returncode == 0, out.stderr[-2000:]
+        return json.loads(out.stdout)
+
+    ours = " ".join(f"--{name}={value}" for name, value in XLA_CPU_FLAGS.items())
+    fresh = notebook("notebook")
+    assert fresh["cache"] == str(CACHE) and fresh["xla_flags"] == ours
+    assert (fresh["pool"], fresh["eigen"], fresh["devices"]) == (1, 1, 1)
+    assert fresh["x64"] and fresh["again"] is False and fresh["notes"] == []
+    late = notebook("user-first")
+    assert late["cache"] == str(CACHE) and late["xla_flags"] is None
+    assert late["pool"] is None and late["eigen"] == late["cores"]  # XLA's default: one per core
+    assert late["x64"] and len(late["notes"]) == 1 and "JAX's backend started before" in late["notes"][0]
+
+
+def test_ensure_devices_and_a_users_own_cache(tmp_path):
+    """ensure(devices=N) (the CLI's --devices) starts the backend with N CPU devices; a later
+    call asking for another count is a one-line JaxliftError; a cache directory the user named
+    stays."""
+    script = (
+        "import sys, jax, jaxlift; from jaxlift import runtime\n"
+        "jax.config.update('jax_compilation_cache_dir', sys.argv[1])\n"
+        "print(runtime.ensure(devices=2), jax.local_device_count(), jax.config.jax_compilation_cache_dir)\n"
+        "try:\n    runtime.ensure(devices=3)\nexcept jaxlift.JaxliftError as err:\n    print(err)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    argv = [sys.executable, "-c", script, str(tmp_path)]
+    out = subprocess.run(argv, env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    first, error = out.stdout.splitlines()
+    assert first == f"True 2 {tmp_path}"
+    assert error == (
+        "JAX's backend has started with 2 device(s) already: 3 must be asked for before anything runs on JAX"
+    )
