@@ -74,7 +74,8 @@ def main() -> None:
     if args.bench64:
         grid = load_grid(BENCH64)
         runs.append(_run("bench64", grid.tasks(), grid.config))
-    report = {"date": date.today().isoformat(), "machine": platform.processor() or platform.machine(), "runs": runs}
+    machine = platform.processor() or platform.machine()
+    report = {"date": date.today().isoformat(), "machine": machine, "runs": runs}
     for run in runs:
         print(
             f"{run['name']:8s} {run['solver']:5s} {len(run['lifts']):3d} lifts  {run['wall_s']:7.2f} s  "
