@@ -212,7 +212,7 @@ def solve_chunk(
 
     tasks = list(tasks)
     if not 1 <= len(tasks) <= batch:
-        raise ValueError(f"a chunk holds 1 to {batch} tasks, got {len(tasks)}")
+        raise JaxliftError(f"a chunk holds 1 to {batch} tasks, got {len(tasks)}")
     return solve_tasks(tasks, config, solver=solver, settings=settings, devices=devices)
 
 

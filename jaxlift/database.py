@@ -245,7 +245,7 @@ def write_rows(path: str | Path, rows: dict[str, np.ndarray], attrs: dict[str, o
                 f.attrs[key] = value
             for key, data in rows.items():
                 if len(data) != n:
-                    raise ValueError(f"row count of {key} is {len(data)}, expected {n}")
+                    raise JaxliftError(f"row count of {key} is {len(data)}, expected {n}")
                 f.create_dataset(
                     key,
                     data=data,

@@ -113,7 +113,7 @@ def _write_csv(path: str | Path, header: list[str], rows: np.ndarray) -> None:
     """``header`` and ``rows`` (k, len(header)) to ``path``, through a temporary file beside it
     moved into place once written."""
     if rows.ndim != 2 or rows.shape[1] != len(header):
-        raise ValueError(f"{len(header)} columns named, rows of shape {rows.shape}")
+        raise JaxliftError(f"{len(header)} columns named, rows of shape {rows.shape}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")

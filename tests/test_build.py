@@ -300,3 +300,14 @@ def test_solve_warm_started_from_the_database(built):
     cold = solve_task(task, db.config)
     assert cold.converged
     assert summary["iterations"] < cold.iterations
+
+
+def test_a_chunk_of_the_wrong_size_is_a_jaxlift_error():
+    from jaxlift.build import solve_chunk
+    from jaxlift.errors import JaxliftError
+    from jaxlift.problem import ProblemConfig
+    from jaxlift.task import paper_task
+
+    for tasks in ([], [paper_task()] * 3):
+        with pytest.raises(JaxliftError, match=f"a chunk holds 1 to 2 tasks, got {len(tasks)}"):
+            solve_chunk(tasks, ProblemConfig(n_ctrl=6, n_time=5), batch=2)
