@@ -35,6 +35,7 @@ from jaxlift.database import (
 from jaxlift.errors import JaxliftError
 from jaxlift.grid import TaskGrid
 from jaxlift.problem import make_params
+from jaxlift.runtime import ensure
 from jaxlift.solvers import alm
 
 
@@ -211,7 +212,7 @@ def solve_chunk(
 
     tasks = list(tasks)
     if not 1 <= len(tasks) <= batch:
-        raise ValueError(f"a chunk holds 1 to {batch} tasks, got {len(tasks)}")
+        raise JaxliftError(f"a chunk holds 1 to {batch} tasks, got {len(tasks)}")
     return solve_tasks(tasks, config, solver=solver, settings=settings, devices=devices)
 
 
@@ -352,6 +353,7 @@ def build_database(
     their status.  Returns a :class:`BuildReport`.  On a Dask
     cluster: :func:`jaxlift.cluster.build_database_on_cluster`.
     """
+    ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
     return run_build(
         grid,
         out,
