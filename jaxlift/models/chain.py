@@ -29,6 +29,14 @@ from jaxlift.errors import JaxliftError
 REVOLUTE = "revolute"
 PRISMATIC = "prismatic"
 JOINT_TYPES = (REVOLUTE, PRISMATIC)
+FIXED = "fixed"
+PASSIVE = "passive"
+ACTUATED = "actuated"
+JOINT_ROLES = (FIXED, PASSIVE, ACTUATED)
+"""What a joint is to a lift: ``fixed`` (held where the task puts it, e.g. a pedestal's or the
+feet's placement), ``passive`` (moved by the design variables, no torque of its own to account
+for, e.g. the hip's height or the box's pose) or ``actuated`` (moved, and its torque enters the
+objective and the torque limits: the human's physical joints, the robot's arm)."""
 
 _ARRAY_FIELDS = (
     "theta0", "d", "a", "alpha", "mass", "com", "inertia",
@@ -44,6 +52,9 @@ class Chain:
         name: a label, e.g. ``"sawyer"``.
         joint_names: ``n`` unique names.
         joint_types: ``n`` of ``"revolute"`` / ``"prismatic"``.
+        joint_roles: ``n`` of ``"fixed"`` / ``"passive"`` / ``"actuated"`` (:data:`JOINT_ROLES`);
+            the moved joints (:attr:`free`) and among them the actuated ones (:attr:`actuated`)
+            are each one contiguous run of joints.
         theta0, d, a, alpha: (n,) DH rows (rad, m, m, rad); ``theta0`` / ``d`` are the offsets
             added to ``q`` for revolute / prismatic joints.
         mass: (n,) link masses, kg.
@@ -73,6 +84,7 @@ class Chain:
     tau_max: Any
     qd_max: Any
     base: Any
+    joint_roles: tuple[str, ...]
 
     @property
     def n(self) -> int:
@@ -83,6 +95,21 @@ class Chain:
     def is_prismatic(self) -> np.ndarray:
         """(n,) bool, True where the joint is prismatic (static: it fixes the compiled program)."""
         return np.array([t == PRISMATIC for t in self.joint_types], dtype=bool)
+
+    @property
+    def agent(self) -> Agent:
+        """The chain's static description: name, joint names and roles."""
+        return Agent(self.name, self.joint_names, self.joint_roles)
+
+    @property
+    def free(self) -> slice:
+        """The joints the design variables move (every role but ``fixed``), as a slice."""
+        return _run(self.joint_roles, (PASSIVE, ACTUATED))
+
+    @property
+    def actuated(self) -> slice:
+        """The joints whose torques count (role ``actuated``), as a slice."""
+        return _run(self.joint_roles, (ACTUATED,))
 
     def index(self, joint_name: str) -> int:
         """Position of ``joint_name`` in the chain."""
@@ -101,8 +128,71 @@ class Chain:
 
 
 jax.tree_util.register_dataclass(
-    Chain, data_fields=list(_ARRAY_FIELDS), meta_fields=["name", "joint_names", "joint_types"]
+    Chain, data_fields=list(_ARRAY_FIELDS), meta_fields=["name", "joint_names", "joint_types", "joint_roles"]
 )
+
+
+@dataclasses.dataclass(frozen=True)
+class Agent:
+    """What the layout of a lift's NLP needs of a chain, without its numbers: its name and its
+    joints' names and roles (:data:`JOINT_ROLES`).  Hashable: a
+    :class:`~jaxlift.problem.LiftProblem` is built from one per chain.
+
+    Attributes:
+        name: the chain's name.
+        joint_names, joint_roles: one per joint, in chain order.
+    """
+
+    name: str
+    joint_names: tuple[str, ...]
+    joint_roles: tuple[str, ...]
+
+    def __post_init__(self):
+        _check_roles(self.name, self.joint_names, self.joint_roles)
+
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return len(self.joint_names)
+
+    @property
+    def free(self) -> slice:
+        """The joints the design variables move (every role but ``fixed``)."""
+        return _run(self.joint_roles, (PASSIVE, ACTUATED))
+
+    @property
+    def actuated(self) -> slice:
+        """The joints whose torques count (role ``actuated``)."""
+        return _run(self.joint_roles, (ACTUATED,))
+
+    @property
+    def n_free(self) -> int:
+        """Number of moved joints."""
+        return self.free.stop - self.free.start
+
+    @property
+    def n_actuated(self) -> int:
+        """Number of actuated joints."""
+        return self.actuated.stop - self.actuated.start
+
+
+def agent_from_dict(data: dict, *, source: str = "chain") -> Agent:
+    """The :class:`Agent` of a chain file's dict (:func:`chain_to_dict`'s format, or a template's
+    with the same ``joints`` entries): names and roles only, no numbers are read."""
+    if not isinstance(data, dict) or not isinstance(data.get("joints"), list):
+        raise JaxliftError(f"{source}: expected an object with a 'joints' list")
+    try:
+        names = tuple(str(j["name"]) for j in data["joints"])
+    except (KeyError, TypeError):
+        raise JaxliftError(f"{source}: every joint needs a name") from None
+    roles = tuple(str(j.get("role", ACTUATED)) for j in data["joints"])
+    return Agent(str(data.get("name", source)), names, roles)
+
+
+def _run(roles: tuple[str, ...], wanted: tuple[str, ...]) -> slice:
+    """The joints whose role is among ``wanted``, as one slice (validated by :func:`make_chain`)."""
+    where = [i for i, r in enumerate(roles) if r in wanted]
+    return slice(where[0], where[-1] + 1) if where else slice(0, 0)
 
 
 def _array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
@@ -137,10 +227,12 @@ def make_chain(
     tau_min=None,
     qd_max=None,
     base=None,
+    joint_roles: Sequence[str] | None = None,
 ) -> Chain:
     """Build a validated :class:`Chain` (see its attributes for units and frames).
 
-    ``tau_min`` defaults to ``-tau_max``, ``qd_max`` to ``inf`` and ``base`` to the identity.
+    ``tau_min`` defaults to ``-tau_max``, ``qd_max`` to ``inf``, ``base`` to the identity and
+    ``joint_roles`` to every joint ``actuated``.
     Raises :class:`~jaxlift.errors.JaxliftError` on any inconsistency: wrong shapes, NaN, negative
     mass, a non-physical inertia, ``q_lower > q_upper``, an empty torque range, or a base that is
     not a rigid transform.  Fields that hold JAX tracers (a chain as a function of task parameters,
@@ -158,6 +250,8 @@ def make_chain(
     for jn, jt in zip(joint_names, joint_types, strict=True):
         if jt not in JOINT_TYPES:
             raise JaxliftError(f"joint {jn!r} has type {jt!r}; expected one of {JOINT_TYPES}")
+    joint_roles = (ACTUATED,) * n if joint_roles is None else tuple(str(s) for s in joint_roles)
+    _check_roles(name, joint_names, joint_roles)
     vec = {k: _array(k, v, (n,)) for k, v in dict(theta0=theta0, d=d, a=a, alpha=alpha).items()}
     mass = _array("mass", mass, (n,))
     com = _array("com", com, (n, 3))
@@ -177,8 +271,21 @@ def make_chain(
     return Chain(
         name=str(name), joint_names=joint_names, joint_types=joint_types, **vec,
         mass=mass, com=com, inertia=inertia, q_lower=q_lower, q_upper=q_upper,
-        tau_min=tau_min, tau_max=tau_max, qd_max=qd_max, base=base,
+        tau_min=tau_min, tau_max=tau_max, qd_max=qd_max, base=base, joint_roles=joint_roles,
     )
+
+
+def _check_roles(name, joint_names, joint_roles) -> None:
+    """Each role known; the moved joints one contiguous run, the actuated ones one run within it."""
+    if len(joint_roles) != len(joint_names):
+        raise JaxliftError(f"chain {name!r}: {len(joint_roles)} joint roles for {len(joint_names)} joints")
+    for jn, role in zip(joint_names, joint_roles, strict=True):
+        if role not in JOINT_ROLES:
+            raise JaxliftError(f"joint {jn!r} has role {role!r}; expected one of {JOINT_ROLES}")
+    for wanted in ((PASSIVE, ACTUATED), (ACTUATED,)):
+        run = _run(joint_roles, wanted)
+        if any(r not in wanted for r in joint_roles[run]):
+            raise JaxliftError(f"chain {name!r}: the {'/'.join(wanted)} joints are not one contiguous run")
 
 
 def _check_values(name, joint_names, vec, mass, com, inertia, q_lower, q_upper, tau_min, tau_max, qd_max):
@@ -236,6 +343,7 @@ def chain_to_dict(chain: Chain) -> dict:
         joints.append({
             "name": jn,
             "type": chain.joint_types[i],
+            "role": chain.joint_roles[i],
             "theta0": float(chain.theta0[i]), "d": float(chain.d[i]),
             "a": float(chain.a[i]), "alpha": float(chain.alpha[i]),
             "q_lower": num(chain.q_lower[i]), "q_upper": num(chain.q_upper[i]),
@@ -250,7 +358,8 @@ def chain_to_dict(chain: Chain) -> dict:
         "name": chain.name,
         "convention": "standard DH: T_i = Rz(theta0 + q) Tz(d [+ q if prismatic]) Tx(a) Rx(alpha); "
                       "SI units; com and inertia (about the com) in the link's DH frame; "
-                      "null limits mean unlimited",
+                      "null limits mean unlimited; role: fixed (held where the task puts it), passive "
+                      "(moved by the NLP, torque not counted) or actuated",
         "base": [[float(c) for c in row] for row in np.asarray(chain.base)],
         "joints": joints,
     }
@@ -268,7 +377,7 @@ def chain_from_dict(data: dict, *, source: str = "chain") -> Chain:
 
     cols: dict[str, list] = {k: [] for k in (
         "joint_names", "joint_types", "theta0", "d", "a", "alpha", "mass", "com", "inertia",
-        "q_lower", "q_upper", "tau_min", "tau_max", "qd_max")}
+        "q_lower", "q_upper", "tau_min", "tau_max", "qd_max", "joint_roles")}
     for k, j in enumerate(joints):
         if not isinstance(j, dict):
             raise JaxliftError(f"{source}: joint {k} is not an object")
@@ -277,6 +386,7 @@ def chain_from_dict(data: dict, *, source: str = "chain") -> Chain:
             raise JaxliftError(f"{source}: joint {k} lacks {', '.join(missing)}")
         cols["joint_names"].append(j["name"])
         cols["joint_types"].append(j["type"])
+        cols["joint_roles"].append(j.get("role", ACTUATED))
         for key in ("theta0", "d", "a", "alpha"):
             cols[key].append(j[key])
         cols["mass"].append(j.get("mass", 0.0))

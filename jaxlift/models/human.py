@@ -102,10 +102,11 @@ def human_arm(height: float = 1.75, mass: float = 75.0, sex: str = "male", *,
     joints = template["joints"]
     columns: dict[str, list] = {k: [] for k in (
         "joint_names", "joint_types", "theta0", "d", "a", "alpha",
-        "q_lower", "q_upper", "tau_min", "tau_max", "qd_max")}
+        "q_lower", "q_upper", "tau_min", "tau_max", "qd_max", "joint_roles")}
     for j in joints:
         columns["joint_names"].append(j["name"])
         columns["joint_types"].append(j["type"])
+        columns["joint_roles"].append(j["role"])
         for key in ("theta0", "d", "a", "alpha"):
             columns[key].append(evaluate(j[key], names))
         unit = np.pi / 180 if j["type"] == "revolute" else 1.0
