@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxlift.dynamics import GRAVITY
-from jaxlift.problem import HUMAN_FREE, HUMAN_PHYSICAL, ROBOT_ARM, LiftProblem, make_params, problem_for
+from jaxlift.problem import LiftProblem, make_params, problem_for
 
 SAMPLES_PER_INTERVAL = 20
 """Dense instants per interval between two NLP time points: ``20 (n_time − 1) + 1`` in all
@@ -170,6 +170,7 @@ def certify(lift) -> Certificate:
     _, human, robot, _, _, physics = motion_at(lift, times, params)
     points = physics.grasp_points
     h, r = params.human, params.robot
+    hf, ha, rf, ra = h.free, h.actuated, r.free, r.actuated
     weight = float(np.asarray(params.box.mass)[-1]) * float(np.linalg.norm(GRAVITY))
 
     def speed_ratio(qd, limit):
@@ -179,16 +180,12 @@ def certify(lift) -> Certificate:
         samples=int(times.size),
         hand_drift_m=float(np.linalg.norm(physics.hand - points[:, 0], axis=1).max()),
         flange_drift_m=float(np.linalg.norm(physics.flange - points[:, 1], axis=1).max()),
-        human_joint_excess=_excess(human[0][:, HUMAN_FREE], h.q_lower[HUMAN_FREE], h.q_upper[HUMAN_FREE]),
-        robot_joint_excess=_excess(robot[0][:, ROBOT_ARM], r.q_lower[ROBOT_ARM], r.q_upper[ROBOT_ARM]),
-        human_speed_ratio=speed_ratio(human[1][:, HUMAN_FREE], h.qd_max[HUMAN_FREE]),
-        robot_speed_ratio=speed_ratio(robot[1][:, ROBOT_ARM], r.qd_max[ROBOT_ARM]),
-        human_torque_ratio=_ratio(
-            physics.human_tau[:, HUMAN_PHYSICAL], h.tau_min[HUMAN_PHYSICAL], h.tau_max[HUMAN_PHYSICAL]
-        ),
-        robot_torque_ratio=_ratio(
-            physics.robot_tau[:, ROBOT_ARM], r.tau_min[ROBOT_ARM], r.tau_max[ROBOT_ARM]
-        ),
+        human_joint_excess=_excess(human[0][:, hf], h.q_lower[hf], h.q_upper[hf]),
+        robot_joint_excess=_excess(robot[0][:, rf], r.q_lower[rf], r.q_upper[rf]),
+        human_speed_ratio=speed_ratio(human[1][:, hf], h.qd_max[hf]),
+        robot_speed_ratio=speed_ratio(robot[1][:, rf], r.qd_max[rf]),
+        human_torque_ratio=_ratio(physics.human_tau[:, ha], h.tau_min[ha], h.tau_max[ha]),
+        robot_torque_ratio=_ratio(physics.robot_tau[:, ra], r.tau_min[ra], r.tau_max[ra]),
         box_force_residual_n=float(np.abs(physics.box_residual[:, :3]).max()),
         box_moment_residual_nm=float(np.abs(physics.box_residual[:, 3:]).max()),
         box_weight_n=weight,

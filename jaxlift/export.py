@@ -20,7 +20,7 @@ import numpy as np
 
 from jaxlift.certify import motion_at
 from jaxlift.errors import JaxliftError
-from jaxlift.problem import ROBOT_ARM, LiftProblem, make_params
+from jaxlift.problem import LiftProblem, make_params
 
 UNITS = ("rad", "rad_per_s", "rad_per_s2")
 PRISMATIC_UNITS = ("m", "m_per_s", "m_per_s2")
@@ -43,7 +43,7 @@ def joint_trajectory(lift, who: str, rate_hz: float):
     times = sample_times(lift.task.duration, rate_hz)
     human, robot, _ = LiftProblem(lift.config).sample(lift.x, params, times)
     if who == "robot":
-        chain, (q, qd, qdd), part = params.robot, robot, ROBOT_ARM
+        chain, (q, qd, qdd), part = params.robot, robot, params.robot.actuated
     elif who == "human":
         chain, (q, qd, qdd), part = params.human, human, slice(0, params.human.n)
     else:

@@ -21,7 +21,7 @@ import numpy as np
 
 from jaxlift.dynamics import GRAVITY
 from jaxlift.plots import _box_corners, _equal_axes, _matplotlib, draw_box, draw_chain
-from jaxlift.problem import HUMAN_PHYSICAL, ROBOT_ARM, LiftProblem, make_params
+from jaxlift.problem import LiftProblem, make_params
 
 PAPER_HUMAN_JOINTS = ("shoulder_flexion", "shoulder_abduction", "elbow_flexion")
 """The human joints of the paper's Figs. 4-5."""
@@ -64,9 +64,9 @@ def joint_figures(lift, who: str, names=None):
     dense_q = (human if who == "human" else robot)[0]
     tau = lift.human_tau if who == "human" else lift.robot_tau
     if names is None:
-        names = PAPER_HUMAN_JOINTS if who == "human" else chain.joint_names[ROBOT_ARM]
+        names = PAPER_HUMAN_JOINTS if who == "human" else chain.joint_names[chain.actuated]
     elif names == "all":
-        names = chain.joint_names[HUMAN_PHYSICAL if who == "human" else ROBOT_ARM]
+        names = chain.joint_names[chain.actuated]
     names = list(names)
     idx = [chain.joint_names.index(n) for n in names]
     fig, axes = _grid(

@@ -15,9 +15,8 @@ import numpy as np
 
 from jaxlift.certify import UNCERTIFIED, Certificate, certified_status, certify
 from jaxlift.errors import JaxliftError
+from jaxlift.models import HUMAN_ARM, SAWYER
 from jaxlift.problem import (
-    HUMAN_PHYSICAL,
-    ROBOT_ARM,
     LiftProblem,
     ProblemConfig,
     make_params,
@@ -103,8 +102,8 @@ class LiftResult:
         """Peak |τ| (N·m) of the human's physical joints and the robot's arm joints by name."""
         peaks = {}
         for names, tau, part in (
-            (human_names, self.human_tau, HUMAN_PHYSICAL),
-            (robot_names, self.robot_tau, ROBOT_ARM),
+            (human_names, self.human_tau, HUMAN_ARM.actuated),
+            (robot_names, self.robot_tau, SAWYER.actuated),
         ):
             for name, column in zip(names[part], np.abs(tau[:, part]).T, strict=True):
                 peaks[name] = float(column.max())

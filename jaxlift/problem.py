@@ -56,6 +56,7 @@ import numpy as np
 from jaxlift import models
 from jaxlift.arrays import namespace
 from jaxlift.bspline import basis, basis_at, clamped_knots, derivative_map, static_map
+from jaxlift.constraints import EQ, FAMILIES, INEQ, Agents, Family, PointLayout, PointValues
 from jaxlift.dynamics import (
     GRAVITY,
     Wrench,
@@ -75,13 +76,11 @@ from jaxlift.task import LiftTask, grasp_points
 
 FORCE_SCALE = 100.0
 MOMENT_SCALE = 10.0
-HUMAN_PHYSICAL = slice(3, 13)
-ROBOT_ARM = slice(3, 10)
 PAPER_COUNTS = {"n_variables": 224, "n_constraints": 894}
-PROGRESS_ROW = 40  # the box's progress row among a time point's inequalities (_outputs)
-HUMAN_FREE = slice(2, 13)  # the human DOFs the variables move: global_z and the 10 physical joints
-_N_HUMAN, _N_ROBOT, _N_BOX = 11, 7, 6  # DOFs the variables move (the robot's: ROBOT_ARM)
-_N_AGENT = _N_HUMAN + _N_ROBOT
+AGENTS = Agents(models.HUMAN_ARM, models.SAWYER, models.BOX)
+"""The chains of a lift, from their data files: which joints the variables move, which are actuated."""
+PROGRESS_ROW = PointLayout(FAMILIES, AGENTS, 3).offsets[INEQ]["box_progress"].start
+"""The box's progress row among a time point's inequalities (:data:`jaxlift.constraints.FAMILIES`)."""
 _W_SCALE = np.array([FORCE_SCALE] * 3 + [MOMENT_SCALE] * 3)
 
 
@@ -128,18 +127,33 @@ def _block_hessian(f, P, w, K=None):
     return H_PP, H_Pw, jnp.zeros((n - n_P, n - n_P), v.dtype)
 
 
-def _pad_agent(X, who: str, axes):
-    """Zero-pad the agent axes ``axes`` of ``X`` from the human's 11 or the robot's 7 DOFs to
-    all 18 agent DOFs (human first)."""
-    before, after = (0, _N_ROBOT) if who == "human" else (_N_HUMAN, 0)
-    widths = [(before, after) if i in axes else (0, 0) for i in range(X.ndim)]
+def _pad_agent(X, widths_of_agent: tuple[int, int], axes):
+    """Zero-pad the agent axes ``axes`` of ``X`` from one agent's moved DOFs to all agents'
+    (human first): ``widths_of_agent`` = (DOFs before, after)."""
+    widths = [widths_of_agent if i in axes else (0, 0) for i in range(X.ndim)]
     return jnp.pad(X, widths)
 
 
-# d(Y rows q_b, q̇_b) / d(box inputs (3, 6)): selections
-_E_QB = np.zeros((2 * _N_BOX, 3, _N_BOX))
-_E_QB[np.arange(6), 0, np.arange(6)] = 1.0
-_E_QB[6 + np.arange(6), 1, np.arange(6)] = 1.0
+def _mask(free: slice, n: int):
+    """(n,) bool: True on the joints of ``free``."""
+    return (jnp.arange(n) >= free.start) & (jnp.arange(n) < free.stop)
+
+
+def _box_selection(n_box: int) -> np.ndarray:
+    """d(Y rows q_b, q̇_b) / d(box inputs (3, n_box)): selections (2 n_box, 3, n_box)."""
+    E = np.zeros((2 * n_box, 3, n_box))
+    E[np.arange(n_box), 0, np.arange(n_box)] = 1.0
+    E[n_box + np.arange(n_box), 1, np.arange(n_box)] = 1.0
+    return E
+
+
+def _pad_rows(z, free: slice, n: int):
+    """(n, k) rows of a chain's joints from ``z`` (n_free, k) of its moved ones, zero elsewhere."""
+    parts = [jnp.zeros((free.start, z.shape[1]))] if free.start else []
+    parts.append(z)
+    if free.stop < n:
+        parts.append(jnp.zeros((n - free.stop, z.shape[1])))
+    return jnp.concatenate(parts, axis=0) if len(parts) > 1 else z
 
 
 class PointJacobians(NamedTuple):
@@ -342,8 +356,9 @@ def make_params(task: LiftTask, overrides: dict | None = None) -> LiftParams:
 
 @functools.lru_cache
 def problem_for(config: ProblemConfig) -> LiftProblem:
-    """The :class:`LiftProblem` of ``config``, built once (its B-spline bases) and shared by the
-    solvers, the certificates, the exports and the database."""
+    """The :class:`LiftProblem` of ``config`` (the default chains and constraint families), built
+    once (its B-spline bases) and shared by the solvers, the certificates, the exports and the
+    database."""
     return LiftProblem(config)
 
 
@@ -355,12 +370,30 @@ def stack_params(params: list[LiftParams]) -> LiftParams:
 class LiftProblem:
     """The NLP for a :class:`ProblemConfig`: pure functions of ``(x, params)``.
 
-    Layout of ``x``: ``[human (11·n_free), robot (7·n_free), box (6·(n_free_box−2)),
-    wrench (n_time·6)]``.
+    Layout of ``x`` (:attr:`variables`: name → shape, in order; :attr:`slices`): ``[human
+    (n_moved_h, n_free), robot (n_moved_r, n_free), box (6, n_free_box − 2), wrench (n_time, 6)]``,
+    each block row-major; at the defaults 11 and 7 moved DOFs (the chains' ``free`` joints).
+
+    agents: the chains' :class:`~jaxlift.models.chain.Agent` descriptions (default
+        :data:`AGENTS`, from the model data); the params' chains must have the same joints and
+        roles.  The box must be :func:`jaxlift.models.box`'s (six DOFs, closed-form dynamics).
+    families: the per-time-point constraint families (default
+        :data:`jaxlift.constraints.FAMILIES`); offsets, counts and labels follow from them
+        (:attr:`layout`).
     """
 
-    def __init__(self, config: ProblemConfig = ProblemConfig()):
+    def __init__(
+        self,
+        config: ProblemConfig = ProblemConfig(),
+        agents: Agents = AGENTS,
+        families: tuple[Family, ...] = FAMILIES,
+    ):
+        if agents.box.n_free != 6 or agents.box.n != 6:
+            box = agents.box
+            raise JaxliftError(f"the box must have six DOFs, all moved; got {box.n_free} of {box.n}")
         self.config = config
+        self.agents = agents
+        self.human, self.robot, self.box = agents
         b = basis(config.n_ctrl, config.n_time)
         S = static_map(config.n_ctrl, zero_acceleration=config.agents_static_acceleration)
         S_box = static_map(config.n_ctrl)
@@ -372,48 +405,91 @@ class LiftProblem:
         self.weights = jnp.asarray(b.weights)
         self.s = b.s
         nf, nb = self.n_free, self.n_free_box
-        self.sizes = {"human": 11 * nf, "robot": 7 * nf, "box": 6 * (nb - 2), "wrench": config.n_time * 6}
+        self.n_moved = (self.human.n_free, self.robot.n_free, self.box.n_free)  # DOFs x moves
+        self.n_agent = self.human.n_free + self.robot.n_free
+        self.variables = {
+            "human": (self.human.n_free, nf),
+            "robot": (self.robot.n_free, nf),
+            "box": (self.box.n_free, nb - 2),
+            "wrench": (config.n_time, 6),
+        }
+        self.sizes = {k: int(np.prod(shape)) for k, shape in self.variables.items()}
         self.n_variables = sum(self.sizes.values())
         offsets = np.cumsum([0] + list(self.sizes.values()))
         self.slices = {k: slice(int(offsets[i]), int(offsets[i + 1])) for i, k in enumerate(self.sizes)}
         nt = config.n_time
-        self.n_eq = 6 * nt
-        self.n_ineq_per_time = 20 + 14 + 6 + 2
-        # the box's progress row (index 40 of a time point) is identically 0 at t = 0 and T (q̇ = 0
-        # there): a constraint that is always active with a zero gradient.  Left in, its slack
-        # goes to 0 and its multiplier to ~1e11, which skews the solver's scaled KKT test (it
-        # passed points with ‖∇L‖ ~ 0.1, since it divides by the mean multiplier); so the NLP
-        # leaves those two rows out.
-        dropped = [PROGRESS_ROW, (nt - 1) * self.n_ineq_per_time + PROGRESS_ROW]
-        self.ineq_rows = np.setdiff1d(np.arange(self.n_ineq_per_time * nt), dropped)
+        # a family that the static ends make identically 0 (the box's progress: q̇ = 0) is left
+        # out at t = 0 and T: always active with a zero gradient, its slack goes to 0 and its
+        # multiplier to ~1e11, which skews the solver's scaled KKT test (it passed points with
+        # ‖∇L‖ ~ 0.1, since it divides by the mean multiplier)
+        self.layout = PointLayout(families, agents, nt)
+        self.n_eq_per_time = self.layout.n_per_time[EQ]
+        self.n_eq = int(self.layout.rows[EQ].size)
+        self.eq_rows = None if self.n_eq == self.n_eq_per_time * nt else self.layout.rows[EQ]
+        self.n_ineq_per_time = self.layout.n_per_time[INEQ]
+        self.ineq_rows = self.layout.rows[INEQ]
         self.n_point_ineq = int(self.ineq_rows.size)
+        # the block values Y of a time point (the derivatives' chain rule): name → slice
+        n_h, n_r = self.human.n_actuated, self.robot.n_actuated
+        cuts = np.cumsum([0, n_h, 3, n_r, 3, 6, 6, 6, 6])
+        self.y_slices = {
+            k: slice(int(cuts[i]), int(cuts[i + 1]))
+            for i, k in enumerate(("tau_h", "hand", "tau_r", "flange", "points", "w_r", "qb", "qbd"))
+        }
+        self.n_y = int(cuts[-1])
         # joint speeds: q̇ = (D P)·N₂(s) / T with D P the derivative's control points; the rows of
         # D S that static ends leave identically zero are dropped
         D = derivative_map(config.n_ctrl) @ S
         self.speed_map = D[np.abs(D).sum(axis=1) > 1e-12]  # (n_speed_points, n_free)
-        self.n_speed = 2 * _N_AGENT * self.speed_map.shape[0] if config.speed_limits else 0
+        self.n_speed = 2 * self.n_agent * self.speed_map.shape[0] if config.speed_limits else 0
         self.n_ineq = self.n_point_ineq + self.n_speed
+
+    def _check_params(self, params: LiftParams) -> None:
+        """Raise unless the params' chains have this problem's joints and roles."""
+        for who in ("human", "robot", "box"):
+            chain, agent = getattr(params, who), getattr(self.agents, who)
+            if (chain.joint_names, chain.joint_roles) != (agent.joint_names, agent.joint_roles):
+                raise JaxliftError(f"params.{who} ({chain.name!r}) is not the problem's {agent.name!r}")
+
+    def constraint_labels(self) -> tuple[list[str], list[str]]:
+        """A label per row of ``(eq, ineq)`` in the NLP's order: ``t{k}/{family}[{row}]`` for the
+        per-time-point families, then ``joint_speed±[{joint}/{k}]`` for the speed rows (control
+        point k of the joint's velocity profile)."""
+        eq, ineq = self.layout.labels(EQ), self.layout.labels(INEQ)
+        if self.config.speed_limits:
+            joints = [*self.human.joint_names[self.human.free], *self.robot.joint_names[self.robot.free]]
+            k = self.speed_map.shape[0]
+            ineq += [f"joint_speed{s}[{j}/{i}]" for s in "+-" for j in joints for i in range(k)]
+        return eq, ineq
+
+    def constraint_table(self) -> list[dict]:
+        """One entry per constraint family, speed rows included: name, kind, rows per time point,
+        rows in the NLP, scale, meaning (the declarations of :data:`jaxlift.constraints.FAMILIES`)."""
+        table = self.layout.table()
+        if self.config.speed_limits:
+            table.append(dict(
+                name="joint_speed", kind=INEQ, per_time=0, rows=self.n_speed, scale="per qd_max",
+                meaning="|q̇| ≤ qd_max on the whole profile: the velocity's B-spline control points, ± rows",
+            ))
+        return table
 
     # ---------------------------------------------------------------- variables <-> profiles
     def unpack(self, x, params: LiftParams):
         """Free profile parameters (n_dof, n_free) of each chain and the human wrench (n_time, 6)."""
-        nf = self.n_free
-        zh = x[self.slices["human"]].reshape(11, nf)
-        zr = x[self.slices["robot"]].reshape(7, nf)
-        zb_inner = x[self.slices["box"]].reshape(6, self.n_free_box - 2)
-        w = x[self.slices["wrench"]].reshape(self.config.n_time, 6)
+        zh, zr, zb_inner, w = (x[self.slices[k]].reshape(shape) for k, shape in self.variables.items())
         start = jnp.concatenate([params.box_start, jnp.zeros(3)])
         goal = jnp.concatenate([params.box_goal, jnp.zeros(3)])
         zb = jnp.concatenate([start[:, None], zb_inner, goal[:, None]], axis=1)
-        zh_full = jnp.concatenate([jnp.zeros((2, nf)), zh], axis=0)
-        zr_full = jnp.concatenate([jnp.zeros((3, nf)), zr], axis=0)
+        zh_full = _pad_rows(zh, self.human.free, self.human.n)
+        zr_full = _pad_rows(zr, self.robot.free, self.robot.n)
         wrench = jnp.concatenate([w[:, :3] * FORCE_SCALE, w[:, 3:] * MOMENT_SCALE], axis=1)
         return zh_full, zr_full, zb, wrench
 
     def pack(self, zh_full, zr_full, zb, wrench):
         """Inverse of :meth:`unpack` (the box's end columns are dropped)."""
         w = jnp.concatenate([wrench[:, :3] / FORCE_SCALE, wrench[:, 3:] / MOMENT_SCALE], axis=1)
-        return jnp.concatenate([zh_full[2:].ravel(), zr_full[3:].ravel(), zb[:, 1:-1].ravel(), w.ravel()])
+        zh, zr = zh_full[self.human.free], zr_full[self.robot.free]
+        return jnp.concatenate([zh.ravel(), zr.ravel(), zb[:, 1:-1].ravel(), w.ravel()])
 
     def profile(self, z, duration, box: bool = False):
         """(q, q̇, q̈), each (n_time, n_dof), from free parameters ``z`` (n_dof, n_free) of an
@@ -453,10 +529,11 @@ class LiftProblem:
         """Lower and upper bounds (n_variables,) on ``x`` (joint limits, box tilt, couples)."""
         nf, cfg = self.n_free, self.config
         inf = 1e20
-        h_lo = np.repeat(np.asarray(params.human.q_lower)[2:], nf)
-        h_hi = np.repeat(np.asarray(params.human.q_upper)[2:], nf)
-        r_lo = np.repeat(np.asarray(params.robot.q_lower)[3:], nf)
-        r_hi = np.repeat(np.asarray(params.robot.q_upper)[3:], nf)
+        h, r = self.human.free, self.robot.free
+        h_lo = np.repeat(np.asarray(params.human.q_lower)[h], nf)
+        h_hi = np.repeat(np.asarray(params.human.q_upper)[h], nf)
+        r_lo = np.repeat(np.asarray(params.robot.q_lower)[r], nf)
+        r_hi = np.repeat(np.asarray(params.robot.q_upper)[r], nf)
         b_lim = np.array([inf, inf, inf, cfg.box_tilt, cfg.box_tilt, cfg.box_tilt])
         b_lo = np.repeat(-b_lim, self.n_free_box - 2)
         b_hi = np.repeat(b_lim, self.n_free_box - 2)
@@ -471,10 +548,10 @@ class LiftProblem:
         linear map of ``x`` (a DOF without a limit, ``qd_max = inf``, has rows of zeros)."""
         T = params.duration
         inverse = jnp.concatenate(
-            [1.0 / params.human.qd_max[HUMAN_FREE], 1.0 / params.robot.qd_max[ROBOT_ARM]]
+            [1.0 / params.human.qd_max[self.human.free], 1.0 / params.robot.qd_max[self.robot.free]]
         ) / T
         M = jnp.asarray(self.speed_map)
-        blocks = jnp.kron(jnp.diag(inverse), M)  # (18 · n_speed_points, 18 · n_free)
+        blocks = jnp.kron(jnp.diag(inverse), M)  # (n_agent · n_speed_points, n_agent · n_free)
         agents = self.sizes["human"] + self.sizes["robot"]
         return jnp.pad(blocks, [(0, 0), (0, self.n_variables - agents)])
 
@@ -498,6 +575,7 @@ class LiftProblem:
         """The per-time-point inputs ``U`` (n_time, n_point_inputs) of :meth:`pointwise`: the
         human's, robot's and box's q, q̇, q̈ and the human wrench in physical units.  Linear in
         ``x`` (its Jacobian is the B-spline basis, the chain rule of :meth:`linearize`)."""
+        self._check_params(params)
         zh, zr, zb, w_h = self.unpack(x, params)
         T = params.duration
         parts = [*self.profile(zh, T), *self.profile(zr, T), *self.profile(zb, T, box=True), w_h]
@@ -578,16 +656,17 @@ class LiftProblem:
         return power + tip_weights @ frames[-1, :3, 3]
 
     def _outputs(self, tau_hp, hand, tau_rp, flange, points, w_r, qb, qbd, sqrt_weight, params: LiftParams):
-        """``(residuals, physical_residuals, eq, ineq)`` at one time point from the physics: all
-        affine in the human's and robot's physical torques, the tips, the grasp points, the robot
-        wrench and the box's q, q̇ (:meth:`linearize` relies on it)."""
+        """``(residuals, physical_residuals, eq, ineq)`` at one time point from the physics (the
+        constraint rows: :attr:`layout`'s families, in order): all affine in the human's and robot's
+        actuated torques, the tips, the grasp points, the robot wrench and the box's q, q̇
+        (:meth:`linearize` relies on it)."""
         cfg = self.config
         human, robot = params.human, params.robot
         T = params.duration
 
         # objective residuals (scaled by the reference value of the module docstring)
-        h_limit = jnp.maximum(jnp.abs(human.tau_min), jnp.abs(human.tau_max))[HUMAN_PHYSICAL]
-        r_limit = robot.tau_max[ROBOT_ARM]
+        h_limit = jnp.maximum(jnp.abs(human.tau_min), jnp.abs(human.tau_max))[human.actuated]
+        r_limit = robot.tau_max[robot.actuated]
         h_scale = h_limit if cfg.normalize_torques else jnp.ones_like(h_limit)
         r_scale = r_limit if cfg.normalize_torques else jnp.ones_like(r_limit)
         reference = T * (
@@ -598,31 +677,8 @@ class LiftProblem:
             [tau_hp / h_scale, jnp.sqrt(cfg.robot_weight) * tau_rp / r_scale]
         )
 
-        # equalities: hand and flange on their grasp points (m)
-        eq = jnp.concatenate([hand - points[0], flange - points[1]])
-
-        # inequalities (<= 0)
-        h_upper = human.tau_max[HUMAN_PHYSICAL]
-        h_lower = human.tau_min[HUMAN_PHYSICAL]
-        couple = w_r[3:] / cfg.robot_couple_limit
-        path = params.box_goal - params.box_start
-        length = jnp.linalg.norm(path)
-        direction = path / jnp.maximum(length, 1e-9)
-        speed_scale = jnp.maximum(length, 1e-3) / T
-        progress = -(qbd[:3] @ direction) / speed_scale
-        front = (params.feet[0] + cfg.toe_clearance) - (qb[0] - 0.5 * params.box_depth)
-        ineq = jnp.concatenate(
-            [
-                (tau_hp - h_upper) / jnp.abs(h_upper) + cfg.torque_margin,
-                (h_lower - tau_hp) / jnp.abs(h_lower) + cfg.torque_margin,
-                (tau_rp - r_limit) / r_limit + cfg.torque_margin,
-                (-r_limit - tau_rp) / r_limit + cfg.torque_margin,
-                couple - 1.0,
-                -couple - 1.0,
-                progress[None],
-                front[None],
-            ]
-        )
+        p = PointValues(tau_hp, hand, tau_rp, flange, points, w_r, qb, qbd, params, cfg)
+        eq, ineq = self.layout.evaluate(EQ, p), self.layout.evaluate(INEQ, p)
         return physical / jnp.sqrt(reference), physical, eq, ineq
 
     @classmethod
@@ -647,7 +703,8 @@ class LiftProblem:
         qb, qbd = self._split_inputs(u, params)[6:8]
         tau_h, hand, tau_r, flange, points, w_r, box_residual = self.physics(u, params)
         residuals, physical, eq, ineq = self._outputs(
-            tau_h[HUMAN_PHYSICAL], hand, tau_r[ROBOT_ARM], flange, points, w_r, qb, qbd, sqrt_weight, params
+            tau_h[self.human.actuated], hand, tau_r[self.robot.actuated], flange, points, w_r, qb, qbd,
+            sqrt_weight, params,
         )
         return Point(
             residuals=residuals,
@@ -659,6 +716,10 @@ class LiftProblem:
             box_residual=box_residual,
             robot_wrench=w_r,
         )
+
+    def _eq_rows(self, rows):
+        """The NLP's equality rows of all time points' (time-major) ``rows``."""
+        return rows if self.eq_rows is None else rows[self.eq_rows]
 
     def _sqrt_weights(self, params: LiftParams):
         return jnp.sqrt(params.duration * self.weights)
@@ -673,7 +734,7 @@ class LiftProblem:
             objective=jnp.sum(residuals**2),
             residuals=residuals,
             objective_physical=jnp.sum(pts.physical_residuals**2),
-            eq=pts.eq.ravel(),
+            eq=self._eq_rows(pts.eq.ravel()),
             ineq=jnp.concatenate([pts.ineq.ravel()[self.ineq_rows], self.speed(x, params)]),
             profiles=Profiles(
                 tuple(parts[0:3]), tuple(parts[3:6]), tuple(parts[6:9]), params.duration * jnp.asarray(self.s)
@@ -718,20 +779,21 @@ class LiftProblem:
         inputs (the fixed DOFs are taken from ``u``), and those inputs."""
         qh, qhd, qhdd, qr, qrd, qrdd, qb, qbd, qbdd, w = self._split_inputs(u, params)
         Uh, Ur = jnp.stack([qh, qhd, qhdd]), jnp.stack([qr, qrd, qrdd])
+        h_free, r_free = self.human.free, self.robot.free
 
         def human(Ah, w):
-            tau, hand = self._agent(params.human, *Uh.at[:, HUMAN_FREE].set(Ah), w)
-            return jnp.concatenate([tau[HUMAN_PHYSICAL], hand])
+            tau, hand = self._agent(params.human, *Uh.at[:, h_free].set(Ah), w)
+            return jnp.concatenate([tau[self.human.actuated], hand])
 
         def robot(Ar, w_r):
-            tau, flange = self._agent(params.robot, *Ur.at[:, ROBOT_ARM].set(Ar), w_r)
-            return jnp.concatenate([tau[ROBOT_ARM], flange])
+            tau, flange = self._agent(params.robot, *Ur.at[:, r_free].set(Ar), w_r)
+            return jnp.concatenate([tau[self.robot.actuated], flange])
 
         def box(B, w):
             points, w_r = self._box(params, *B, w)
             return jnp.concatenate([points.ravel(), w_r])
 
-        return (human, Uh[:, HUMAN_FREE]), (robot, Ur[:, ROBOT_ARM]), (box, jnp.stack([qb, qbd, qbdd])), w
+        return (human, Uh[:, h_free]), (robot, Ur[:, r_free]), (box, jnp.stack([qb, qbd, qbdd])), w
 
     def _agent_powers(self, u, params: LiftParams):
         """For the human and the robot, ``(power, velocity_hessian)``: ``power(A, wrench, y) = y ·
@@ -756,13 +818,14 @@ class LiftProblem:
             return power, velocity
 
         return (
-            agent(params.human, Uh, HUMAN_FREE, HUMAN_PHYSICAL),
-            agent(params.robot, Ur, ROBOT_ARM, ROBOT_ARM),
+            agent(params.human, Uh, self.human.free, self.human.actuated),
+            agent(params.robot, Ur, self.robot.free, self.robot.actuated),
         )
 
     def _flat_outputs(self, Y, sqrt_weight, params: LiftParams):
-        """``(residuals, eq, ineq)`` from the block values ``Y`` (47,) of :meth:`_point_jacobians`."""
-        tau_hp, hand, tau_rp, flange, points, w_r, qb, qbd = jnp.split(Y, np.cumsum([10, 3, 7, 3, 6, 6, 6]))
+        """``(residuals, eq, ineq)`` from the block values ``Y`` (n_y,) of :meth:`_point_jacobians`."""
+        cuts = [sl.stop for sl in self.y_slices.values()][:-1]
+        tau_hp, hand, tau_rp, flange, points, w_r, qb, qbd = jnp.split(Y, np.asarray(cuts))
         residuals, _, eq, ineq = self._outputs(
             tau_hp, hand, tau_rp, flange, points.reshape(2, 3), w_r, qb, qbd, sqrt_weight, params
         )
@@ -774,15 +837,19 @@ class LiftProblem:
         are zero (what :meth:`_point_hessian` needs)."""
         (human, Ah), (robot, Ar), (box, B), w = self._blocks(u, params)
         only = residual_rows_only
-        yh, (Jh_A, Jh_w) = _jacobian(human, Ah, w, rows=slice(0, 10) if only else slice(None))
+        n_th, n_tr = self.human.n_actuated, self.robot.n_actuated
+        n_h, n_r, n_b = self.n_moved
+        yh, (Jh_A, Jh_w) = _jacobian(human, Ah, w, rows=slice(0, n_th) if only else slice(None))
         yb, (Jb_B, Jb_w) = _jacobian(box, B, w, rows=slice(6, 12) if only else slice(None))
-        yr, (Jr_A, Jr_wr) = _jacobian(robot, Ar, yb[6:], rows=slice(0, 7) if only else slice(None))
+        yr, (Jr_A, Jr_wr) = _jacobian(robot, Ar, yb[6:], rows=slice(0, n_tr) if only else slice(None))
         Jwr_B, Jwr_w = Jb_B[6:], Jb_w[6:]  # ∂w_r / ∂(B, w)
         zeros = jnp.zeros
         J_A = jnp.concatenate(
-            [_pad_agent(Jh_A, "human", (2,)), _pad_agent(Jr_A, "robot", (2,)), zeros((24, 3, _N_AGENT))]
+            [_pad_agent(Jh_A, (0, n_r), (2,)), _pad_agent(Jr_A, (n_h, 0), (2,)), zeros((24, 3, self.n_agent))]
         )
-        J_B = jnp.concatenate([zeros((13, 3, _N_BOX)), jnp.einsum("rc,cda->rda", Jr_wr, Jwr_B), Jb_B, _E_QB])
+        J_B = jnp.concatenate(
+            [zeros((n_th + 3, 3, n_b)), jnp.einsum("rc,cda->rda", Jr_wr, Jwr_B), Jb_B, _box_selection(n_b)]
+        )
         J_w = jnp.concatenate([Jh_w, Jr_wr @ Jwr_w, Jb_w, zeros((12, 6))])
         Y = jnp.concatenate([yh, yr, yb, B[0], B[1]])
         return PointJacobians(Y, J_A, J_B, J_w, Jr_wr)
@@ -848,9 +915,14 @@ class LiftProblem:
             ww=(c[:, None] * R_w).T @ R_w,
         )
 
-        yh_bar, yr_bar, yb_bar = ybar[:13], ybar[13:23], ybar[23:35]
+        ys = self.y_slices
+        n_h, n_r, _ = self.n_moved
+        human_rows = slice(0, ys["hand"].stop)
+        robot_rows = slice(ys["tau_r"].start, ys["flange"].stop)
+        box_rows = slice(ys["points"].start, ys["w_r"].stop)
+        yh_bar, yr_bar, yb_bar = ybar[human_rows], ybar[robot_rows], ybar[box_rows]
         g_wr = yb_bar[6:] + Jr_wr.T @ yr_bar  # total ∂L/∂w_r: directly (the couples) and via the robot
-        w_r = Y[29:35]
+        w_r = Y[ys["w_r"]]
         K_h, K_r = human_velocity(yh_bar), robot_velocity(yr_bar)
         hPP, hPw, hww = _block_hessian(lambda A, w: human_power(A, w, yh_bar), Ah, w, K_h)
         rPP, rPw, rww = _block_hessian(lambda A, w: robot_power(A, w, yr_bar), Ar, w_r, K_r)
@@ -858,12 +930,13 @@ class LiftProblem:
         bPP, bPw, bww = _block_hessian(lambda B, w: yb_total @ box(B, w), B, w)
 
         # the robot's second-order part through w_r(B, w): [I, 0; 0, ∂w_r/∂(B, w)]ᵀ H_r [..]
-        Jwr_B, Jwr_w = J_B[29:35], J_w[29:35]
+        Jwr_B, Jwr_w = J_B[ys["w_r"]], J_w[ys["w_r"]]
         rwB = jnp.einsum("dac,ceb->daeb", rPw, Jwr_B)
+        human_pad, robot_pad = (0, n_r), (n_h, 0)
         return _PointHessian(
-            AA=gn.AA + _pad_agent(hPP, "human", (1, 3)) + _pad_agent(rPP, "robot", (1, 3)),
-            AB=gn.AB + _pad_agent(rwB, "robot", (1,)),
-            Aw=gn.Aw + _pad_agent(hPw, "human", (1,)) + _pad_agent(rPw @ Jwr_w, "robot", (1,)),
+            AA=gn.AA + _pad_agent(hPP, human_pad, (1, 3)) + _pad_agent(rPP, robot_pad, (1, 3)),
+            AB=gn.AB + _pad_agent(rwB, robot_pad, (1,)),
+            Aw=gn.Aw + _pad_agent(hPw, human_pad, (1,)) + _pad_agent(rPw @ Jwr_w, robot_pad, (1,)),
             BB=gn.BB + bPP + jnp.einsum("cda,cf,feb->daeb", Jwr_B, rww, Jwr_B),
             Bw=gn.Bw + bPw + jnp.einsum("cda,cf,fg->dag", Jwr_B, rww, Jwr_w),
             ww=gn.ww + hww + bww + Jwr_w.T @ rww @ Jwr_w,
@@ -900,6 +973,7 @@ class LiftProblem:
             ).reshape(nt * m, -1)
 
         (r, c, g), (J_r, J_c, J_g) = (v.ravel() for v in values), (chain(*J) for J in jacobians)
+        c, J_c = self._eq_rows(c), self._eq_rows(J_c)
         rows = self.ineq_rows
         g_speed, J_speed = self._speed_linear(x, params)
         g, J_g = jnp.concatenate([g[rows], g_speed]), jnp.concatenate([J_g[rows], J_speed])
@@ -921,12 +995,17 @@ class LiftProblem:
             v = v[: self.n_point_ineq]  # the speed rows are linear: no second derivative
             return jnp.zeros(nt * self.n_ineq_per_time, v.dtype).at[self.ineq_rows].set(v).reshape(nt, -1)
 
+        def per_point_eq(v):
+            if self.eq_rows is None:
+                return v.reshape(nt, -1)
+            return jnp.zeros(nt * self.n_eq_per_time, v.dtype).at[self.eq_rows].set(v).reshape(nt, -1)
+
         weights = None if ineq_weights is None else per_point(ineq_weights)
         H = jax.vmap(
             lambda u, s, a, b, point, d: self._point_hessian(u, s, sigma, a, b, params, point, d)
-        )(U, self._sqrt_weights(params), lam_eq.reshape(nt, -1), per_point(lam_in), point_jacobians, weights)
+        )(U, self._sqrt_weights(params), per_point_eq(lam_eq), per_point(lam_in), point_jacobians, weights)
         Ba, Bb = self._bases(params)
-        na, nb = Ba.shape[2] * _N_AGENT, Bb.shape[2] * _N_BOX
+        na, nb = Ba.shape[2] * self.n_agent, Bb.shape[2] * self.box.n_free
 
         def two(B1, X, B2, n1, n2):
             return jnp.einsum("tdk,tdaeb,tel->akbl", B1, X, B2).reshape(n1, n2)
@@ -965,8 +1044,9 @@ class LiftProblem:
     def initial_guess(self, params: LiftParams, *, ik_iterations: int = 100):
         """A default starting point: inverse kinematics of hand and flange onto the box's start
         and goal grasp points (damped least-squares steps clipped to the joint limits, from a
-        lifting posture / the Sawyer's neutral pose), interpolated linearly in between; the box
-        on the straight line from start to goal; the human carrying half the box's weight."""
+        lifting posture / the Sawyer's neutral pose; zero for other chains), interpolated linearly
+        in between; the box on the straight line from start to goal; the human carrying half the
+        box's weight."""
         nf = self.n_free
         box = params.box
         R0 = forward_kinematics(box, jnp.zeros(box.n))[-1, :3, :3]
@@ -975,12 +1055,14 @@ class LiftProblem:
             return centre + R0 @ local
 
         human, robot = params.human, params.robot
-        h_nominal = (
-            jnp.zeros(human.n).at[jnp.array([4, 7, 9])].set(jnp.deg2rad(jnp.array([20.0, 30.0, 30.0])))
-        )
-        r_nominal = jnp.concatenate([jnp.zeros(3), jnp.array([0.0, -1.18, 0.0, 2.18, 0.0, 0.57, 3.3161])])
-        h_free = jnp.arange(human.n) >= 2
-        r_free = jnp.arange(robot.n) >= 3
+        h_nominal = jnp.zeros(human.n)
+        if self.human == models.HUMAN_ARM:
+            h_nominal = h_nominal.at[jnp.array([4, 7, 9])].set(jnp.deg2rad(jnp.array([20.0, 30.0, 30.0])))
+        r_nominal = jnp.zeros(robot.n)
+        if self.robot == models.SAWYER:
+            r_nominal = jnp.concatenate([jnp.zeros(3), jnp.array([0.0, -1.18, 0.0, 2.18, 0.0, 0.57, 3.3161])])
+        h_free = _mask(self.human.free, human.n)
+        r_free = _mask(self.robot.free, robot.n)
 
         def solve_ik(chain, nominal, free, target):
             lo = jnp.where(free, chain.q_lower, 0.0)

@@ -14,7 +14,7 @@ import numpy as np
 
 from jaxlift.certify import summary_line
 from jaxlift.dynamics import GRAVITY
-from jaxlift.problem import ROBOT_ARM, LiftProblem, make_params
+from jaxlift.problem import LiftProblem, make_params
 from jaxlift.task import paper_task
 
 PAPER = {"n_variables": 224, "n_constraints": 894, "solve_time_s": 141.0, "solver": "SNOPT"}
@@ -77,8 +77,9 @@ def paper_claims(lift) -> list[Claim]:
             holds=bool(error <= 1e-3),
         )
     )
-    robot_names = params.robot.joint_names[ROBOT_ARM]
-    robot_peaks = np.abs(lift.robot_tau[:, ROBOT_ARM]).max(axis=0)
+    arm = params.robot.actuated
+    robot_names = params.robot.joint_names[arm]
+    robot_peaks = np.abs(lift.robot_tau[:, arm]).max(axis=0)
     order = [robot_names[i] for i in np.argsort(-robot_peaks)]
     claims.append(
         Claim(

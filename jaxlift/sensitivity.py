@@ -66,7 +66,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxlift.errors import JaxliftError
-from jaxlift.problem import HUMAN_PHYSICAL, ROBOT_ARM, LiftProblem, ProblemConfig, make_params
+from jaxlift.problem import LiftProblem, ProblemConfig, make_params
 from jaxlift.solvers import alm
 from jaxlift.task import LiftTask
 
@@ -201,8 +201,8 @@ def params_of(theta, task: LiftTask, parameters: Sequence[str] | None = None):
 
 def quantity_names(params) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """Names and units of :func:`lift_quantities`' values (human_sex does not change them)."""
-    human = params.human.joint_names[HUMAN_PHYSICAL]
-    robot = params.robot.joint_names[ROBOT_ARM]
+    human = params.human.joint_names[params.human.actuated]
+    robot = params.robot.joint_names[params.robot.actuated]
     names = (
         "objective",
         "objective_physical",
@@ -225,8 +225,8 @@ def lift_quantities(problem: LiftProblem, x, params):
     return jnp.concatenate(
         [
             jnp.stack([ev.objective, ev.objective_physical]),
-            jnp.max(jnp.abs(ev.human_tau[:, HUMAN_PHYSICAL]), axis=0),
-            jnp.max(jnp.abs(ev.robot_tau[:, ROBOT_ARM]), axis=0),
+            jnp.max(jnp.abs(ev.human_tau[:, params.human.actuated]), axis=0),
+            jnp.max(jnp.abs(ev.robot_tau[:, params.robot.actuated]), axis=0),
             jnp.stack(
                 [
                     jnp.max(jnp.linalg.norm(ev.human_wrench[:, :3], axis=1)),
