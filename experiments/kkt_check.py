@@ -20,21 +20,9 @@ from pathlib import Path
 
 
 def constraint_names(problem) -> list[str]:
-    """Names of the rows of ``G = [g, lo − x, x − hi]`` (per time point: human torque upper and
-    lower limits, robot's, robot couple upper and lower, box progress, box front)."""
-    names = []
-    for t in range(problem.config.n_time):
-        for kind, count in (
-            ("human_tau_upper", 10),
-            ("human_tau_lower", 10),
-            ("robot_tau_upper", 7),
-            ("robot_tau_lower", 7),
-            ("robot_couple_upper", 3),
-            ("robot_couple_lower", 3),
-        ):
-            names += [f"t{t} {kind}[{j}]" for j in range(count)]
-        names += [f"t{t} box_progress", f"t{t} box_front"]
-    names = [names[i] for i in problem.ineq_rows]  # the NLP leaves out the rows that are always 0
+    """Names of the rows of ``G = [g, lo − x, x − hi]``: the NLP's inequality labels
+    (:meth:`~jaxlift.problem.LiftProblem.constraint_labels`), then the bounds."""
+    names = problem.constraint_labels()[1]
     n = problem.n_variables
     return names + [f"x[{i}] >= lo" for i in range(n)] + [f"x[{i}] <= hi" for i in range(n)]
 

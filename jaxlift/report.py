@@ -111,7 +111,8 @@ def paper_claims(lift) -> list[Claim]:
 def write_report(lift, path: str | Path, figures: list[Path] | None = None) -> Path:
     """A Markdown reproduction report of ``lift`` (the paper's task, normally) at ``path``."""
     path = Path(path)
-    counts = LiftProblem(lift.config).counts()
+    problem = LiftProblem(lift.config)
+    counts = problem.counts()
     claims = paper_claims(lift)
     task = lift.task
     lines = [
@@ -139,7 +140,18 @@ def write_report(lift, path: str | Path, figures: list[Path] | None = None) -> P
         f"| objective | — | {lift.objective:.6g} (scaled); ∫Στ² dt = {lift.objective_physical:.1f} N²·m²·s |",
         "",
         "Our counts differ from the paper's because the formulations differ where the paper leaves",
-        'room (`docs/design.md`, "The lifting task and NLP", says how).',
+        'room (`docs/design.md`, "The lifting task and NLP", says how).  Our constraints, family by family',
+        "(`jaxlift.constraints.FAMILIES` and the speed rows):",
+        "",
+        "| family | kind | rows per time point | rows | scaled to | holds |",
+        "|---|---|---|---|---|---|",
+        *(
+            "| " + " | ".join(
+                str(cell).replace("|", "\\|")
+                for cell in (f["name"], f["kind"], f["per_time"] or "—", f["rows"], f["scale"], f["meaning"])
+            ) + " |"
+            for f in problem.constraint_table()
+        ),
         "",
         f"The continuous motion, {summary_line(lift.certificate)} (status {lift.status})."
         if lift.certificate is not None
