@@ -41,6 +41,12 @@
 
 All constraint functions are scaled: positions in m, torques divided by their limit, couples by
 their bound, the box's speed along its path by ``|goal − start| / T``.
+
+**Where things are declared.**  Which joints the variables move and which are actuated is each
+joint's ``role`` in the chains' data files (:data:`AGENTS`); the per-time-point constraints are
+the families of :data:`jaxlift.constraints.FAMILIES` (rows, offsets and labels follow from them:
+:attr:`LiftProblem.layout`, :meth:`LiftProblem.constraint_labels`); the Jacobians and Hessians
+are :mod:`jaxlift.derivatives`'.
 """
 
 from __future__ import annotations
@@ -56,11 +62,12 @@ import numpy as np
 from jaxlift import models
 from jaxlift.arrays import namespace
 from jaxlift.bspline import basis, basis_at, clamped_knots, derivative_map, static_map
+from jaxlift.constraints import EQ, FAMILIES, INEQ, Agents, Family, PointLayout, PointValues
+from jaxlift.derivatives import Derivatives
 from jaxlift.dynamics import (
     GRAVITY,
     Wrench,
     inverse_dynamics_with_frames,
-    velocity_hessian,
     weighted_inverse_dynamics,
 )
 from jaxlift.errors import JaxliftError
@@ -75,97 +82,26 @@ from jaxlift.task import LiftTask, grasp_points
 
 FORCE_SCALE = 100.0
 MOMENT_SCALE = 10.0
-HUMAN_PHYSICAL = slice(3, 13)
-ROBOT_ARM = slice(3, 10)
 PAPER_COUNTS = {"n_variables": 224, "n_constraints": 894}
-PROGRESS_ROW = 40  # the box's progress row among a time point's inequalities (_outputs)
-HUMAN_FREE = slice(2, 13)  # the human DOFs the variables move: global_z and the 10 physical joints
-_N_HUMAN, _N_ROBOT, _N_BOX = 11, 7, 6  # DOFs the variables move (the robot's: ROBOT_ARM)
-_N_AGENT = _N_HUMAN + _N_ROBOT
+AGENTS = Agents(models.HUMAN_ARM, models.SAWYER, models.BOX)
+"""The chains of a lift, from their data files: which joints the variables move, which are actuated."""
+PROGRESS_ROW = PointLayout(FAMILIES, AGENTS, 3).offsets[INEQ]["box_progress"].start
+"""The box's progress row among a time point's inequalities (:data:`jaxlift.constraints.FAMILIES`)."""
 _W_SCALE = np.array([FORCE_SCALE] * 3 + [MOMENT_SCALE] * 3)
 
 
-def _jacobian(f, *args, rows: slice = slice(None)):
-    """``f(*args)`` (a vector) and its Jacobians w.r.t. each of ``args``, by reverse mode (each
-    block of :meth:`LiftProblem.pointwise` has fewer outputs than inputs); only the rows
-    ``rows`` are computed, the others are zero."""
-    y, pullback = jax.vjp(f, *args)
-    n = y.shape[0]
-    start, stop, _ = rows.indices(n)
-    Js = jax.vmap(pullback)(jnp.eye(n, dtype=y.dtype)[start:stop])
-    return y, tuple(jnp.pad(J, [(start, n - stop)] + [(0, 0)] * (J.ndim - 1)) for J in Js)
+def _mask(free: slice, n: int):
+    """(n,) bool: True on the joints of ``free``."""
+    return (jnp.arange(n) >= free.start) & (jnp.arange(n) < free.stop)
 
 
-def _block_hessian(f, P, w, K=None):
-    """Hessian of a block's scalar ``f(P, w)`` w.r.t. (P (3, n): q, q̇, q̈; w (6,): a wrench), as
-    ``(H_PP (3, n, 3, n), H_Pw (3, n, 6), H_ww (6, 6))``, for ``f`` of the form of a weighted
-    inverse dynamics: ``f = ½ q̇ᵀ K(q) q̇ + l(q) q̇ + h(q, q̈, w)`` with ``h`` linear in (q̈, w)
-    jointly (τ = M(q) q̈ + c(q, q̇) + g(q) + J(q)ᵀ w, c quadratic in q̇; tips and grasp points
-    depend on q alone).  So the second derivatives vanish among (q̈, w) and between q̇ and (q̈, w);
-    the rows of q come from Hessian-vector products along them (forward over reverse, one batch),
-    and ``K = ∂²f/∂q̇²`` (n, n) is taken as given (the agents':
-    :func:`~jaxlift.dynamics.velocity_hessian`) or else from n more products along q̇."""
-    m = P.shape[1]
-    n_P = P.size
-    n = n_P + w.shape[0]
-
-    def scalar(v):
-        return f(v[:n_P].reshape(P.shape), v[n_P:])
-
-    v = jnp.concatenate([P.ravel(), w])
-    eye = jnp.eye(n, dtype=v.dtype)
-    directions = m if K is not None else 2 * m
-    hvp = jax.vmap(lambda e: jax.jvp(jax.grad(scalar), (v,), (e,))[1])(eye[:directions])  # H[q (, q̇), :]
-    rows = hvp[:m]  # H[q, :] (m, n)
-    if K is None:
-        K = hvp[m:, m : 2 * m]
-    zero = jnp.zeros((m, m), v.dtype)
-    H_q = rows[:, :n_P].reshape(m, 3, m)
-    H_PP = jnp.stack(  # (d, a, e, b): the rows of q̇ and q̈ are the transposed columns of q's, and K
-        [H_q, jnp.stack([H_q[:, 1].T, K, zero], axis=1), jnp.stack([H_q[:, 2].T, zero, zero], axis=1)]
-    )
-    H_Pw = jnp.stack([rows[:, n_P:], jnp.zeros((m, n - n_P), v.dtype), jnp.zeros((m, n - n_P), v.dtype)])
-    return H_PP, H_Pw, jnp.zeros((n - n_P, n - n_P), v.dtype)
-
-
-def _pad_agent(X, who: str, axes):
-    """Zero-pad the agent axes ``axes`` of ``X`` from the human's 11 or the robot's 7 DOFs to
-    all 18 agent DOFs (human first)."""
-    before, after = (0, _N_ROBOT) if who == "human" else (_N_HUMAN, 0)
-    widths = [(before, after) if i in axes else (0, 0) for i in range(X.ndim)]
-    return jnp.pad(X, widths)
-
-
-# d(Y rows q_b, q̇_b) / d(box inputs (3, 6)): selections
-_E_QB = np.zeros((2 * _N_BOX, 3, _N_BOX))
-_E_QB[np.arange(6), 0, np.arange(6)] = 1.0
-_E_QB[6 + np.arange(6), 1, np.arange(6)] = 1.0
-
-
-class PointJacobians(NamedTuple):
-    """What :meth:`LiftProblem.linearize_with_jacobians` finds at each time point and
-    :meth:`LiftProblem.lagrangian_hessian` can reuse at the same ``x`` (leading axis: time
-    points).  Y: (n_time, 47) the blocks' values; J_A (n_time, 47, 3, 18), J_B (n_time, 47, 3, 6),
-    J_w (n_time, 47, 6): their Jacobians w.r.t. the reduced inputs; Jr_wr (n_time, 10, 6): the
-    robot block's w.r.t. its wrench w_r."""
-
-    Y: jax.Array
-    J_A: jax.Array
-    J_B: jax.Array
-    J_w: jax.Array
-    Jr_wr: jax.Array
-
-
-class _PointHessian(NamedTuple):
-    """Blocks of a per-time-point Hessian w.r.t. the reduced inputs (A: the agents' q, q̇, q̈
-    (3, 18), B: the box's (3, 6), w: the human wrench (6,))."""
-
-    AA: jax.Array  # (3, 18, 3, 18)
-    AB: jax.Array  # (3, 18, 3, 6)
-    Aw: jax.Array  # (3, 18, 6)
-    BB: jax.Array  # (3, 6, 3, 6)
-    Bw: jax.Array  # (3, 6, 6)
-    ww: jax.Array  # (6, 6)
+def _pad_rows(z, free: slice, n: int):
+    """(n, k) rows of a chain's joints from ``z`` (n_free, k) of its moved ones, zero elsewhere."""
+    parts = [jnp.zeros((free.start, z.shape[1]))] if free.start else []
+    parts.append(z)
+    if free.stop < n:
+        parts.append(jnp.zeros((n - free.stop, z.shape[1])))
+    return jnp.concatenate(parts, axis=0) if len(parts) > 1 else z
 
 
 @dataclasses.dataclass(frozen=True)
@@ -267,12 +203,13 @@ class Profiles(NamedTuple):
 
 
 class Point(NamedTuple):
-    """What :meth:`LiftProblem.pointwise` returns for one time point."""
+    """What :meth:`LiftProblem.pointwise` returns for one time point (sizes at the default chains
+    and constraint families)."""
 
-    residuals: jax.Array  # (17,) scaled objective residuals (human 10, robot 7)
+    residuals: jax.Array  # (17,) scaled objective residuals (human 10, robot 7: the actuated joints)
     physical_residuals: jax.Array  # (17,) the same in N·m·√s (or normalised units)
-    eq: jax.Array  # (6,) hand − grasp point, flange − grasp point, m
-    ineq: jax.Array  # (42,) feasible when <= 0
+    eq: jax.Array  # (6,) the equality families' rows: hand − grasp point, flange − grasp point, m
+    ineq: jax.Array  # (42,) the inequality families' rows, feasible when <= 0
     human_tau: jax.Array  # (13,)
     robot_tau: jax.Array  # (10,)
     box_residual: jax.Array  # (6,)
@@ -342,8 +279,9 @@ def make_params(task: LiftTask, overrides: dict | None = None) -> LiftParams:
 
 @functools.lru_cache
 def problem_for(config: ProblemConfig) -> LiftProblem:
-    """The :class:`LiftProblem` of ``config``, built once (its B-spline bases) and shared by the
-    solvers, the certificates, the exports and the database."""
+    """The :class:`LiftProblem` of ``config`` (the default chains and constraint families), built
+    once (its B-spline bases) and shared by the solvers, the certificates, the exports and the
+    database."""
     return LiftProblem(config)
 
 
@@ -352,15 +290,34 @@ def stack_params(params: list[LiftParams]) -> LiftParams:
     return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *params)
 
 
-class LiftProblem:
+class LiftProblem(Derivatives):
     """The NLP for a :class:`ProblemConfig`: pure functions of ``(x, params)``.
 
-    Layout of ``x``: ``[human (11·n_free), robot (7·n_free), box (6·(n_free_box−2)),
-    wrench (n_time·6)]``.
+    Layout of ``x`` (:attr:`variables`: name → shape, in order; :attr:`slices`): ``[human
+    (n_moved_h, n_free), robot (n_moved_r, n_free), box (6, n_free_box − 2), wrench (n_time, 6)]``,
+    each block row-major; at the defaults 11 and 7 moved DOFs (the chains' ``free`` joints).
+
+    agents: the chains' :class:`~jaxlift.models.chain.Agent` descriptions (default
+        :data:`AGENTS`, from the model data); the params' chains must have the same joints and
+        roles.  The box must be :func:`jaxlift.models.box`'s (six DOFs, closed-form dynamics).
+    families: the per-time-point constraint families (default
+        :data:`jaxlift.constraints.FAMILIES`); offsets, counts and labels follow from them
+        (:attr:`layout`).
     """
 
-    def __init__(self, config: ProblemConfig = ProblemConfig()):
+    def __init__(
+        self,
+        config: ProblemConfig = ProblemConfig(),
+        agents: Agents = AGENTS,
+        families: tuple[Family, ...] = FAMILIES,
+    ):
+        if agents.box.n_free != 6 or agents.box.n != 6:
+            box = agents.box
+            raise JaxliftError(f"the box must have six DOFs, all moved; got {box.n_free} of {box.n}")
         self.config = config
+        self.agents = agents
+        self.wrench_scale = _W_SCALE  # x's wrench entries → N, N·m
+        self.human, self.robot, self.box = agents
         b = basis(config.n_ctrl, config.n_time)
         S = static_map(config.n_ctrl, zero_acceleration=config.agents_static_acceleration)
         S_box = static_map(config.n_ctrl)
@@ -372,48 +329,91 @@ class LiftProblem:
         self.weights = jnp.asarray(b.weights)
         self.s = b.s
         nf, nb = self.n_free, self.n_free_box
-        self.sizes = {"human": 11 * nf, "robot": 7 * nf, "box": 6 * (nb - 2), "wrench": config.n_time * 6}
+        self.n_moved = (self.human.n_free, self.robot.n_free, self.box.n_free)  # DOFs x moves
+        self.n_agent = self.human.n_free + self.robot.n_free
+        self.variables = {
+            "human": (self.human.n_free, nf),
+            "robot": (self.robot.n_free, nf),
+            "box": (self.box.n_free, nb - 2),
+            "wrench": (config.n_time, 6),
+        }
+        self.sizes = {k: int(np.prod(shape)) for k, shape in self.variables.items()}
         self.n_variables = sum(self.sizes.values())
         offsets = np.cumsum([0] + list(self.sizes.values()))
         self.slices = {k: slice(int(offsets[i]), int(offsets[i + 1])) for i, k in enumerate(self.sizes)}
         nt = config.n_time
-        self.n_eq = 6 * nt
-        self.n_ineq_per_time = 20 + 14 + 6 + 2
-        # the box's progress row (index 40 of a time point) is identically 0 at t = 0 and T (q̇ = 0
-        # there): a constraint that is always active with a zero gradient.  Left in, its slack
-        # goes to 0 and its multiplier to ~1e11, which skews the solver's scaled KKT test (it
-        # passed points with ‖∇L‖ ~ 0.1, since it divides by the mean multiplier); so the NLP
-        # leaves those two rows out.
-        dropped = [PROGRESS_ROW, (nt - 1) * self.n_ineq_per_time + PROGRESS_ROW]
-        self.ineq_rows = np.setdiff1d(np.arange(self.n_ineq_per_time * nt), dropped)
+        # a family that the static ends make identically 0 (the box's progress: q̇ = 0) is left
+        # out at t = 0 and T: always active with a zero gradient, its slack goes to 0 and its
+        # multiplier to ~1e11, which skews the solver's scaled KKT test (it passed points with
+        # ‖∇L‖ ~ 0.1, since it divides by the mean multiplier)
+        self.layout = PointLayout(families, agents, nt)
+        self.n_eq_per_time = self.layout.n_per_time[EQ]
+        self.n_eq = int(self.layout.rows[EQ].size)
+        self.eq_rows = None if self.n_eq == self.n_eq_per_time * nt else self.layout.rows[EQ]
+        self.n_ineq_per_time = self.layout.n_per_time[INEQ]
+        self.ineq_rows = self.layout.rows[INEQ]
         self.n_point_ineq = int(self.ineq_rows.size)
+        # the block values Y of a time point (the derivatives' chain rule): name → slice
+        n_h, n_r = self.human.n_actuated, self.robot.n_actuated
+        cuts = np.cumsum([0, n_h, 3, n_r, 3, 6, 6, 6, 6])
+        self.y_slices = {
+            k: slice(int(cuts[i]), int(cuts[i + 1]))
+            for i, k in enumerate(("tau_h", "hand", "tau_r", "flange", "points", "w_r", "qb", "qbd"))
+        }
+        self.n_y = int(cuts[-1])
         # joint speeds: q̇ = (D P)·N₂(s) / T with D P the derivative's control points; the rows of
         # D S that static ends leave identically zero are dropped
         D = derivative_map(config.n_ctrl) @ S
         self.speed_map = D[np.abs(D).sum(axis=1) > 1e-12]  # (n_speed_points, n_free)
-        self.n_speed = 2 * _N_AGENT * self.speed_map.shape[0] if config.speed_limits else 0
+        self.n_speed = 2 * self.n_agent * self.speed_map.shape[0] if config.speed_limits else 0
         self.n_ineq = self.n_point_ineq + self.n_speed
+
+    def _check_params(self, params: LiftParams) -> None:
+        """Raise unless the params' chains have this problem's joints and roles."""
+        for who in ("human", "robot", "box"):
+            chain, agent = getattr(params, who), getattr(self.agents, who)
+            if (chain.joint_names, chain.joint_roles) != (agent.joint_names, agent.joint_roles):
+                raise JaxliftError(f"params.{who} ({chain.name!r}) is not the problem's {agent.name!r}")
+
+    def constraint_labels(self) -> tuple[list[str], list[str]]:
+        """A label per row of ``(eq, ineq)`` in the NLP's order: ``t{k}/{family}[{row}]`` for the
+        per-time-point families, then ``joint_speed±[{joint}/{k}]`` for the speed rows (control
+        point k of the joint's velocity profile)."""
+        eq, ineq = self.layout.labels(EQ), self.layout.labels(INEQ)
+        if self.config.speed_limits:
+            joints = [*self.human.joint_names[self.human.free], *self.robot.joint_names[self.robot.free]]
+            k = self.speed_map.shape[0]
+            ineq += [f"joint_speed{s}[{j}/{i}]" for s in "+-" for j in joints for i in range(k)]
+        return eq, ineq
+
+    def constraint_table(self) -> list[dict]:
+        """One entry per constraint family, speed rows included: name, kind, rows per time point,
+        rows in the NLP, scale, meaning (the declarations of :data:`jaxlift.constraints.FAMILIES`)."""
+        table = self.layout.table()
+        if self.config.speed_limits:
+            table.append(dict(
+                name="joint_speed", kind=INEQ, per_time=0, rows=self.n_speed, scale="per qd_max",
+                meaning="|q̇| ≤ qd_max on the whole profile: the velocity's B-spline control points, ± rows",
+            ))
+        return table
 
     # ---------------------------------------------------------------- variables <-> profiles
     def unpack(self, x, params: LiftParams):
         """Free profile parameters (n_dof, n_free) of each chain and the human wrench (n_time, 6)."""
-        nf = self.n_free
-        zh = x[self.slices["human"]].reshape(11, nf)
-        zr = x[self.slices["robot"]].reshape(7, nf)
-        zb_inner = x[self.slices["box"]].reshape(6, self.n_free_box - 2)
-        w = x[self.slices["wrench"]].reshape(self.config.n_time, 6)
+        zh, zr, zb_inner, w = (x[self.slices[k]].reshape(shape) for k, shape in self.variables.items())
         start = jnp.concatenate([params.box_start, jnp.zeros(3)])
         goal = jnp.concatenate([params.box_goal, jnp.zeros(3)])
         zb = jnp.concatenate([start[:, None], zb_inner, goal[:, None]], axis=1)
-        zh_full = jnp.concatenate([jnp.zeros((2, nf)), zh], axis=0)
-        zr_full = jnp.concatenate([jnp.zeros((3, nf)), zr], axis=0)
+        zh_full = _pad_rows(zh, self.human.free, self.human.n)
+        zr_full = _pad_rows(zr, self.robot.free, self.robot.n)
         wrench = jnp.concatenate([w[:, :3] * FORCE_SCALE, w[:, 3:] * MOMENT_SCALE], axis=1)
         return zh_full, zr_full, zb, wrench
 
     def pack(self, zh_full, zr_full, zb, wrench):
         """Inverse of :meth:`unpack` (the box's end columns are dropped)."""
         w = jnp.concatenate([wrench[:, :3] / FORCE_SCALE, wrench[:, 3:] / MOMENT_SCALE], axis=1)
-        return jnp.concatenate([zh_full[2:].ravel(), zr_full[3:].ravel(), zb[:, 1:-1].ravel(), w.ravel()])
+        zh, zr = zh_full[self.human.free], zr_full[self.robot.free]
+        return jnp.concatenate([zh.ravel(), zr.ravel(), zb[:, 1:-1].ravel(), w.ravel()])
 
     def profile(self, z, duration, box: bool = False):
         """(q, q̇, q̈), each (n_time, n_dof), from free parameters ``z`` (n_dof, n_free) of an
@@ -453,10 +453,11 @@ class LiftProblem:
         """Lower and upper bounds (n_variables,) on ``x`` (joint limits, box tilt, couples)."""
         nf, cfg = self.n_free, self.config
         inf = 1e20
-        h_lo = np.repeat(np.asarray(params.human.q_lower)[2:], nf)
-        h_hi = np.repeat(np.asarray(params.human.q_upper)[2:], nf)
-        r_lo = np.repeat(np.asarray(params.robot.q_lower)[3:], nf)
-        r_hi = np.repeat(np.asarray(params.robot.q_upper)[3:], nf)
+        h, r = self.human.free, self.robot.free
+        h_lo = np.repeat(np.asarray(params.human.q_lower)[h], nf)
+        h_hi = np.repeat(np.asarray(params.human.q_upper)[h], nf)
+        r_lo = np.repeat(np.asarray(params.robot.q_lower)[r], nf)
+        r_hi = np.repeat(np.asarray(params.robot.q_upper)[r], nf)
         b_lim = np.array([inf, inf, inf, cfg.box_tilt, cfg.box_tilt, cfg.box_tilt])
         b_lo = np.repeat(-b_lim, self.n_free_box - 2)
         b_hi = np.repeat(b_lim, self.n_free_box - 2)
@@ -471,10 +472,10 @@ class LiftProblem:
         linear map of ``x`` (a DOF without a limit, ``qd_max = inf``, has rows of zeros)."""
         T = params.duration
         inverse = jnp.concatenate(
-            [1.0 / params.human.qd_max[HUMAN_FREE], 1.0 / params.robot.qd_max[ROBOT_ARM]]
+            [1.0 / params.human.qd_max[self.human.free], 1.0 / params.robot.qd_max[self.robot.free]]
         ) / T
         M = jnp.asarray(self.speed_map)
-        blocks = jnp.kron(jnp.diag(inverse), M)  # (18 · n_speed_points, 18 · n_free)
+        blocks = jnp.kron(jnp.diag(inverse), M)  # (n_agent · n_speed_points, n_agent · n_free)
         agents = self.sizes["human"] + self.sizes["robot"]
         return jnp.pad(blocks, [(0, 0), (0, self.n_variables - agents)])
 
@@ -498,6 +499,7 @@ class LiftProblem:
         """The per-time-point inputs ``U`` (n_time, n_point_inputs) of :meth:`pointwise`: the
         human's, robot's and box's q, q̇, q̈ and the human wrench in physical units.  Linear in
         ``x`` (its Jacobian is the B-spline basis, the chain rule of :meth:`linearize`)."""
+        self._check_params(params)
         zh, zr, zb, w_h = self.unpack(x, params)
         T = params.duration
         parts = [*self.profile(zh, T), *self.profile(zr, T), *self.profile(zb, T, box=True), w_h]
@@ -578,16 +580,17 @@ class LiftProblem:
         return power + tip_weights @ frames[-1, :3, 3]
 
     def _outputs(self, tau_hp, hand, tau_rp, flange, points, w_r, qb, qbd, sqrt_weight, params: LiftParams):
-        """``(residuals, physical_residuals, eq, ineq)`` at one time point from the physics: all
-        affine in the human's and robot's physical torques, the tips, the grasp points, the robot
-        wrench and the box's q, q̇ (:meth:`linearize` relies on it)."""
+        """``(residuals, physical_residuals, eq, ineq)`` at one time point from the physics (the
+        constraint rows: :attr:`layout`'s families, in order): all affine in the human's and robot's
+        actuated torques, the tips, the grasp points, the robot wrench and the box's q, q̇
+        (:meth:`linearize` relies on it)."""
         cfg = self.config
         human, robot = params.human, params.robot
         T = params.duration
 
         # objective residuals (scaled by the reference value of the module docstring)
-        h_limit = jnp.maximum(jnp.abs(human.tau_min), jnp.abs(human.tau_max))[HUMAN_PHYSICAL]
-        r_limit = robot.tau_max[ROBOT_ARM]
+        h_limit = jnp.maximum(jnp.abs(human.tau_min), jnp.abs(human.tau_max))[human.actuated]
+        r_limit = robot.tau_max[robot.actuated]
         h_scale = h_limit if cfg.normalize_torques else jnp.ones_like(h_limit)
         r_scale = r_limit if cfg.normalize_torques else jnp.ones_like(r_limit)
         reference = T * (
@@ -598,31 +601,8 @@ class LiftProblem:
             [tau_hp / h_scale, jnp.sqrt(cfg.robot_weight) * tau_rp / r_scale]
         )
 
-        # equalities: hand and flange on their grasp points (m)
-        eq = jnp.concatenate([hand - points[0], flange - points[1]])
-
-        # inequalities (<= 0)
-        h_upper = human.tau_max[HUMAN_PHYSICAL]
-        h_lower = human.tau_min[HUMAN_PHYSICAL]
-        couple = w_r[3:] / cfg.robot_couple_limit
-        path = params.box_goal - params.box_start
-        length = jnp.linalg.norm(path)
-        direction = path / jnp.maximum(length, 1e-9)
-        speed_scale = jnp.maximum(length, 1e-3) / T
-        progress = -(qbd[:3] @ direction) / speed_scale
-        front = (params.feet[0] + cfg.toe_clearance) - (qb[0] - 0.5 * params.box_depth)
-        ineq = jnp.concatenate(
-            [
-                (tau_hp - h_upper) / jnp.abs(h_upper) + cfg.torque_margin,
-                (h_lower - tau_hp) / jnp.abs(h_lower) + cfg.torque_margin,
-                (tau_rp - r_limit) / r_limit + cfg.torque_margin,
-                (-r_limit - tau_rp) / r_limit + cfg.torque_margin,
-                couple - 1.0,
-                -couple - 1.0,
-                progress[None],
-                front[None],
-            ]
-        )
+        p = PointValues(tau_hp, hand, tau_rp, flange, points, w_r, qb, qbd, params, cfg)
+        eq, ineq = self.layout.evaluate(EQ, p), self.layout.evaluate(INEQ, p)
         return physical / jnp.sqrt(reference), physical, eq, ineq
 
     @classmethod
@@ -647,7 +627,8 @@ class LiftProblem:
         qb, qbd = self._split_inputs(u, params)[6:8]
         tau_h, hand, tau_r, flange, points, w_r, box_residual = self.physics(u, params)
         residuals, physical, eq, ineq = self._outputs(
-            tau_h[HUMAN_PHYSICAL], hand, tau_r[ROBOT_ARM], flange, points, w_r, qb, qbd, sqrt_weight, params
+            tau_h[self.human.actuated], hand, tau_r[self.robot.actuated], flange, points, w_r, qb, qbd,
+            sqrt_weight, params,
         )
         return Point(
             residuals=residuals,
@@ -659,6 +640,10 @@ class LiftProblem:
             box_residual=box_residual,
             robot_wrench=w_r,
         )
+
+    def _eq_rows(self, rows):
+        """The NLP's equality rows of all time points' (time-major) ``rows``."""
+        return rows if self.eq_rows is None else rows[self.eq_rows]
 
     def _sqrt_weights(self, params: LiftParams):
         return jnp.sqrt(params.duration * self.weights)
@@ -673,7 +658,7 @@ class LiftProblem:
             objective=jnp.sum(residuals**2),
             residuals=residuals,
             objective_physical=jnp.sum(pts.physical_residuals**2),
-            eq=pts.eq.ravel(),
+            eq=self._eq_rows(pts.eq.ravel()),
             ineq=jnp.concatenate([pts.ineq.ravel()[self.ineq_rows], self.speed(x, params)]),
             profiles=Profiles(
                 tuple(parts[0:3]), tuple(parts[3:6]), tuple(parts[6:9]), params.duration * jnp.asarray(self.s)
@@ -684,267 +669,6 @@ class LiftProblem:
             human_wrench=parts[9],
             robot_wrench=pts.robot_wrench,
         )
-
-    # ---------------------------------------------------------------- derivatives
-    # The chain rule of linearize / lagrangian_hessian.  Per time point, the *reduced inputs* are
-    # A (3, 18): q, q̇, q̈ (rows) of the agents' DOFs that x moves (the human's 11, then the
-    # robot's 7 arm joints), B (3, 6): the box's, and w (6,): the human wrench.  pointwise splits
-    # into three blocks, each differentiated only w.r.t. its own inputs:
-    #
-    #   human (A_h (3, 11), w)   -> y_h = (τ_h physical (10), hand (3))
-    #   box   (B, w)             -> y_b = (grasp points (6), robot wrench w_r (6))
-    #   robot (A_r (3, 7), w_r)  -> y_r = (τ_r arm (7), flange (3))
-    #
-    # and the outputs (residuals, eq, ineq) are affine in Y = (y_h, y_r, y_b, q_b, q̇_b) (47,).
-    # The Lagrangian's Hessian is then the exact Gauss-Newton part plus Σ ȳᵢ ∇² Yᵢ (ȳ = ∂L/∂Y),
-    # block by block.  Each block is rigid-body dynamics: τ = M(q) q̈ + c(q, q̇) + g(q) + Jᵀ(q) w
-    # with c quadratic in q̇, the tips and grasp points depend on q alone, w_r = G_r(q)⁻¹ (τ_box −
-    # G_h(q) w) — so only q and q̇ need Hessian-vector products, and the rest vanishes
-    # (_block_hessian).  The agents' ȳ · τ is evaluated by weighted_inverse_dynamics
-    # (one recursion, no torques), and its q̇ block ∂²/∂q̇² in closed form (velocity_hessian), so
-    # their products run along q only.  x maps to A and B through the B-spline bases, to w by a
-    # scale.
-
-    def _bases(self, params: LiftParams):
-        """(n_time, 3, n_free) basis of the agents' and (n_time, 3, n_free_box − 2) of the box's
-        interior parameters: ∂(q, q̇, q̈)[t] / ∂z."""
-        T = params.duration
-        agent = jnp.stack([B / T**d for d, B in enumerate(self.agent_basis)], 1)
-        box = jnp.stack([B[:, 1:-1] / T**d for d, B in enumerate(self.box_basis)], 1)
-        return agent, box
-
-    def _blocks(self, u, params: LiftParams):
-        """The three blocks of :meth:`pointwise` at inputs ``u`` as functions of their reduced
-        inputs (the fixed DOFs are taken from ``u``), and those inputs."""
-        qh, qhd, qhdd, qr, qrd, qrdd, qb, qbd, qbdd, w = self._split_inputs(u, params)
-        Uh, Ur = jnp.stack([qh, qhd, qhdd]), jnp.stack([qr, qrd, qrdd])
-
-        def human(Ah, w):
-            tau, hand = self._agent(params.human, *Uh.at[:, HUMAN_FREE].set(Ah), w)
-            return jnp.concatenate([tau[HUMAN_PHYSICAL], hand])
-
-        def robot(Ar, w_r):
-            tau, flange = self._agent(params.robot, *Ur.at[:, ROBOT_ARM].set(Ar), w_r)
-            return jnp.concatenate([tau[ROBOT_ARM], flange])
-
-        def box(B, w):
-            points, w_r = self._box(params, *B, w)
-            return jnp.concatenate([points.ravel(), w_r])
-
-        return (human, Uh[:, HUMAN_FREE]), (robot, Ur[:, ROBOT_ARM]), (box, jnp.stack([qb, qbd, qbdd])), w
-
-    def _agent_powers(self, u, params: LiftParams):
-        """For the human and the robot, ``(power, velocity_hessian)``: ``power(A, wrench, y) = y ·
-        human(A_h, w)`` (or ``robot(A_r, w_r)``) of :meth:`_blocks`, by :meth:`_agent_power`, and
-        ``velocity_hessian(y)`` its ``∂²/∂q̇²`` over the block's DOFs (it depends on q alone, which
-        is ``u``'s: :func:`~jaxlift.dynamics.velocity_hessian`)."""
-        qh, qhd, qhdd, qr, qrd, qrdd, *_ = self._split_inputs(u, params)
-        Uh, Ur = jnp.stack([qh, qhd, qhdd]), jnp.stack([qr, qrd, qrdd])
-
-        def agent(chain, U, free, physical):
-            def tau_weights(y):
-                return jnp.zeros(chain.n, y.dtype).at[physical].set(y[:-3])
-
-            def power(A, wrench, y):
-                return self._agent_power(chain, *U.at[:, free].set(A), wrench, tau_weights(y), y[-3:])
-
-            frames = forward_kinematics(chain, U[0])
-
-            def velocity(y):
-                return velocity_hessian(chain, frames, tau_weights(y))[free, free]
-
-            return power, velocity
-
-        return (
-            agent(params.human, Uh, HUMAN_FREE, HUMAN_PHYSICAL),
-            agent(params.robot, Ur, ROBOT_ARM, ROBOT_ARM),
-        )
-
-    def _flat_outputs(self, Y, sqrt_weight, params: LiftParams):
-        """``(residuals, eq, ineq)`` from the block values ``Y`` (47,) of :meth:`_point_jacobians`."""
-        tau_hp, hand, tau_rp, flange, points, w_r, qb, qbd = jnp.split(Y, np.cumsum([10, 3, 7, 3, 6, 6, 6]))
-        residuals, _, eq, ineq = self._outputs(
-            tau_hp, hand, tau_rp, flange, points.reshape(2, 3), w_r, qb, qbd, sqrt_weight, params
-        )
-        return residuals, eq, ineq
-
-    def _point_jacobians(self, u, params: LiftParams, residual_rows_only: bool = False) -> PointJacobians:
-        """:class:`PointJacobians` at one time point (no time axis).  ``residual_rows_only``: only
-        the rows the residuals and ``w_r`` depend on (the torques, ``w_r``) are computed, the others
-        are zero (what :meth:`_point_hessian` needs)."""
-        (human, Ah), (robot, Ar), (box, B), w = self._blocks(u, params)
-        only = residual_rows_only
-        yh, (Jh_A, Jh_w) = _jacobian(human, Ah, w, rows=slice(0, 10) if only else slice(None))
-        yb, (Jb_B, Jb_w) = _jacobian(box, B, w, rows=slice(6, 12) if only else slice(None))
-        yr, (Jr_A, Jr_wr) = _jacobian(robot, Ar, yb[6:], rows=slice(0, 7) if only else slice(None))
-        Jwr_B, Jwr_w = Jb_B[6:], Jb_w[6:]  # ∂w_r / ∂(B, w)
-        zeros = jnp.zeros
-        J_A = jnp.concatenate(
-            [_pad_agent(Jh_A, "human", (2,)), _pad_agent(Jr_A, "robot", (2,)), zeros((24, 3, _N_AGENT))]
-        )
-        J_B = jnp.concatenate([zeros((13, 3, _N_BOX)), jnp.einsum("rc,cda->rda", Jr_wr, Jwr_B), Jb_B, _E_QB])
-        J_w = jnp.concatenate([Jh_w, Jr_wr @ Jwr_w, Jb_w, zeros((12, 6))])
-        Y = jnp.concatenate([yh, yr, yb, B[0], B[1]])
-        return PointJacobians(Y, J_A, J_B, J_w, Jr_wr)
-
-    def _point_linearize(self, u, sqrt_weight, params: LiftParams):
-        """``(r, c, g)`` at one time point, for each its Jacobian blocks (m, 3, 18), (m, 3, 6),
-        (m, 6) w.r.t. the reduced inputs, and the :class:`PointJacobians` they came from."""
-        point = self._point_jacobians(u, params)
-        values = self._flat_outputs(point.Y, sqrt_weight, params)
-        L = jax.jacfwd(self._flat_outputs)(point.Y, sqrt_weight, params)  # constant: the outputs are affine
-        blocks = tuple(
-            (
-                jnp.einsum("my,yda->mda", Lk, point.J_A),
-                jnp.einsum("my,yda->mda", Lk, point.J_B),
-                Lk @ point.J_w,
-            )
-            for Lk in L
-        )
-        return values, blocks, point
-
-    def _point_hessian(
-        self,
-        u,
-        sqrt_weight,
-        sigma,
-        lam_eq,
-        lam_in,
-        params: LiftParams,
-        point: PointJacobians | None = None,
-        ineq_weight=None,
-    ) -> _PointHessian:
-        """Hessian of σ Σ r² + λ_eqᵀ c + λ_inᵀ g at one time point w.r.t. the reduced inputs:
-        Gauss-Newton 2σ J_rᵀ J_r (exact: r is linear in Y, c and g are affine) plus Σ ȳᵢ ∇² Yᵢ
-        with ȳ = ∂L/∂Y, block by block (the robot's through w_r by the chain rule).  ``point``:
-        the :class:`PointJacobians` at ``u`` if known (default: computed, the rows it needs).
-        ``ineq_weight``: (n_ineq_per_time,) d, to add J_gᵀ diag(d) J_g (None: nothing)."""
-        if point is None:
-            point = self._point_jacobians(u, params, residual_rows_only=True)
-        Y, J_A, J_B, J_w, Jr_wr = point
-        (_, Ah), (_, Ar), (box, B), w = self._blocks(u, params)
-        (human_power, human_velocity), (robot_power, robot_velocity) = self._agent_powers(u, params)
-
-        def lagrangian(Y):
-            r, c, g = self._flat_outputs(Y, sqrt_weight, params)
-            return sigma * jnp.sum(r**2) + lam_eq @ c + lam_in @ g
-
-        ybar = jax.grad(lagrangian)(Y)
-        # the Gauss-Newton part Σ cᵢ ∇yᵢ ∇yᵢᵀ over the rows y of the residuals (c = 2σ) and, if
-        # weighted, of the inequalities (c = d)
-        L_r, _, L_g = jax.jacfwd(self._flat_outputs)(Y, sqrt_weight, params)
-        c = jnp.full(L_r.shape[0], 2.0 * sigma, Y.dtype)
-        if ineq_weight is not None:
-            L_r, c = jnp.concatenate([L_r, L_g]), jnp.concatenate([c, ineq_weight])
-        R_A, R_B = jnp.einsum("my,yda->mda", L_r, J_A), jnp.einsum("my,yda->mda", L_r, J_B)
-        R_w = L_r @ J_w
-        cR_A, cR_B = c[:, None, None] * R_A, c[:, None, None] * R_B
-        gn = _PointHessian(
-            AA=jnp.einsum("mda,meb->daeb", cR_A, R_A),
-            AB=jnp.einsum("mda,meb->daeb", cR_A, R_B),
-            Aw=jnp.einsum("mda,mc->dac", cR_A, R_w),
-            BB=jnp.einsum("mda,meb->daeb", cR_B, R_B),
-            Bw=jnp.einsum("mda,mc->dac", cR_B, R_w),
-            ww=(c[:, None] * R_w).T @ R_w,
-        )
-
-        yh_bar, yr_bar, yb_bar = ybar[:13], ybar[13:23], ybar[23:35]
-        g_wr = yb_bar[6:] + Jr_wr.T @ yr_bar  # total ∂L/∂w_r: directly (the couples) and via the robot
-        w_r = Y[29:35]
-        K_h, K_r = human_velocity(yh_bar), robot_velocity(yr_bar)
-        hPP, hPw, hww = _block_hessian(lambda A, w: human_power(A, w, yh_bar), Ah, w, K_h)
-        rPP, rPw, rww = _block_hessian(lambda A, w: robot_power(A, w, yr_bar), Ar, w_r, K_r)
-        yb_total = jnp.concatenate([yb_bar[:6], g_wr])
-        bPP, bPw, bww = _block_hessian(lambda B, w: yb_total @ box(B, w), B, w)
-
-        # the robot's second-order part through w_r(B, w): [I, 0; 0, ∂w_r/∂(B, w)]ᵀ H_r [..]
-        Jwr_B, Jwr_w = J_B[29:35], J_w[29:35]
-        rwB = jnp.einsum("dac,ceb->daeb", rPw, Jwr_B)
-        return _PointHessian(
-            AA=gn.AA + _pad_agent(hPP, "human", (1, 3)) + _pad_agent(rPP, "robot", (1, 3)),
-            AB=gn.AB + _pad_agent(rwB, "robot", (1,)),
-            Aw=gn.Aw + _pad_agent(hPw, "human", (1,)) + _pad_agent(rPw @ Jwr_w, "robot", (1,)),
-            BB=gn.BB + bPP + jnp.einsum("cda,cf,feb->daeb", Jwr_B, rww, Jwr_B),
-            Bw=gn.Bw + bPw + jnp.einsum("cda,cf,fg->dag", Jwr_B, rww, Jwr_w),
-            ww=gn.ww + hww + bww + Jwr_w.T @ rww @ Jwr_w,
-        )
-
-    def linearize(self, x, params: LiftParams):
-        """Residuals, equalities, inequalities and their Jacobians at ``x``, by the chain rule:
-        per time point, the Jacobians of the three blocks of :meth:`pointwise` (reverse mode,
-        each w.r.t. its own inputs only), through the affine outputs, times the constant B-spline
-        bases of :meth:`lift`.  Returns ``(r, c, g, J_r, J_c, J_g)`` in the layout of
-        :meth:`evaluate`."""
-        return self.linearize_with_jacobians(x, params)[0]
-
-    def linearize_with_jacobians(self, x, params: LiftParams):
-        """``(linearize(x, params), point_jacobians)``: the per-time-point
-        :class:`PointJacobians` besides, which :meth:`lagrangian_hessian` at the same ``x`` takes
-        instead of computing them again."""
-        U = self.lift(x, params)
-        sw = self._sqrt_weights(params)
-        values, jacobians, points = jax.vmap(lambda u, s: self._point_linearize(u, s, params))(U, sw)
-        Ba, Bb = self._bases(params)
-        nt = self.config.n_time
-        eye = jnp.eye(nt, dtype=U.dtype)
-
-        def chain(J_A, J_B, J_w):
-            m = J_A.shape[1]
-            return jnp.concatenate(
-                [
-                    jnp.einsum("tmda,tdk->tmak", J_A, Ba).reshape(nt, m, -1),
-                    jnp.einsum("tmda,tdk->tmak", J_B, Bb).reshape(nt, m, -1),
-                    jnp.einsum("tmc,ts->tmsc", J_w * _W_SCALE, eye).reshape(nt, m, -1),
-                ],
-                axis=2,
-            ).reshape(nt * m, -1)
-
-        (r, c, g), (J_r, J_c, J_g) = (v.ravel() for v in values), (chain(*J) for J in jacobians)
-        rows = self.ineq_rows
-        g_speed, J_speed = self._speed_linear(x, params)
-        g, J_g = jnp.concatenate([g[rows], g_speed]), jnp.concatenate([J_g[rows], J_speed])
-        return (r, c, g, J_r, J_c, J_g), points
-
-    def lagrangian_hessian(
-        self, x, sigma, lam_eq, lam_in, params: LiftParams, point_jacobians=None, ineq_weights=None
-    ):
-        """∇²ₓ [σ f + λ_eqᵀ c_eq + λ_inᵀ c_in] (n_x, n_x) by the same chain rule (``lift`` is
-        linear, so only the per-time-point Hessians of :meth:`pointwise` enter).
-        ``point_jacobians``: :meth:`linearize_with_jacobians`'s at this ``x``, if at hand (the
-        same Hessian, ~20 % cheaper).  ``ineq_weights``: (n_ineq,) d ≥ 0, to add J_inᵀ diag(d)
-        J_in — an interior-point Newton matrix's barrier term — per time point, before the chain
-        rule (cheaper than the dense product)."""
-        U = self.lift(x, params)
-        nt = self.config.n_time
-
-        def per_point(v):
-            v = v[: self.n_point_ineq]  # the speed rows are linear: no second derivative
-            return jnp.zeros(nt * self.n_ineq_per_time, v.dtype).at[self.ineq_rows].set(v).reshape(nt, -1)
-
-        weights = None if ineq_weights is None else per_point(ineq_weights)
-        H = jax.vmap(
-            lambda u, s, a, b, point, d: self._point_hessian(u, s, sigma, a, b, params, point, d)
-        )(U, self._sqrt_weights(params), lam_eq.reshape(nt, -1), per_point(lam_in), point_jacobians, weights)
-        Ba, Bb = self._bases(params)
-        na, nb = Ba.shape[2] * _N_AGENT, Bb.shape[2] * _N_BOX
-
-        def two(B1, X, B2, n1, n2):
-            return jnp.einsum("tdk,tdaeb,tel->akbl", B1, X, B2).reshape(n1, n2)
-
-        def with_w(B1, X, n1):
-            return jnp.einsum("tdk,tdac->aktc", B1, X * _W_SCALE).reshape(n1, nt * 6)
-
-        AA, AB, BB = two(Ba, H.AA, Ba, na, na), two(Ba, H.AB, Bb, na, nb), two(Bb, H.BB, Bb, nb, nb)
-        Aw, Bw = with_w(Ba, H.Aw, na), with_w(Bb, H.Bw, nb)
-        ww = jnp.einsum("tcd,ts->tcsd", H.ww * np.outer(_W_SCALE, _W_SCALE), jnp.eye(nt, dtype=U.dtype))
-        ww = ww.reshape(nt * 6, nt * 6)
-        H = jnp.block([[AA, AB, Aw], [AB.T, BB, Bw], [Aw.T, Bw.T, ww]])
-        if ineq_weights is not None and self.n_speed:
-            # the ± rows of a control point share its row of K: Jᵀ D J = Kᵀ diag(d⁺ + d⁻) K
-            K = self._speed_jacobian(params)
-            d_plus, d_minus = jnp.split(ineq_weights[self.n_point_ineq :], 2)
-            H = H + K.T @ ((d_plus + d_minus)[:, None] * K)
-        return H
 
     # ---------------------------------------------------------------- what solvers call
     def functions(self, params: LiftParams):
@@ -965,8 +689,9 @@ class LiftProblem:
     def initial_guess(self, params: LiftParams, *, ik_iterations: int = 100):
         """A default starting point: inverse kinematics of hand and flange onto the box's start
         and goal grasp points (damped least-squares steps clipped to the joint limits, from a
-        lifting posture / the Sawyer's neutral pose), interpolated linearly in between; the box
-        on the straight line from start to goal; the human carrying half the box's weight."""
+        lifting posture / the Sawyer's neutral pose; zero for other chains), interpolated linearly
+        in between; the box on the straight line from start to goal; the human carrying half the
+        box's weight."""
         nf = self.n_free
         box = params.box
         R0 = forward_kinematics(box, jnp.zeros(box.n))[-1, :3, :3]
@@ -975,12 +700,14 @@ class LiftProblem:
             return centre + R0 @ local
 
         human, robot = params.human, params.robot
-        h_nominal = (
-            jnp.zeros(human.n).at[jnp.array([4, 7, 9])].set(jnp.deg2rad(jnp.array([20.0, 30.0, 30.0])))
-        )
-        r_nominal = jnp.concatenate([jnp.zeros(3), jnp.array([0.0, -1.18, 0.0, 2.18, 0.0, 0.57, 3.3161])])
-        h_free = jnp.arange(human.n) >= 2
-        r_free = jnp.arange(robot.n) >= 3
+        h_nominal = jnp.zeros(human.n)
+        if self.human == models.HUMAN_ARM:
+            h_nominal = h_nominal.at[jnp.array([4, 7, 9])].set(jnp.deg2rad(jnp.array([20.0, 30.0, 30.0])))
+        r_nominal = jnp.zeros(robot.n)
+        if self.robot == models.SAWYER:
+            r_nominal = jnp.concatenate([jnp.zeros(3), jnp.array([0.0, -1.18, 0.0, 2.18, 0.0, 0.57, 3.3161])])
+        h_free = _mask(self.human.free, human.n)
+        r_free = _mask(self.robot.free, robot.n)
 
         def solve_ik(chain, nominal, free, target):
             lo = jnp.where(free, chain.q_lower, 0.0)

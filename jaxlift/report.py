@@ -14,7 +14,7 @@ import numpy as np
 
 from jaxlift.certify import summary_line
 from jaxlift.dynamics import GRAVITY
-from jaxlift.problem import ROBOT_ARM, LiftProblem, make_params
+from jaxlift.problem import LiftProblem, make_params
 from jaxlift.task import paper_task
 
 PAPER = {"n_variables": 224, "n_constraints": 894, "solve_time_s": 141.0, "solver": "SNOPT"}
@@ -77,8 +77,9 @@ def paper_claims(lift) -> list[Claim]:
             holds=bool(error <= 1e-3),
         )
     )
-    robot_names = params.robot.joint_names[ROBOT_ARM]
-    robot_peaks = np.abs(lift.robot_tau[:, ROBOT_ARM]).max(axis=0)
+    arm = params.robot.actuated
+    robot_names = params.robot.joint_names[arm]
+    robot_peaks = np.abs(lift.robot_tau[:, arm]).max(axis=0)
     order = [robot_names[i] for i in np.argsort(-robot_peaks)]
     claims.append(
         Claim(
@@ -110,7 +111,8 @@ def paper_claims(lift) -> list[Claim]:
 def write_report(lift, path: str | Path, figures: list[Path] | None = None) -> Path:
     """A Markdown reproduction report of ``lift`` (the paper's task, normally) at ``path``."""
     path = Path(path)
-    counts = LiftProblem(lift.config).counts()
+    problem = LiftProblem(lift.config)
+    counts = problem.counts()
     claims = paper_claims(lift)
     task = lift.task
     lines = [
@@ -138,7 +140,18 @@ def write_report(lift, path: str | Path, figures: list[Path] | None = None) -> P
         f"| objective | — | {lift.objective:.6g} (scaled); ∫Στ² dt = {lift.objective_physical:.1f} N²·m²·s |",
         "",
         "Our counts differ from the paper's because the formulations differ where the paper leaves",
-        'room (`docs/design.md`, "The lifting task and NLP", says how).',
+        'room (`docs/design.md`, "The lifting task and NLP", says how).  Our constraints, family by family',
+        "(`jaxlift.constraints.FAMILIES` and the speed rows):",
+        "",
+        "| family | kind | rows per time point | rows | scaled to | holds |",
+        "|---|---|---|---|---|---|",
+        *(
+            "| " + " | ".join(
+                str(cell).replace("|", "\\|")
+                for cell in (f["name"], f["kind"], f["per_time"] or "—", f["rows"], f["scale"], f["meaning"])
+            ) + " |"
+            for f in problem.constraint_table()
+        ),
         "",
         f"The continuous motion, {summary_line(lift.certificate)} (status {lift.status})."
         if lift.certificate is not None
