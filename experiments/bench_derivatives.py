@@ -17,7 +17,7 @@ calls it) of the current ``jaxlift/problem.py`` and of the same file at a baseli
    so that slow phases of a shared machine hit all alike; the medians of the wall time and of
    the process's CPU time (``time.process_time``, all threads: less sensitive to other load on
    the core) are reported.
-5. ``--solver``: also the compile time of the batched solver (``alm.compiled_batch_for``, one
+5. ``--solver``: also the compile time of the batched solver (``batch.compiled_batch_for``, one
    device) built on each implementation's ``solver_functions()``, and the time of a solve of
    the paper's task capped at ``--solver-iterations`` Newton iterations.
 
@@ -105,6 +105,7 @@ def max_rel_diff(a, b) -> float:
 
 def solver_run(module, problem, max_iterations: int):
     from jaxlift.solvers import alm
+    from jaxlift.solvers.batch import compiled_batch_for
 
     params = module.make_params(paper_task())
     batch = module.stack_params([params])
@@ -112,7 +113,7 @@ def solver_run(module, problem, max_iterations: int):
     lo, hi = (b[None] for b in problem.bounds(params))
     settings = alm.Settings(max_iterations=max_iterations)
     t0 = time.perf_counter()
-    run = alm.compiled_batch_for(problem.solver_functions(), settings, x0, batch, lo, hi, jax.devices()[:1])
+    run = compiled_batch_for(problem.solver_functions(), settings, x0, batch, lo, hi, jax.devices()[:1])
     compile_s = time.perf_counter() - t0
     times, state = [], None
     for _ in range(3):

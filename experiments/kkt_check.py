@@ -72,7 +72,9 @@ def main() -> None:
             ("alm", solve_tasks([task], config)[0]),
             ("ipopt", sens.solve(task, config)),
         ):
-            point = jax.jit(lambda state, p=problem, q=params: sens.kkt_point(p, state, q))(result.state)
+            point = jax.jit(lambda state, p=problem, q=params: sens.kkt_point(p, state, q))(
+                result.state._replace(state=None)
+            )
             dual = jax.jit(lambda x, nu, z, p=problem, q=params: sens.dual_residual(p, x, nu, z, q))(
                 *point[:3]
             )

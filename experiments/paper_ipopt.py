@@ -8,22 +8,24 @@ import jax
 import numpy as np
 
 from jaxlift.problem import LiftProblem, make_params
-from jaxlift.solvers.ipopt import solve_ipopt
+from jaxlift.solvers.ipopt import solve_ipopt, status_label
 from jaxlift.task import paper_task
 
 
 def ipopt_breakdown(config) -> dict:
     """IPOPT on the paper's task (compiled before): its solve time, iterations, and the share
-    spent in its callbacks (our JAX derivatives, ``IpoptResult.callback_time_s``) — the part a
+    spent in its callbacks (our JAX derivatives, ``IpoptStats.callback_time_s``) — the part a
     faster derivative would speed up for IPOPT as much as for the batched solver."""
     problem = LiftProblem(config)
     params = make_params(paper_task())
-    run = solve_ipopt(problem, params, np.asarray(jax.jit(problem.initial_guess)(params)))
+    x0 = np.asarray(jax.jit(problem.initial_guess)(params))
+    run = solve_ipopt(problem.solver_functions(), params, x0, *problem.bounds(params))
+    stats, iterations = run.state, int(run.iterations)
     return {
-        "status": run.status,
-        "iterations": run.iterations,
-        "solve_s": run.solve_time_s,
-        "callback_s": run.callback_time_s,
-        "ms_per_iteration": 1e3 * run.solve_time_s / run.iterations,
-        "callback_ms_per_iteration": 1e3 * run.callback_time_s / run.iterations,
+        "status": status_label(run),
+        "iterations": iterations,
+        "solve_s": stats.solve_time_s,
+        "callback_s": stats.callback_time_s,
+        "ms_per_iteration": 1e3 * stats.solve_time_s / iterations,
+        "callback_ms_per_iteration": 1e3 * stats.callback_time_s / iterations,
     }

@@ -28,6 +28,7 @@ import numpy as np  # noqa: E402
 
 from jaxlift.problem import LiftProblem, ProblemConfig, make_params  # noqa: E402
 from jaxlift.solvers import alm  # noqa: E402
+from jaxlift.solvers.nlp import hessian  # noqa: E402
 from jaxlift.task import paper_task  # noqa: E402
 
 
@@ -53,7 +54,7 @@ def main() -> None:
     @jax.jit
     def matrices(x, y, z, s):
         _, _, _, _, Jc, JG, parts = first_order(x)
-        H = alm._hessian(functions, x, y, z[: problem.n_ineq], params, parts)
+        H = hessian(functions, x, y, z[: problem.n_ineq], params, parts)
         barrier = JG.weighted_gram(z / s)
         L = alm._equality_scaling(Jc, settings.equality_scaling)
         return H + barrier, Jc, jax.scipy.linalg.solve_triangular(L, Jc, lower=True)

@@ -23,7 +23,7 @@ Runs (results in experiments/README.md, "A filter interior-point step"):
     python experiments/study_filter_step.py paper --config default --dc 1e-2
     python experiments/study_filter_step.py batch --tasks 64 --soc 0    # small config, vs ALM
 
-``paper`` prints the trace of the paper's task (``alm.DEBUG``); ``batch`` solves bench_solve's
+``paper`` prints the trace of the paper's task (``DEBUG``); ``batch`` solves bench_solve's
 varied tasks on 2 CPU devices with the study step and with the shipped ALM (each compiled, then
 timed), against IPOPT's objectives for the same tasks from
 ``experiments/results/solve_small_linesearch.json``.  Nothing here is used by jaxlift.
@@ -48,18 +48,14 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxlift.solvers import alm  # noqa: E402
-from jaxlift.solvers.alm import (  # noqa: E402
-    CONVERGED,
-    ITERATION_LIMIT,
-    NON_FINITE,
-    RUNNING,
-    State,
-    _hessian,
-    _values,
-    _violation,
-    _with_bounds,
-)
+from jaxlift.solvers import alm, batch  # noqa: E402
+from jaxlift.solvers.alm import State, _violation, _with_bounds  # noqa: E402
+from jaxlift.solvers.nlp import Status  # noqa: E402
+from jaxlift.solvers.nlp import hessian as _hessian  # noqa: E402
+from jaxlift.solvers.nlp import values as _values  # noqa: E402
+
+CONVERGED, ITERATION_LIMIT = int(Status.CONVERGED), int(Status.ITERATION_LIMIT)
+NON_FINITE, RUNNING = int(Status.NON_FINITE), int(Status.RUNNING)
 
 # the study's knobs (set from the command line)
 RHO = 100.0  # ρ̄ of M
@@ -71,6 +67,7 @@ RESET = False
 Z0 = 0.0
 RESTORATION = False
 ZETA = 0.0
+DEBUG = False  # print the study step's trace (``paper``)
 
 
 def _regularized_cholesky(W, delta_last, tries: int = 16):
@@ -332,7 +329,7 @@ def _solve_ipm(functions, x0, params, lo, hi, settings, duals):
                 jnp.where(iterations >= settings.max_iterations, ITERATION_LIMIT, RUNNING),
             ),
         )
-        if alm.DEBUG:
+        if DEBUG:
             jax.debug.print(
                 "it {i} f {f:.6f} viol {v:.2e} kkt_mu {e:.2e} kkt {k:.2e} mu {m:.1e} th {th:.2e} "
                 "a {a:.2e} ad {ad:.2e} soc {so} found {fo} ft {ft} d {d:.1e} dc {dc:.1e} |y| {yy:.1e}",
@@ -438,7 +435,8 @@ def main() -> int:
     config = ProblemConfig() if args.config == "default" else ProblemConfig(n_ctrl=6, n_time=5)
     shipped = alm._solve
     if args.what == "paper":
-        alm.DEBUG = True
+        global DEBUG
+        DEBUG = True
         alm._solve = _solve_ipm
         r = lift.solve_tasks([paper_task()], config)[0]
         print(
@@ -459,7 +457,7 @@ def main() -> int:
     for name, solve in (("filter step", _solve_ipm), ("alm (shipped)", shipped)):
         alm._solve = solve
         lift._COMPILED.clear()
-        alm._EXECUTABLES.clear()
+        batch._EXECUTABLES.clear()
         lift.solve_tasks(tasks, config)  # compile
         t0 = time.perf_counter()
         res = lift.solve_tasks(tasks, config)

@@ -26,9 +26,9 @@ start_cpu_backend()  # thread pools of one thread, as the CLI
 import jax  # noqa: E402
 from bench_solve import varied_tasks  # noqa: E402
 
-from jaxlift.lift import _inputs  # noqa: E402
+from jaxlift.lift import _inputs, _nlp  # noqa: E402
 from jaxlift.problem import ProblemConfig  # noqa: E402
-from jaxlift.solvers.ipopt import _compiled, _sparsity, solve_ipopt  # noqa: E402
+from jaxlift.solvers.ipopt import _compiled, _sparsity, solve_ipopt, status_label  # noqa: E402
 from jaxlift.task import paper_task  # noqa: E402
 
 
@@ -40,9 +40,10 @@ def main() -> None:
     parser.add_argument("--out", default="experiments/results/ipopt_structure.json")
     args = parser.parse_args()
     config = ProblemConfig(n_ctrl=args.n_ctrl, n_time=args.n_time)
-    problem, _, params, _, starts, _ = _inputs([paper_task()] + varied_tasks(args.tasks - 1), config)
+    problem, _, params, _, starts, bounds = _inputs([paper_task()] + varied_tasks(args.tasks - 1), config)
+    nlp = _nlp(config, problem)
     n, m = problem.n_variables, problem.n_eq + problem.n_ineq
-    fns, _ = _compiled(problem, True)
+    fns, _ = _compiled(nlp, True, n, problem.n_eq)
     jac_rows, _, hess_index = _sparsity(fns, params[0], starts[0], m, True)
     record = {
         "date": date.today().isoformat(),
@@ -53,17 +54,18 @@ def main() -> None:
         "hessian_nonzeros": [int(hess_index.size), n * (n + 1) // 2],
         "tasks": [],
     }
-    solve_ipopt(problem, params[0], starts[0], max_iter=2)  # compile the derivatives
-    for k, (p, x0) in enumerate(zip(params, starts, strict=True)):
+    solve_ipopt(nlp, params[0], starts[0], *bounds[0], max_iter=2)  # compile the derivatives
+    for k, (p, x0, b) in enumerate(zip(params, starts, bounds, strict=True)):
         row = {}
         for structure in ("dense", "sparse") if k % 2 == 0 else ("sparse", "dense"):
-            r = solve_ipopt(problem, p, x0, structure=structure)
+            r = solve_ipopt(nlp, p, x0, *b, structure=structure)
+            iterations = int(r.iterations)
             row[structure] = {
-                "status": r.status,
-                "iterations": r.iterations,
-                "solve_s": r.solve_time_s,
-                "objective": r.objective,
-                "ms_per_iteration": 1e3 * r.solve_time_s / max(r.iterations, 1),
+                "status": status_label(r),
+                "iterations": iterations,
+                "solve_s": r.state.solve_time_s,
+                "objective": float(r.objective),
+                "ms_per_iteration": 1e3 * r.state.solve_time_s / max(iterations, 1),
             }
         record["tasks"].append(row)
         print(k, row, flush=True)

@@ -8,7 +8,7 @@ one CPU device, one process, the CLI's XLA flags) this measures, side by side:
   compile) with every evaluation of the problem's functions (values, linearisation, Newton
   matrix) run once, twice and three times — the same iterates, so the slope is ``D``, the time
   per iteration the shared derivatives and values take inside the solver's loop;
-* IPOPT's wall time per iteration and its callbacks' share (``IpoptResult.callback_time_s``).
+* IPOPT's wall time per iteration and its callbacks' share (``IpoptStats.callback_time_s``).
 
 With ``f_ours = D / (our iteration)`` and ``f_ipopt = callbacks / (IPOPT's iteration)``, derivatives
 k times cheaper (and nothing else changed: the same iterations, the same solver work) turn a
@@ -36,10 +36,11 @@ from paper_ipopt import ipopt_breakdown  # noqa: E402
 
 from jaxlift.problem import LiftProblem, ProblemConfig, make_params  # noqa: E402
 from jaxlift.solvers import alm  # noqa: E402
+from jaxlift.solvers.nlp import NLP  # noqa: E402
 from jaxlift.task import paper_task  # noqa: E402
 
 
-def repeated(functions: alm.Functions, times: int, zero) -> alm.Functions:
+def repeated(functions: NLP, times: int, zero) -> NLP:
     """``functions`` whose every evaluation runs ``times`` times (at ``x + zero``, ``zero`` a
     runtime 0 that XLA cannot fold away) and returns the first's values unchanged (``+ 0 ·``
     the others'): the same iterates and iterations, ``times`` × the derivative work."""

@@ -25,6 +25,8 @@ from jaxlift.problem import (
     stack_params,
 )
 from jaxlift.solvers import alm
+from jaxlift.solvers.batch import compiled_batch_for, instance_of
+from jaxlift.solvers.nlp import Solution, Status
 from jaxlift.task import LiftTask
 
 SOLVERS = ("alm", "ipopt")
@@ -46,10 +48,10 @@ class LiftResult:
     eq_multipliers (m_eq,), ineq_multipliers (m_in + 2 n_variables,), penalty: the batched
     solver's final multiplier estimates and penalty ρ (:class:`jaxlift.solvers.alm.Duals`; None
     / NaN from IPOPT), for warm starts (:func:`warm_start`).
-    state: the solver's final :class:`~jaxlift.solvers.alm.State` of this lift (NumPy leaves: x,
-    the multipliers lam and z, the slacks s, penalty, barrier; for IPOPT its multipliers in that
-    layout with penalty 0, :func:`ipopt_state`) — what :mod:`jaxlift.sensitivity` differentiates
-    the KKT conditions with; None for lifts read from a database.
+    state: the solver's :class:`~jaxlift.solvers.nlp.Solution` of this lift (NumPy leaves: x,
+    the multipliers lam and z, the slacks s, penalty, barrier; from IPOPT penalty 0) — what
+    :mod:`jaxlift.sensitivity` differentiates the KKT conditions with; None for lifts read from a
+    database.
     certificate: the worst of each check between the time points (:func:`jaxlift.certify.certify`;
     None for a lift read from a file written before certificates).
     """
@@ -85,7 +87,7 @@ class LiftResult:
     eq_multipliers: np.ndarray | None = None
     ineq_multipliers: np.ndarray | None = None
     penalty: float = float("nan")
-    state: alm.State | None = dataclasses.field(default=None, repr=False, compare=False)
+    state: Solution | None = dataclasses.field(default=None, repr=False, compare=False)
     certificate: Certificate | None = None
 
     @property
@@ -126,7 +128,7 @@ def _per_instance(fn):
 
     def batched(*args):
         n = int(np.shape(jax.tree_util.tree_leaves(args)[0])[0])
-        outs = [jax.tree_util.tree_map(np.asarray, jitted(*alm.instance_of(args, i))) for i in range(n)]
+        outs = [jax.tree_util.tree_map(np.asarray, jitted(*instance_of(args, i))) for i in range(n)]
         return jax.tree_util.tree_map(lambda *leaves: np.stack(leaves), *outs)
 
     return batched
@@ -231,7 +233,15 @@ def warm_start(
 
 
 _COMPILED: dict = {}
-_FUNCTIONS: dict = {}
+_NLPS: dict = {}
+
+
+def _nlp(config: ProblemConfig, problem: LiftProblem):
+    """``problem.solver_functions()`` of ``config``, one object per configuration: the solvers
+    cache their compiled programs by it."""
+    if config not in _NLPS:
+        _NLPS[config] = problem.solver_functions()
+    return _NLPS[config]
 
 
 def _inputs(tasks: list[LiftTask], config: ProblemConfig, x0=None):
@@ -248,16 +258,15 @@ def _inputs(tasks: list[LiftTask], config: ProblemConfig, x0=None):
 
 def _batched_solve(config, settings, problem, x0, batch, lo, hi, devices):
     """``(run, compile_s)``: the batched solver's compiled program for batches of any size with
-    tasks like these (an ``alm.CompiledBatch``; cached per configuration, settings and devices),
+    tasks like these (a :class:`~jaxlift.solvers.batch.CompiledBatch`; cached per configuration,
+    settings and devices),
     compiled for every device a batch of this size uses, and the seconds its compiles took (0
     when there was nothing to compile)."""
     key = (config, settings, None if devices is None else tuple(devices))
     compile_s = 0.0
     if key not in _COMPILED:
         t0 = time.perf_counter()
-        if config not in _FUNCTIONS:  # one object per configuration: alm caches its programs by it
-            _FUNCTIONS[config] = problem.solver_functions()
-        _COMPILED[key] = alm.compiled_batch_for(_FUNCTIONS[config], settings, x0, batch, lo, hi, devices)
+        _COMPILED[key] = compiled_batch_for(_nlp(config, problem), settings, x0, batch, lo, hi, devices)
         compile_s = time.perf_counter() - t0
     # a batch larger than the first may use more devices: compiled here, so that the time counts
     return _COMPILED[key], compile_s + _COMPILED[key].compile_for(int(np.shape(x0)[0]))
@@ -316,13 +325,15 @@ def solve_tasks(
         return [jax.tree_util.tree_map(lambda a, i=i: a[i], ev) for i in range(len(tasks))]
 
     if solver == "ipopt":
-        from jaxlift.solvers.ipopt import solve_ipopt
+        from jaxlift.solvers.ipopt import solve_ipopt, status_label
 
         options = ipopt_options or {}
-        runs = [solve_ipopt(problem, p, x_start, **options) for p, x_start in zip(params, x0, strict=True)]
+        nlp = _nlp(config, problem)
+        starts = zip(params, x0, bounds, strict=True)
+        runs = [solve_ipopt(nlp, p, x_start, *b, **options) for p, x_start, b in starts]
         evs = evaluations(np.stack([r.x for r in runs]))
         results = []
-        for task, r, ev, b in zip(tasks, runs, evs, bounds, strict=True):
+        for task, r, ev in zip(tasks, runs, evs, strict=True):
             results.append(
                 _result(
                     problem,
@@ -330,13 +341,13 @@ def solve_tasks(
                     task,
                     r.x,
                     solver=solver,
-                    status=r.status,
+                    status=status_label(r),
                     objective=r.objective,
-                    violation=r.max_violation,
+                    violation=r.violation,
                     iterations=r.iterations,
-                    solve_s=r.solve_time_s,
-                    compile_s=r.compile_time_s,
-                    state=ipopt_state(r, ev, *b),
+                    solve_s=r.state.solve_time_s,
+                    compile_s=r.state.compile_time_s,
+                    state=r,
                 )
             )
         return results
@@ -347,7 +358,7 @@ def solve_tasks(
     states = jax.tree_util.tree_map(np.asarray, run(x0, batch, lo, hi, duals))
     for _ in range(restarts):
         again = jax.tree_util.tree_map(np.asarray, run(states.x, batch, lo, hi))
-        done, redone = states.status == alm.CONVERGED, again.status == alm.CONVERGED
+        done, redone = states.status == Status.CONVERGED, again.status == Status.CONVERGED
         better = redone & (~done | (again.objective < states.objective))
         iterations = states.iterations + again.iterations
         states = jax.tree_util.tree_map(
@@ -355,7 +366,7 @@ def solve_tasks(
             states,
             again,
         )
-        states = states._replace(iterations=iterations)
+        states = states._replace(iterations=iterations, state=states.state._replace(iterations=iterations))
     solve_s = time.perf_counter() - t0
     results = []
     for i, (task, ev) in enumerate(zip(tasks, evaluations(states.x), strict=True)):
@@ -366,7 +377,7 @@ def solve_tasks(
                 task,
                 states.x[i],
                 solver=solver,
-                status=alm.STATUS_NAMES[int(states.status[i])],
+                status=Status(int(states.status[i])).label,
                 objective=states.objective[i],
                 violation=states.violation[i],
                 iterations=states.iterations[i],
@@ -377,39 +388,6 @@ def solve_tasks(
             )
         )
     return results
-
-
-def ipopt_state(run, ev, lo, hi) -> alm.State:
-    """An IPOPT run (:class:`~jaxlift.solvers.ipopt.IpoptResult`) as the batched solver's
-    :class:`~jaxlift.solvers.alm.State` at its solution ``ev`` (its evaluation): ``lam`` the
-    equality multipliers (penalty 0, so the KKT multipliers are ``lam``), ``z`` the multipliers
-    of ``G = [g, lo − x, x − hi]`` and ``s = max(−G, 0)`` (1 for a missing bound, as the batched
-    solver's constant row)."""
-    m_eq = ev.eq.shape[0]
-    x = np.asarray(run.x)
-    has_lo, has_hi = lo > -alm.NO_BOUND, hi < alm.NO_BOUND
-    G = np.concatenate([ev.ineq, np.where(has_lo, lo - x, -1.0), np.where(has_hi, x - hi, -1.0)])
-    z_lo, z_hi = run.bound_multipliers
-    nan = np.asarray(np.nan)
-    return alm.State(
-        x=x,
-        lam=np.asarray(run.multipliers[:m_eq]),
-        z=np.concatenate([run.multipliers[m_eq:], np.where(has_lo, z_lo, 0.0), np.where(has_hi, z_hi, 0.0)]),
-        s=np.maximum(-G, 0.0),
-        penalty=np.asarray(0.0),
-        barrier=np.asarray(0.0),
-        objective=np.asarray(run.objective),
-        violation=np.asarray(run.max_violation),
-        kkt_error=nan,
-        outer=np.asarray(0),
-        iterations=np.asarray(run.iterations),
-        status=np.asarray(alm.CONVERGED if run.status == "converged" else alm.ITERATION_LIMIT),
-        eq_violation_last=nan,
-        regularization=np.asarray(0.0),
-        theta_init=nan,
-        acceptable_count=np.asarray(0),
-        halvings=np.asarray(0),
-    )
 
 
 def solve_task(task: LiftTask, config: ProblemConfig = ProblemConfig(), **kwargs) -> LiftResult:

@@ -1015,15 +1015,16 @@ class LiftProblem:
         return self.pack(zh, zr, zb, wrench)
 
     def solver_functions(self):
-        """The scaled NLP for :mod:`jaxlift.solvers.alm`: one :meth:`evaluate` serves the
-        objective, its residuals and both constraint sets; :meth:`linearize` their Jacobians."""
-        from jaxlift.solvers.alm import Functions
+        """The scaled NLP the solvers consume (:class:`jaxlift.solvers.nlp.NLP`): one :meth:`evaluate`
+        serves the objective, its residuals and both constraint sets; :meth:`linearize` their
+        Jacobians."""
+        from jaxlift.solvers.nlp import NLP
 
         def combined(x, params):
             ev = self.evaluate(x, params)
             return ev.objective, ev.eq, ev.ineq, ev.residuals
 
-        return Functions(
+        return NLP(
             objective=lambda x, p: self.evaluate(x, p).objective,
             eq=lambda x, p: self.evaluate(x, p).eq,
             ineq=lambda x, p: self.evaluate(x, p).ineq,

@@ -11,7 +11,7 @@ parameter.  The NLP's numbers are a traceable function of θ (:func:`params_of`,
 
 **The derivative.**  At a converged lift x* with equality multipliers ν (the solver's ``lam +
 penalty · c``) and multipliers z ≥ 0 of ``G = [g, lo − x, x − hi] ≤ 0`` with slacks s (the
-interior point's :class:`~jaxlift.solvers.alm.State`), a constraint counts as *active* where
+solver's :class:`~jaxlift.solvers.nlp.Solution`), a constraint counts as *active* where
 ``z_i > active_ratio · s_i`` (default 1: at convergence ``s z ≈ μ``, so an active constraint has
 z ≫ s and an inactive one z ≪ s).  Differentiating ``∇ₓL = 0``, ``c = 0``, ``G_A = 0`` in θ gives
 the symmetric KKT system (H the Lagrangian's Hessian, the solver's own)::
@@ -68,6 +68,7 @@ import numpy as np
 from jaxlift.errors import JaxliftError
 from jaxlift.problem import HUMAN_PHYSICAL, ROBOT_ARM, LiftProblem, ProblemConfig, make_params
 from jaxlift.solvers import alm
+from jaxlift.solvers.nlp import NO_BOUND, Solution, Status
 from jaxlift.task import LiftTask
 
 
@@ -256,7 +257,7 @@ class KKTPoint(NamedTuple):
 
 def _bounds(problem: LiftProblem, params):
     lo, hi = problem.bounds(params)
-    return lo, hi, lo > -alm.NO_BOUND, hi < alm.NO_BOUND
+    return lo, hi, lo > -NO_BOUND, hi < NO_BOUND
 
 
 def dual_residual(problem: LiftProblem, x, nu, z, params):
@@ -268,8 +269,8 @@ def dual_residual(problem: LiftProblem, x, nu, z, params):
     return 2.0 * Jr.T @ r + Jc.T @ nu + Jg.T @ zg - zl * has_lo + zu * has_hi
 
 
-def kkt_point(problem: LiftProblem, state: alm.State, params) -> KKTPoint:
-    """The :class:`KKTPoint` of a solver :class:`~jaxlift.solvers.alm.State` (one instance).
+def kkt_point(problem: LiftProblem, state: Solution, params) -> KKTPoint:
+    """The :class:`KKTPoint` of a solver's :class:`~jaxlift.solvers.nlp.Solution` (one instance).
 
     ν is the solver's ``lam + penalty · c(x)``, or ``lam`` itself where the last iteration already
     applied that update — whichever makes the Lagrangian's gradient smaller."""
@@ -434,7 +435,7 @@ def optimal_x(
             guess = problem.initial_guess(params) if start is None else jnp.asarray(start)
             state = alm.solve(functions, guess, params, lo, hi, settings)
             point = kkt_point(problem, state, params)
-            return point._replace(x=jnp.where(state.status == alm.CONVERGED, point.x, jnp.nan))
+            return point._replace(x=jnp.where(state.status == Status.CONVERGED, point.x, jnp.nan))
 
     f = _differentiable(problem, task.human_sex, forward, active_ratio, rcond)
     return lambda theta: f(base.at[idx].set(theta), None)
@@ -468,7 +469,7 @@ def optimal_x_at(
     result, parameters: Sequence[str] | None = None, *, active_ratio: float = 1.0, rcond: float = RCOND
 ):
     """θ ↦ x*(θ) from a solved lift (a :class:`~jaxlift.lift.LiftResult` of the batched solver,
-    which carries its :class:`~jaxlift.solvers.alm.State`), without solving again: the value is
+    which carries its :class:`~jaxlift.solvers.nlp.Solution`), without solving again: the value is
     the stored x — correct at the lift's own task parameters θ₀ only, where its derivatives are
     those of :func:`optimal_x`.  Use it to differentiate functions of the lift at θ₀:
     ``jax.jacobian(lambda th: q(optimal_x_at(r)(th), params_of(th, r.task)))(theta0)``."""
@@ -491,7 +492,7 @@ def _problem_and_point(result) -> tuple[LiftProblem, KKTPoint]:
         )
     problem = LiftProblem(result.config)
     point = _jit_kkt_point(result.config, result.task.human_sex)(
-        result.state, jnp.asarray(task_values(result.task))
+        result.state._replace(state=None), jnp.asarray(task_values(result.task))
     )
     return problem, point
 

@@ -12,11 +12,13 @@ import numpy as np
 import pytest
 
 from jaxlift.solvers import alm
+from jaxlift.solvers.batch import _EXECUTABLES, solve_batch
+from jaxlift.solvers.nlp import NLP, Status
 
 
 def hs071():
     """Hock-Schittkowski 71: f* = 17.0140173 at (1, 4.7429994, 3.8211503, 1.3794082)."""
-    return alm.Functions(
+    return NLP(
         objective=lambda x, p: x[0] * x[3] * (x[0] + x[1] + x[2]) + x[2],
         eq=lambda x, p: jnp.array([(x @ x - 40.0) / 10.0]),
         ineq=lambda x, p: jnp.array([(25.0 - jnp.prod(x)) / 10.0]),
@@ -25,7 +27,7 @@ def hs071():
 
 def circle():
     """Nearest point to (2, p) on the unit circle with x <= 0.8: a least-squares objective."""
-    return alm.Functions(
+    return NLP(
         objective=lambda x, p: jnp.sum((x - jnp.array([2.0, p])) ** 2),
         eq=lambda x, p: jnp.array([x @ x - 1.0]),
         ineq=lambda x, p: jnp.array([x[0] - 0.8]),
@@ -38,7 +40,7 @@ def test_hs071():
     state = jax.jit(lambda x0: alm.solve(hs071(), x0, None, jnp.ones(4), 5 * jnp.ones(4), settings))(
         jnp.array([1.0, 5.0, 5.0, 1.0])
     )
-    assert int(state.status) == alm.CONVERGED
+    assert int(state.status) == Status.CONVERGED
     assert float(state.objective) == pytest.approx(17.0140173, rel=1e-6)
     assert np.asarray(state.x) == pytest.approx([1.0, 4.7429994, 3.8211503, 1.3794082], abs=1e-5)
     assert float(state.violation) <= 1e-6
@@ -49,7 +51,7 @@ def test_hs071():
 def test_inertia_correction_grows_delta_by_the_set_factor(growth):
     """At x = 0.1 the double well x⁴ − x² curves by −1.88: the first Newton matrix needs
     δ > 1.88, and δ grows from 1e-8 by ``regularization_growth``, so it ends within that factor."""
-    functions = alm.Functions(
+    functions = NLP(
         objective=lambda x, p: x[0] ** 4 - x[0] ** 2,
         eq=lambda x, p: jnp.zeros(0),
         ineq=lambda x, p: jnp.array([x[0] - 10.0]),
@@ -57,7 +59,7 @@ def test_inertia_correction_grows_delta_by_the_set_factor(growth):
     settings = alm.Settings(max_iterations=1, regularization_growth=growth)
     state = alm.solve(functions, jnp.array([0.1]), None, jnp.array([-1e20]), jnp.array([1e20]), settings)
     needed = 2.0 - 12.0 * 0.1**2
-    assert needed * 0.99 <= float(state.regularization) < growth * needed
+    assert needed * 0.99 <= float(state.state.regularization) < growth * needed
 
 
 def test_acceptable_level_stops_a_solve_that_cannot_reach_its_tolerance():
@@ -71,18 +73,18 @@ def test_acceptable_level_stops_a_solve_that_cannot_reach_its_tolerance():
         return jax.jit(lambda x: alm.solve(hs071(), x, None, lo, hi, settings))(x0)
 
     stopped = run(tol_acceptable=1e-6, acceptable_iterations=5)
-    assert int(stopped.status) == alm.CONVERGED
-    assert int(stopped.acceptable_count) == 5 and float(stopped.kkt_error) <= 1e-6
+    assert int(stopped.status) == Status.CONVERGED
+    assert int(stopped.state.acceptable_count) == 5 and float(stopped.state.kkt_error) <= 1e-6
     assert float(stopped.objective) == pytest.approx(17.0140173, rel=1e-6)
     never = run(tol_acceptable=1e-6, acceptable_iterations=10**6)
-    assert int(never.status) == alm.ITERATION_LIMIT and int(never.iterations) == 60
+    assert int(never.status) == Status.ITERATION_LIMIT and int(never.iterations) == 60
     assert int(stopped.iterations) < 60
 
 
 def test_warm_start_from_a_neighbours_duals_saves_iterations_and_finds_the_same_solution():
     # HS071 with the equality's radius² moved from 40 to 40.1: start from the solution of 40
     def problem(radius2):
-        return alm.Functions(
+        return NLP(
             objective=lambda x, p: x[0] * x[3] * (x[0] + x[1] + x[2]) + x[2],
             eq=lambda x, p: jnp.array([(x @ x - p) / 10.0]),
             ineq=lambda x, p: jnp.array([(25.0 - jnp.prod(x)) / 10.0]),
@@ -97,12 +99,12 @@ def test_warm_start_from_a_neighbours_duals_saves_iterations_and_finds_the_same_
     cold = alm.Duals(*(jnp.asarray(a) for a in alm.cold_duals(m_eq, m_G)))
     start = jnp.array([1.0, 5.0, 5.0, 1.0])
     old = solve(start, 40.0, cold)
-    assert int(old.status) == alm.CONVERGED
+    assert int(old.status) == Status.CONVERGED
     new_cold = solve(start, 40.1, cold)
     x_only = solve(old.x, 40.1, cold)
     warm = solve(old.x, 40.1, alm.Duals(old.lam, old.z, old.penalty, jnp.asarray(1e-5)))
     for state in (new_cold, x_only, warm):
-        assert int(state.status) == alm.CONVERGED
+        assert int(state.status) == Status.CONVERGED
         assert np.asarray(state.x) == pytest.approx(np.asarray(new_cold.x), abs=1e-5)
     assert int(warm.iterations) < int(x_only.iterations)
     assert int(warm.iterations) < int(new_cold.iterations)
@@ -118,9 +120,9 @@ def test_batched_least_squares_with_a_bad_instance():
     lo, hi = jnp.full((4, 2), -1e20), jnp.full((4, 2), 1e20)
     states = jax.jit(jax.vmap(lambda x, q, a, b: alm.solve(circle(), x, q, a, b)))(x0, p, lo, hi)
     status = np.asarray(states.status)
-    assert status[2] == alm.NON_FINITE
+    assert status[2] == Status.NON_FINITE
     for k in (0, 1, 3):
-        assert status[k] == alm.CONVERGED
+        assert status[k] == Status.CONVERGED
         x = np.asarray(states.x[k])
         target = np.array([2.0, float(p[k])])
         unconstrained = target / np.linalg.norm(target)
@@ -135,16 +137,16 @@ def test_batch_equals_each_instance_alone_and_compiles_once_for_any_batch_size()
     x0 = jnp.tile(jnp.array([0.6, 0.1]), (5, 1))
     lo, hi = jnp.full((5, 2), -1e20), jnp.full((5, 2), 1e20)
     functions = circle()
-    batch = alm.solve_batch(functions, x0, p, lo, hi)
-    assert (np.asarray(batch.status) == alm.CONVERGED).all()
+    batch = solve_batch(functions, x0, p, lo, hi)
+    assert (np.asarray(batch.status) == Status.CONVERGED).all()
     alone = jax.jit(lambda x, q, a, b: alm.solve(functions, x, q, a, b))
     for k in range(5):
         assert np.array_equal(np.asarray(batch.x[k]), np.asarray(alone(x0[k], p[k], lo[k], hi[k]).x))
     vmapped = jax.vmap(lambda x, q, a, b: alm.solve(functions, x, q, a, b))(x0, p, lo, hi)
     assert np.allclose(np.asarray(batch.x), np.asarray(vmapped.x), atol=1e-10)
-    compiled = len(alm._EXECUTABLES)
-    two = alm.solve_batch(functions, x0[3:], p[3:], lo[3:], hi[3:])  # another batch size
-    assert len(alm._EXECUTABLES) == compiled  # nothing compiled
+    compiled = len(_EXECUTABLES)
+    two = solve_batch(functions, x0[3:], p[3:], lo[3:], hi[3:])  # another batch size
+    assert len(_EXECUTABLES) == compiled  # nothing compiled
     assert np.array_equal(np.asarray(two.x), np.asarray(batch.x[3:]))
 
 
@@ -158,7 +160,7 @@ def test_combined_evaluation_gives_the_same_solution_as_separate_functions():
     lo, hi = jnp.full(2, -1e20), jnp.full(2, 1e20)
     a = alm.solve(separate, jnp.array([0.5, 0.1]), 0.3, lo, hi)
     b = alm.solve(together, jnp.array([0.5, 0.1]), 0.3, lo, hi)
-    assert int(b.status) == alm.CONVERGED
+    assert int(b.status) == Status.CONVERGED
     assert np.allclose(np.asarray(a.x), np.asarray(b.x), atol=1e-12)
 
 
@@ -174,11 +176,12 @@ SHARDED_SCRIPT = textwrap.dedent(
     import jax.numpy as jnp
     import numpy as np
     import jaxlift  # noqa: F401  (float64)
-    from jaxlift.solvers import alm
+    from jaxlift.solvers import alm, batch
+    from jaxlift.solvers.nlp import NLP, Status
 
     n = 100
     w = jnp.linspace(-1.0, 1.0, n) + 0.3
-    sphere = alm.Functions(
+    sphere = NLP(
         objective=lambda x, p: jnp.sum((x - p * w) ** 2),
         eq=lambda x, p: jnp.array([x @ x - 1.0]),
         ineq=lambda x, p: jnp.array([x[-1] - 0.1]),
@@ -187,17 +190,17 @@ SHARDED_SCRIPT = textwrap.dedent(
     x0 = jnp.full((5, n), 0.05)
     lo, hi = jnp.full((5, n), -0.2), jnp.full((5, n), 1e20)
     assert len(jax.devices()) == 2
-    run = alm.compiled_batch_for(sphere, alm.Settings(), x0[:1], p[:1], lo[:1], hi[:1])  # one device
+    run = batch.compiled_batch_for(sphere, alm.Settings(), x0[:1], p[:1], lo[:1], hi[:1])  # one device
     assert run.compile_for(1) == 0 and run.compile_for(5) > 0 and run.compile_for(5) == 0
-    two = alm.solve_batch(sphere, x0, p, lo, hi)
-    one = alm.solve_batch(sphere, x0, p, lo, hi, devices=jax.devices()[:1])
+    two = batch.solve_batch(sphere, x0, p, lo, hi)
+    one = batch.solve_batch(sphere, x0, p, lo, hi, devices=jax.devices()[:1])
     alone = jax.jit(lambda x, q, a, b: alm.solve(sphere, x, q, a, b))
     alone = [alone(x0[k], p[k], lo[k], hi[k]) for k in range(5)]
-    assert (np.asarray(two.status) == alm.CONVERGED).all(), two.status
+    assert (np.asarray(two.status) == Status.CONVERGED).all(), two.status
     assert all(isinstance(a, np.ndarray) for a in jax.tree_util.tree_leaves(two))
     for name in alm.State._fields:
-        a, b = (np.asarray(getattr(s, name)) for s in (two, one))
-        c = np.stack([np.asarray(getattr(s, name)) for s in alone])
+        a, b = (np.asarray(getattr(s.state, name)) for s in (two, one))
+        c = np.stack([np.asarray(getattr(s.state, name)) for s in alone])
         assert np.array_equal(a, b, equal_nan=True) and np.array_equal(a, c, equal_nan=True), name
     print("ok", np.asarray(two.iterations).tolist())
     """
@@ -235,10 +238,11 @@ INTERRUPTED_SCRIPT = textwrap.dedent(
     import jax
     import jax.numpy as jnp
     import jaxlift  # noqa: F401  (float64)
-    from jaxlift.solvers import alm
+    from jaxlift.solvers import alm, batch
+    from jaxlift.solvers.nlp import NLP, Status
 
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # the test's stack dump, should it hang
-    circle = alm.Functions(
+    circle = NLP(
         objective=lambda x, p: jnp.sum((x - jnp.array([2.0, p])) ** 2),
         eq=lambda x, p: jnp.array([x @ x - 1.0]),
         ineq=lambda x, p: jnp.array([x[0] - 0.8]),
@@ -246,11 +250,11 @@ INTERRUPTED_SCRIPT = textwrap.dedent(
     n = 200_000
     x0, p = jnp.tile(jnp.array([0.6, 0.1]), (n, 1)), jnp.linspace(-1.0, 1.0, n)
     lo, hi = jnp.full((n, 2), -1e20), jnp.full((n, 2), 1e20)
-    alm.solve_batch(circle, x0[:2], p[:2], lo[:2], hi[:2])  # compiled for both devices
+    batch.solve_batch(circle, x0[:2], p[:2], lo[:2], hi[:2])  # compiled for both devices
     t0 = time.perf_counter()
-    alm.solve_batch(circle, x0[:200], p[:200], lo[:200], hi[:200])
+    batch.solve_batch(circle, x0[:200], p[:200], lo[:200], hi[:200])
     print("ready", (time.perf_counter() - t0) / 200 * n, flush=True)  # the whole batch's seconds
-    alm.solve_batch(circle, x0, p, lo, hi)
+    batch.solve_batch(circle, x0, p, lo, hi)
     print("finished", flush=True)
     """
 )
@@ -295,7 +299,8 @@ LOST_INTERRUPT_SCRIPT = textwrap.dedent(
     import jax
     import numpy as np
     import jaxlift  # noqa: F401
-    from jaxlift.solvers import alm
+    from jaxlift.solvers import alm, batch
+    from jaxlift.solvers.nlp import NLP, Status
 
     calls = []
 
@@ -309,7 +314,7 @@ LOST_INTERRUPT_SCRIPT = textwrap.dedent(
         return x * 2.0
 
     try:
-        alm._run_instances([executable], jax.devices()[:1], (np.arange(1000.0),))
+        batch._run_instances([executable], jax.devices()[:1], (np.arange(1000.0),))
     except KeyboardInterrupt:
         print("interrupted", len(calls), signal.getsignal(signal.SIGINT) is signal.default_int_handler)
     else:
@@ -334,7 +339,7 @@ def nearly_dependent(gap: float):
     """min ‖x − a‖² s.t. two equalities whose Jacobian rows differ by ``gap`` · (1, −1, 0)
     (σ_min/σ_max ≈ gap / 2.45, like the lifting NLP's flange rows); solution x = (1/3, 1/3, 1/3)."""
     a = jnp.array([1.0, 0.0, 0.5])
-    return a, alm.Functions(
+    return a, NLP(
         objective=lambda x, p: jnp.sum((x - a) ** 2),
         eq=lambda x, p: jnp.array([jnp.sum(x) - 1.0, jnp.sum(x) - 1.0 + gap * (x[0] - x[1])]),
         ineq=lambda x, p: jnp.zeros(0),
@@ -356,7 +361,7 @@ def maratos():
     """Powell's example of the Maratos effect: min 2(x₁² + x₂² − 1) − x₁ s.t. x₁² + x₂² = 1;
     solution (1, 0), multiplier −3/2.  From a point on the circle a full Newton step raises both
     the objective and the violation."""
-    return alm.Functions(
+    return NLP(
         objective=lambda x, p: 2.0 * (x[0] ** 2 + x[1] ** 2 - 1.0) - x[0],
         eq=lambda x, p: jnp.array([x[0] ** 2 + x[1] ** 2 - 1.0]),
         ineq=lambda x, p: jnp.zeros(0),
@@ -378,12 +383,12 @@ def test_second_order_correction_keeps_the_newton_phases_whole_steps():
         return jax.jit(lambda x0: alm.solve(functions, x0, None, lo, hi, s))(x0)
 
     plain, corrected = run(max_iterations=2, second_order_correction=False), run(max_iterations=2)
-    assert int(plain.phase) == int(corrected.phase) == 1
-    assert int(plain.halvings) >= 1 and int(corrected.halvings) == 0
+    assert int(plain.state.phase) == int(corrected.state.phase) == 1
+    assert int(plain.state.halvings) >= 1 and int(corrected.state.halvings) == 0
     assert float(corrected.violation) <= 0.2 * float(plain.violation)
 
     solved = run(max_iterations=100)
-    assert int(solved.status) == alm.CONVERGED
+    assert int(solved.status) == Status.CONVERGED
     assert np.asarray(solved.x) == pytest.approx([1.0, 0.0], abs=1e-6)
     multiplier = solved.lam + solved.penalty * functions.eq(solved.x, None)
     assert np.asarray(multiplier) == pytest.approx([-1.5], abs=1e-6)
@@ -401,14 +406,14 @@ def test_equality_scaling_solves_nearly_dependent_equalities():
     plain = _solve_from(functions, alm.Settings(equality_scaling=None, **al), jnp.zeros(3))
     forced = alm.Settings(equality_scaling=1e-8, equality_scaling_below=1.0, **al)
     scaled = _solve_from(functions, forced, jnp.zeros(3))
-    assert int(plain.status) == int(scaled.status) == alm.CONVERGED
+    assert int(plain.status) == int(scaled.status) == Status.CONVERGED
     assert float(plain.penalty) >= 1e5 and float(scaled.penalty) == alm.Settings().penalty_init
     assert np.asarray(scaled.x) == pytest.approx([1 / 3, 1 / 3, 1 / 3], abs=1e-5)  # x0 = x1, Σx = 1
     assert _dual_residual(functions, a, scaled) <= 1e-8
 
     duals = alm.Duals(scaled.lam, scaled.z, scaled.penalty, jnp.asarray(1e-8))
     warm = _solve_from(functions, forced, scaled.x, duals)
-    assert int(warm.status) == alm.CONVERGED and int(warm.iterations) <= 3
+    assert int(warm.status) == Status.CONVERGED and int(warm.iterations) <= 3
     assert np.asarray(warm.x) == pytest.approx([1 / 3, 1 / 3, 1 / 3], abs=1e-6)
     assert _dual_residual(functions, a, warm) <= 1e-8
 
@@ -422,14 +427,14 @@ def test_equality_scaling_is_decided_per_instance_by_the_conditioning_at_x0():
     x0 = jnp.array([0.2, -0.3, 0.1])
     a, ill = nearly_dependent(1e-4)
     auto = _solve_from(ill, settings, x0)
-    assert int(auto.status) == alm.CONVERGED and float(auto.penalty) == settings.penalty_init
+    assert int(auto.status) == Status.CONVERGED and float(auto.penalty) == settings.penalty_init
     assert np.asarray(auto.x) == pytest.approx([1 / 3, 1 / 3, 1 / 3], abs=1e-5)
     assert _dual_residual(ill, a, auto) <= 1e-6
     assert float(_solve_from(ill, plain, x0).penalty) > settings.penalty_init
 
     well = nearly_dependent(0.1)[1]
     one, other = (_solve_from(well, s, x0) for s in (settings, plain))
-    assert int(one.status) == alm.CONVERGED
+    assert int(one.status) == Status.CONVERGED
     for name in ("x", "lam", "z", "objective", "iterations", "penalty"):
         np.testing.assert_array_equal(np.asarray(getattr(one, name)), np.asarray(getattr(other, name)))
 
@@ -445,8 +450,8 @@ def test_newton_phase_solves_the_equalities_with_their_multipliers():
     a, functions = nearly_dependent(1e-3)
     al = _solve_from(functions, alm.Settings(max_iterations=300, newton_barrier=None), jnp.zeros(3))
     newton = _solve_from(functions, alm.Settings(max_iterations=300), jnp.zeros(3))
-    assert int(al.status) == int(newton.status) == alm.CONVERGED
-    assert int(al.phase) == 0 and int(newton.phase) == 1
+    assert int(al.status) == int(newton.status) == Status.CONVERGED
+    assert int(al.state.phase) == 0 and int(newton.state.phase) == 1
     assert int(newton.iterations) < int(al.iterations)
     assert np.asarray(newton.x) == pytest.approx([1 / 3, 1 / 3, 1 / 3], abs=1e-8)
     assert _dual_residual(functions, a, newton) <= 1e-9
@@ -454,7 +459,7 @@ def test_newton_phase_solves_the_equalities_with_their_multipliers():
 
     once = alm.Settings(max_iterations=300, newton_fallback=-1.0, newton_tries=1)
     back = _solve_from(functions, once, jnp.zeros(3))
-    assert int(back.status) == alm.CONVERGED and int(back.phase) == 2
+    assert int(back.status) == Status.CONVERGED and int(back.state.phase) == 2
     assert np.asarray(back.x) == pytest.approx([1 / 3, 1 / 3, 1 / 3], abs=1e-5)
     assert _dual_residual(functions, a, back) <= 1e-6
 

@@ -58,11 +58,12 @@ def test_ipopt_sparse_pattern_holds_every_nonzero_and_changes_nothing():
     rounding: entries that are zero by structure but sums of cancelling terms); with it IPOPT
     takes the same steps as with every entry given (the same iterations and objective)."""
     pytest.importorskip("cyipopt")
-    from jaxlift.lift import _inputs
-    from jaxlift.solvers.ipopt import _compiled, _sparsity, solve_ipopt
+    from jaxlift.lift import _inputs, _nlp
+    from jaxlift.solvers.ipopt import _compiled, _sparsity, solve_ipopt, status_label
 
-    problem, _, (params,), _, (x0,), _ = _inputs(paper_variants()[:1], SMALL)
-    fns, _ = _compiled(problem, True)
+    problem, _, (params,), _, (x0,), (bounds,) = _inputs(paper_variants()[:1], SMALL)
+    nlp = _nlp(SMALL, problem)
+    fns, _ = _compiled(nlp, True, problem.n_variables, problem.n_eq)
     m = problem.n_eq + problem.n_ineq
     jac_rows, jac_cols, hess_index = _sparsity(fns, params, x0, m, True)
     hess_rows, hess_cols = fns["hess_rows"][hess_index], fns["hess_cols"][hess_index]
@@ -79,9 +80,9 @@ def test_ipopt_sparse_pattern_holds_every_nonzero_and_changes_nothing():
         outside = H.copy()
         outside[hess_rows, hess_cols] = 0.0
         assert np.abs(outside).max() <= 1e-12 * np.abs(H).max()
-    dense = solve_ipopt(problem, params, x0, structure="dense")
-    sparse = solve_ipopt(problem, params, x0)
-    assert dense.status == sparse.status == "converged"
+    dense = solve_ipopt(nlp, params, x0, *bounds, structure="dense")
+    sparse = solve_ipopt(nlp, params, x0, *bounds)
+    assert status_label(dense) == status_label(sparse) == "converged"
     assert sparse.iterations == dense.iterations
     assert sparse.objective == pytest.approx(dense.objective, rel=1e-9)
 
@@ -129,7 +130,7 @@ def test_restarts_keep_the_better_result(solved):
 # the solved fixture's 8 tasks on 2 devices, in a fresh interpreter (the device count must be set
 # before JAX starts), then on one device in two batches of 4: one program of one instance, compiled
 # once per device (the persistent cache holds device 0's).  Before the fix in
-# jaxlift/solvers/alm.py the sharded solve hung (module docstring there)
+# jaxlift/solvers/alm.py the sharded solve hung (its module docstring)
 SHARDED_SCRIPT = textwrap.dedent(
     """
     import os, sys
@@ -142,7 +143,7 @@ SHARDED_SCRIPT = textwrap.dedent(
     import numpy as np
     from jaxlift.lift import compile_tasks, solve_tasks
     from jaxlift.problem import ProblemConfig
-    from jaxlift.solvers import alm
+    from jaxlift.solvers import batch
     from jaxlift.task import paper_variants
 
     enable_compilation_cache(Path(sys.argv[1]), min_compile_time_s=0.2)  # as conftest
@@ -150,9 +151,9 @@ SHARDED_SCRIPT = textwrap.dedent(
     assert len(jax.devices()) == 2
     tasks, config = paper_variants(), ProblemConfig(n_ctrl=6, n_time=5)
     compile_tasks(tasks[:1], config, devices=jax.devices())  # compiled for one task: one device
-    assert len({device for *_, device in alm._EXECUTABLES}) == 1
+    assert len({device for *_, device in batch._EXECUTABLES}) == 1
     two = solve_tasks(tasks, config, devices=jax.devices())  # the same run, now on both
-    used = {device for *_, device in alm._EXECUTABLES}
+    used = {device for *_, device in batch._EXECUTABLES}
     assert used == set(jax.devices()), used
     assert two[0].compile_time_s > 0  # the second device's compile, counted where it happened
     assert compile_tasks(tasks, config, devices=jax.devices()) == 0

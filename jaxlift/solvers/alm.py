@@ -1,8 +1,14 @@
 """A batched augmented-Lagrangian solver in pure JAX, with interior-point inner iterations.
 
-Solves ``min f(x)  s.t.  c(x) = 0,  g(x) <= 0,  lo <= x <= hi`` for one instance inside one
-``lax.while_loop``; solve a batch of instances (each runs its own iterations and keeps its own
-status) over one or more devices with :func:`solve_batch`.
+Solves an :class:`~jaxlift.solvers.nlp.NLP`, ``min f(x)  s.t.  c(x) = 0,  g(x) <= 0,  lo <= x <=
+hi``, for one instance inside one ``lax.while_loop`` (:func:`solve`, which returns the common
+:class:`~jaxlift.solvers.nlp.Solution`); solve a batch of instances (each runs its own iterations
+and keeps its own status) over one or more devices with
+:func:`jaxlift.solvers.batch.solve_batch`.  The loop is pure functions over a :class:`State`:
+:func:`_init`, then :func:`_step` while :func:`_running`, then :func:`_postprocess`; a step is
+:func:`_newton_direction`, :func:`_line_search` (with :func:`_second_order_correction`),
+:func:`_take_step`, :func:`_kkt_at`, :func:`_update_barrier`, :func:`_update_multipliers`,
+:func:`_refactor_equalities`, :func:`_switch_phase` and :func:`_status`.
 
 **Equalities: augmented Lagrangian.**  The inner problems minimise ``Φ = f + λᵀc + ½ρ‖c‖²``;
 once an inner problem is solved to a tolerance that follows ``‖c‖`` (an inexact ALM) ``λ ← λ +
@@ -68,17 +74,12 @@ gradient with equality multipliers ``λ + ρc``, complementarity ``s z``; scaled
 a constraint that is always active with a zero gradient (its z grows without bound) would hide
 the dual residual: the problem must not have one (:class:`jaxlift.problem.LiftProblem` has none).
 
-**Batches: one instance after another on each device.**  :func:`solve_batch` (and the ``run``
-of :func:`compiled_batch_for`) compiles :func:`solve` for *one* instance, once per problem shape
-and device — not per batch size — and hands a batch's instances to the devices as they free, one
-host thread per device.  So a batch costs the sum of its instances' iterations over the device
-count (not the batch size times the slowest one's, nor the slower half's), an instance's result
-does not depend on the batch, the device or the device count (in one process: XLA sizes its CPU
-thread pool to at least the device count, and the pool's size moves last bits;
-:func:`jaxlift.runtime.start_cpu_backend`), and no LAPACK call sees more than one instance's
-matrices.  :func:`solve` itself batches with :func:`jax.custom_batching.sequential_vmap`: under a
-user's ``vmap`` the instances are solved one after another (``lax.map``), each as it would be
-alone (up to the last bits: XLA compiles the loop's body a little differently).
+**Batches: one instance after another on each device.**  :mod:`jaxlift.solvers.batch` compiles
+:func:`solve` for *one* instance, once per problem shape and device, and hands a batch's
+instances to the devices as they free (its module docstring).  :func:`solve` itself batches with
+:func:`jax.custom_batching.sequential_vmap`: under a user's ``vmap`` the instances are solved one
+after another (``lax.map``), each as it would be alone (up to the last bits: XLA compiles the
+loop's body a little differently).
 
 Why not ``vmap`` in lockstep sharded with ``shard_map``: (1) it hung.  jaxlib's CPU LAPACK kernels
 (``potrf``, ``trsm``, ``getrf``, ...; jaxlib 0.10.2) split a batch of ≥ 2 matrices with ≳ 2·10⁵
@@ -95,7 +96,7 @@ instances to other iterates and local solutions than on one device.
 
 from __future__ import annotations
 
-import time
+import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -103,16 +104,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-CONVERGED, ITERATION_LIMIT, INFEASIBLE, NON_FINITE, RUNNING = 0, 1, 2, 3, -1
-STATUS_NAMES = {
-    CONVERGED: "converged",
-    ITERATION_LIMIT: "iteration_limit",
-    INFEASIBLE: "infeasible",
-    NON_FINITE: "non_finite",
-    RUNNING: "running",
-}
-NO_BOUND = 1e19
-DEBUG = False
+from jaxlift.solvers.nlp import NLP, NO_BOUND, Solution, Status, first_order, hessian, sizes, values
+
+# plain ints inside the traced solver
+_CONVERGED, _ITERATION_LIMIT, _INFEASIBLE = (
+    int(Status.CONVERGED),
+    int(Status.ITERATION_LIMIT),
+    int(Status.INFEASIBLE),
+)
+_NON_FINITE, _RUNNING = int(Status.NON_FINITE), int(Status.RUNNING)
 
 
 class Settings(NamedTuple):
@@ -200,7 +200,7 @@ class Settings(NamedTuple):
 
 
 class State(NamedTuple):
-    """Per-instance state; ``status`` uses the module's codes (``STATUS_NAMES``).
+    """Per-instance state; ``status``: a :class:`~jaxlift.solvers.nlp.Status` code.
 
     x: (n,) iterate.  lam: (m_eq,) equality multiplier estimates (the KKT multipliers are
     ``lam + penalty · c``).  z: (m_in + 2n,) multipliers of ``G = [g, lo − x, x − hi]`` and s
@@ -263,91 +263,46 @@ def cold_duals(m_eq: int, m_G: int, batch: tuple[int, ...] = (), dtype=np.float6
     )
 
 
-class Functions(NamedTuple):
-    """The scaled problem of one instance: each maps ``(x, params)`` to a value.
-
-    Required: ``objective``, ``eq`` (m_eq,), ``ineq`` (m_in,) — feasible when ≤ 0.  Optional,
-    for speed: ``combined`` returns ``(objective, eq, ineq, residuals or None)`` from one
-    evaluation; ``residuals`` returns ``r`` with ``objective = Σ r²``; ``linearize`` returns
-    ``(r, c, g, J_r, J_c, J_g)`` — the residual form's values and dense Jacobians;
-    ``lagrangian_hessian`` maps ``(x, sigma, lam_eq, lam_in, params)`` to
-    ``∇²(σ f + λ_eqᵀ c + λ_inᵀ g)``; ``linearize_with_parts`` returns ``(linearize(x, params),
-    parts)``, ``parts`` (a pytree) what ``lagrangian_hessian`` can reuse at the same ``x``, which
-    then takes it as a sixth argument; ``newton_matrix`` maps ``(x, sigma, lam_eq, lam_in, d,
-    params, parts)`` to that Hessian plus ``J_inᵀ diag(d) J_in`` (``parts`` None when there is no
-    ``linearize_with_parts``).  Missing ones are built with JAX autodiff (``newton_matrix`` from
-    the Hessian and the dense product).
-    """
-
-    objective: Callable
-    eq: Callable
-    ineq: Callable
-    residuals: Callable | None = None
-    combined: Callable | None = None
-    linearize: Callable | None = None
-    lagrangian_hessian: Callable | None = None
-    linearize_with_parts: Callable | None = None
-    newton_matrix: Callable | None = None
-
-
-def _values(functions: Functions, x, params):
-    """``(f, c, g)`` at ``x`` from one evaluation where possible."""
-    if functions.combined is not None:
-        f, c, g, _ = functions.combined(x, params)
-        return f, c, g
-    return functions.objective(x, params), functions.eq(x, params), functions.ineq(x, params)
-
-
-def _first_order(functions: Functions, x, params):
-    """``(f, ∇f, c, g, J_c, J_g, parts)`` at ``x``; ``parts``: what the Hessian at ``x`` can
-    reuse (:class:`Functions` ``linearize_with_parts``; else None)."""
-    if functions.linearize_with_parts is not None:
-        (r, c, g, Jr, Jc, Jg), parts = functions.linearize_with_parts(x, params)
-        return r @ r, 2.0 * Jr.T @ r, c, g, Jc, Jg, parts
-    if functions.linearize is not None:
-        r, c, g, Jr, Jc, Jg = functions.linearize(x, params)
-        return r @ r, 2.0 * Jr.T @ r, c, g, Jc, Jg, None
-    f, grad = jax.value_and_grad(functions.objective)(x, params)
-    c, Jc = functions.eq(x, params), jax.jacfwd(functions.eq)(x, params)
-    g, Jg = functions.ineq(x, params), jax.jacfwd(functions.ineq)(x, params)
-    return f, grad, c, g, Jc, Jg, None
-
-
-def _hessian(functions: Functions, x, lam_eq, lam_in, params, parts=None):
-    """∇²(f + λ_eqᵀ c + λ_inᵀ g) at ``x``; ``parts``: :func:`_first_order`'s at ``x``."""
-    if functions.lagrangian_hessian is not None:
-        if parts is not None:
-            return functions.lagrangian_hessian(x, 1.0, lam_eq, lam_in, params, parts)
-        return functions.lagrangian_hessian(x, 1.0, lam_eq, lam_in, params)
-
-    def lagrangian(y):
-        f, c, g = _values(functions, y, params)
-        return f + lam_eq @ c + lam_in @ g
-
-    return jax.hessian(lagrangian)(x)
-
-
-def _newton_matrix(functions: Functions, x, lam_eq, lam_in, d, JG, params, parts=None):
-    """∇²(f + λ_eqᵀ c + λ_inᵀ g) + J_Gᵀ diag(d) J_G at ``x`` (d (m_in + 2n,), J_G an
-    :class:`_InequalityJacobian`); ``parts``: :func:`_first_order`'s at ``x``."""
+def _newton_matrix(nlp: NLP, x, lam_eq, lam_in, d, JG, params, parts=None):
+    """∇²(f + λ_eqᵀ c + λ_inᵀ g) + J_Gᵀ diag(d) J_G (n, n) at ``x`` (d (m_in + 2n,), J_G an
+    :class:`_InequalityJacobian`); ``parts``: :func:`jaxlift.solvers.nlp.first_order`'s at ``x``."""
     m = JG.Jg.shape[0]
-    if functions.newton_matrix is not None:
-        H = functions.newton_matrix(x, 1.0, lam_eq, lam_in, d[:m], params, parts)
+    if nlp.newton_matrix is not None:
+        H = nlp.newton_matrix(x, 1.0, lam_eq, lam_in, d[:m], params, parts)
         return H + jnp.diag(JG.bound_weights(d))
-    return _hessian(functions, x, lam_eq, lam_in, params, parts) + JG.weighted_gram(d)
+    return hessian(nlp, x, lam_eq, lam_in, params, parts) + JG.weighted_gram(d)
 
 
 def _violation(c, G):
+    """max ``|c|`` and ``max(G, 0)`` (0 where both are empty)."""
     return jnp.maximum(jnp.max(jnp.abs(c), initial=0.0), jnp.max(jnp.maximum(G, 0.0), initial=0.0))
 
 
+def solution_of(state: State) -> Solution:
+    """The :class:`~jaxlift.solvers.nlp.Solution` of a final :class:`State` (``state`` kept in
+    it)."""
+    return Solution(
+        x=state.x,
+        objective=state.objective,
+        violation=state.violation,
+        iterations=state.iterations,
+        status=state.status,
+        lam=state.lam,
+        z=state.z,
+        s=state.s,
+        penalty=state.penalty,
+        barrier=state.barrier,
+        state=state,
+    )
+
+
 def solve(
-    functions: Functions, x0, params, lo, hi, settings: Settings = Settings(), duals: Duals | None = None
-) -> State:
-    """Solve one instance from ``x0`` (n,) (any point) within ``lo``, ``hi`` (n,) (beyond
-    ±``NO_BOUND``: none); ``params`` (any pytree of arrays, or None) goes to ``functions``;
-    ``duals``: where the multipliers start (:class:`Duals`; default cold).  Returns the final
-    :class:`State`.
+    nlp: NLP, x0, params, lo, hi, settings: Settings = Settings(), duals: Duals | None = None
+) -> Solution:
+    """Solve one instance of ``nlp`` from ``x0`` (n,) (any point) within ``lo``, ``hi`` (n,)
+    (beyond ±``NO_BOUND``: none); ``params`` (any pytree of arrays, or None) goes to ``nlp``'s
+    functions; ``duals``: where the multipliers start (:class:`Duals`; default cold).  Returns the
+    :class:`~jaxlift.solvers.nlp.Solution`, its ``state`` the final :class:`State`.
 
     Under ``vmap`` (leading axes: instances) the instances are solved one after another, each as
     it would be alone (module docstring)."""
@@ -356,20 +311,20 @@ def solve(
     hi = jnp.asarray(hi, x0.dtype)
     if duals is None:
         one = jax.custom_batching.sequential_vmap(
-            lambda x0, params, lo, hi: _solve(functions, x0, params, lo, hi, settings, None)
+            lambda x0, params, lo, hi: _solve(nlp, x0, params, lo, hi, settings, None)
         )
-        return one(x0, params, lo, hi)
+        return solution_of(one(x0, params, lo, hi))
     one = jax.custom_batching.sequential_vmap(
-        lambda x0, params, lo, hi, duals: _solve(functions, x0, params, lo, hi, settings, duals)
+        lambda x0, params, lo, hi, duals: _solve(nlp, x0, params, lo, hi, settings, duals)
     )
-    return one(x0, params, lo, hi, duals)
+    return solution_of(one(x0, params, lo, hi, duals))
 
 
-def dual_sizes(functions: Functions, x, params) -> tuple[int, int]:
+def dual_sizes(nlp: NLP, x, params) -> tuple[int, int]:
     """``(m_eq, m_G)``: the lengths of :class:`Duals` ``lam`` and ``z`` for one instance with
     variables like ``x`` (n,) and ``params`` (unbatched); m_G = m_in + 2n."""
-    _, c, g = jax.eval_shape(lambda x, p: _values(functions, x, p), x, params)
-    return c.shape[0], g.shape[0] + 2 * x.shape[0]
+    m_eq, m_in = sizes(nlp, x, params)
+    return m_eq, m_in + 2 * x.shape[0]
 
 
 def _bound_rows(lo, hi):
@@ -418,17 +373,18 @@ class _InequalityJacobian(NamedTuple):
         return jnp.concatenate([self.Jg, jnp.diag(self.sign[:n]), jnp.diag(self.sign[n:])])
 
 
-def _with_bounds(functions: Functions, params, lo, hi):
+def _with_bounds(nlp: NLP, params, lo, hi):
     """``(bounds, first_order)`` of one instance with bounds ``lo``, ``hi`` (n,): ``bounds`` as
     in :func:`_bound_rows` and ``first_order(x) = (f, ∇f, c, G, J_c, J_G, parts)`` with ``G =
-    [g, bounds(x)]``, J_G an :class:`_InequalityJacobian` and ``parts`` :func:`_first_order`'s."""
+    [g, bounds(x)]``, J_G an :class:`_InequalityJacobian` and ``parts``
+    :func:`jaxlift.solvers.nlp.first_order`'s."""
     bounds, sign = _bound_rows(lo, hi)
 
-    def first_order(x):
-        f, grad, c, g, Jc, Jg, parts = _first_order(functions, x, params)
+    def first_order_with_bounds(x):
+        f, grad, c, g, Jc, Jg, parts = first_order(nlp, x, params)
         return f, grad, c, jnp.concatenate([g, bounds(x)]), Jc, _InequalityJacobian(Jg, sign), parts
 
-    return bounds, first_order
+    return bounds, first_order_with_bounds
 
 
 def _forward_substitution(L, B, block: int = 32):
@@ -485,351 +441,523 @@ def _regularized_cholesky(W, delta_last, model_good, growth: float = 8.0):
     return delta, L
 
 
-def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: Duals | None) -> State:
-    """:func:`solve` of one instance: x0, lo, hi (n,) arrays of one dtype."""
-    n = x0.shape[0]
-    bounds, raw_first_order = _with_bounds(functions, params, lo, hi)
+class _Instance(NamedTuple):
+    """What every step of one instance's solve shares, fixed for the solve (closed over, not
+    carried by the loop).
 
-    # the equalities the solver works on: c̃ = L⁻¹ c (module docstring); L is carried
+    nlp, params, settings: the problem and the knobs.  n: the number of variables.  bounds: x ↦
+    G's bound rows (2n,) (:func:`_bound_rows`).  first_order: x ↦ :func:`_with_bounds`' tuple of
+    the equalities c themselves.  preconditioned: whether an equality preconditioner L is carried
+    (``Settings.equality_scaling`` set; L = I where ``scaling_on`` is False).  newton_possible:
+    whether a Newton phase can happen (``Settings.newton_barrier`` set and m_eq > 0).
+    scaling_on: () whether this instance's equalities are preconditioned (decided at x0; None when
+    not ``preconditioned``).
+    """
+
+    nlp: NLP
+    params: object
+    settings: Settings
+    n: int
+    bounds: Callable
+    first_order: Callable
+    preconditioned: bool
+    newton_possible: bool
+    scaling_on: jax.Array | None
+
+
+class _Carry(NamedTuple):
+    """The loop's carry.  state: the :class:`State`.  first: :func:`_with_bounds`' tuple at
+    ``state.x`` with the equalities in L's terms (c̃, J̃c).  kkt_multipliers: (m_eq,) the KKT
+    multipliers of c the last convergence test used.  L_eq: (m_eq, m_eq) the equality
+    preconditioner L.  (The last two None where the instance carries no L.)"""
+
+    state: State
+    first: tuple
+    kkt_multipliers: jax.Array | None = None
+    L_eq: jax.Array | None = None
+
+
+class _Direction(NamedTuple):
+    """An iteration's Newton step (:func:`_newton_direction`) and what the line search reuses.
+
+    rho: () the ρ of the matrix (ρ' in the Newton phase).  lam_shift: (m_eq,) λ + ρ c̃.  sigma,
+    r_g, r_s: (m_G,) z / s, G + s and s z − μ.  delta: () δ.  L: (n, n) the Cholesky factor of
+    ``W + ρ J̃ᵀJ̃ + δI``.  L_S: (m_eq, m_eq) that of the Schur complement (the identity outside
+    the Newton phase; None where there is no Newton phase).  dx_free: (n,) the inner problem's
+    step H⁻¹ rhs.  dx (n,), dlam (m_eq,), ds, dz (m_G,): the step.  tau: () the fraction to the
+    boundary.  alpha_p, alpha_d: () the largest steps of s and of z it allows.
+    """
+
+    rho: jax.Array
+    lam_shift: jax.Array
+    sigma: jax.Array
+    r_g: jax.Array
+    r_s: jax.Array
+    delta: jax.Array
+    L: jax.Array
+    L_S: jax.Array | None
+    dx_free: jax.Array
+    dx: jax.Array
+    dlam: jax.Array
+    ds: jax.Array
+    dz: jax.Array
+    tau: jax.Array
+    alpha_p: jax.Array
+    alpha_d: jax.Array
+
+
+class _Merit(NamedTuple):
+    """The line search's filter at the current iterate (:func:`_line_search`).
+
+    newton: () in the Newton phase.  lam, rho, mu: () / (m_eq,) the λ, ρ and μ of the barrier
+    function φ.  theta0, phi0: () θ and φ at the iterate.  slope: () φ's directional derivative
+    along the step.  small: () θ is small enough for Armijo on φ.
+    """
+
+    newton: jax.Array
+    lam: jax.Array
+    rho: jax.Array
+    mu: jax.Array
+    theta0: jax.Array
+    phi0: jax.Array
+    slope: jax.Array
+    small: jax.Array
+
+
+class _Step(NamedTuple):
+    """The step the line search took: dx (n,), dlam (m_eq,), ds, dz (m_G,) (second-order
+    corrected or not), alpha: () its length (0 when not finite), alpha_d: () the duals' length,
+    finite: () whether it was finite, tried: () the step lengths tried after the whole step."""
+
+    dx: jax.Array
+    dlam: jax.Array
+    ds: jax.Array
+    dz: jax.Array
+    alpha: jax.Array
+    alpha_d: jax.Array
+    finite: jax.Array
+    tried: jax.Array
+
+
+def _scaled(inst: _Instance, c, L):
+    """c̃ = L⁻¹ c (the identity without a preconditioner); c (m_eq,) or J_c (m_eq, n)."""
+    return jax.scipy.linalg.solve_triangular(L, c, lower=True) if inst.preconditioned else c
+
+
+def _unscaled(inst: _Instance, c_scaled, L):
+    """c = L c̃."""
+    return L @ c_scaled if inst.preconditioned else c_scaled
+
+
+def _multiplier_of_c(inst: _Instance, lam_scaled, L):
+    """The multiplier of ``c`` that one of ``c̃`` stands for: L⁻ᵀ λ̃."""
+    if not inst.preconditioned:
+        return lam_scaled
+    return jax.scipy.linalg.solve_triangular(L, lam_scaled, lower=True, trans=1)
+
+
+def _with_equalities(first, c, Jc):
+    """``first`` (:func:`_with_bounds`'s tuple) with the equalities and their Jacobian replaced."""
+    f, grad, _, G, _, JG, parts = first
+    return f, grad, c, G, Jc, JG, parts
+
+
+def _scaled_equalities(inst: _Instance, raw, L):
+    """``(c̃, J̃c)``: the equalities of ``raw`` (:func:`_with_bounds`'s tuple) and their Jacobian
+    in ``L``'s terms."""
+    return _scaled(inst, raw[2], L), _scaled(inst, raw[4], L)
+
+
+def _scale_first_order(inst: _Instance, raw, L):
+    return _with_equalities(raw, *_scaled_equalities(inst, raw, L))
+
+
+def _kkt_errors(grad, G, Jc, JG, nu, z, s, mus, eq_error):
+    """The KKT errors at each barrier value in ``mus`` (dual and complementarity scaled as IPOPT
+    does) with equality multipliers ``nu`` (of the c the solver works on) and ``eq_error`` (0, or
+    ``‖c‖∞`` where the equalities are part of the Newton system); the dual residual is computed
+    once."""
+    dual = grad + Jc.T @ nu + JG.transpose_times(z)
+    scale = jnp.maximum(100.0, jnp.mean(jnp.abs(z))) / 100.0
+    base = jnp.maximum(jnp.max(jnp.abs(dual)) / scale, jnp.max(jnp.abs(G + s)))
+    base = jnp.maximum(base, eq_error)
+    return [jnp.maximum(base, jnp.max(jnp.abs(s * z - mu)) / scale) for mu in mus]
+
+
+def _schur_factor(L, Jc):
+    """The Cholesky factor of the Schur complement ``S = J̃ H⁻¹ J̃ᵀ`` (m_eq, m_eq), H = L Lᵀ (n, n),
+    J̃ = ``Jc`` (m_eq, n) (ridged by 1e-8 of its mean diagonal where it does not factor)."""
+    A = _forward_substitution(L, Jc.T)  # L⁻¹ J̃ᵀ
+    S = A.T @ A
+    L_S = jnp.linalg.cholesky(S)
+    ridge = 1e-8 * jnp.trace(S) / S.shape[0] * jnp.eye(S.shape[0], dtype=S.dtype)
+    return jnp.where(jnp.all(jnp.isfinite(L_S)), L_S, jnp.linalg.cholesky(S + ridge))
+
+
+def _constrained(L, L_S, Jc, free, c_target):
+    """``(dx, dλ)`` solving ``[H J̃ᵀ; J̃ 0] [dx; dλ] = [rhs; −c_target]`` from the factors of H
+    (``L``) and of the Schur complement (``L_S``); ``free``: H⁻¹ rhs (n,)."""
+    dlam = jax.scipy.linalg.cho_solve((L_S, True), Jc @ free + c_target)
+    return free - jax.scipy.linalg.cho_solve((L, True), Jc.T @ dlam), dlam
+
+
+def _dual_step(JG, sigma, z, s, r_g, r_s, dx):
+    """``(ds, dz)`` (m_G,) of the primal step ``dx`` (n,), eliminated from the Newton system."""
+    JG_dx = JG.times(dx)
+    return -r_g - JG_dx, sigma * JG_dx + (z * r_g - r_s) / s
+
+
+def _max_step(tau, v, dv):
+    """The largest step in (0, 1] along ``dv`` that keeps ``v`` > 0 by the fraction ``tau``."""
+    ratio = jnp.where(dv < 0.0, -tau * v / jnp.where(dv < 0.0, dv, -1.0), jnp.inf)
+    return jnp.minimum(1.0, jnp.min(ratio))
+
+
+def _newton_direction(inst: _Instance, state: State, first, L_eq, newton) -> _Direction:
+    """The Newton step of the barrier problem at ``state`` (``first`` its :func:`_with_bounds`'
+    tuple in L's terms): of the inner problem in the augmented-Lagrangian phase, with the
+    equalities' multipliers in the Newton phase (``newton``; module docstring)."""
+    settings = inst.settings
+    f, grad, c, G, Jc, JG, parts = first
+    x, s, z, lam = state.x, state.s, state.z, state.lam
+    rho, mu = state.penalty, state.barrier
+    m_g = G.shape[0] - 2 * inst.n
+    # Newton phase: lam are the multipliers themselves (of c̃), else the AL's estimates
+    rho = jnp.where(newton, jnp.maximum(rho, settings.newton_penalty), rho)
+    lam_shift = lam + rho * c
+    sigma = z / s
+    hessian_multipliers = _multiplier_of_c(inst, jnp.where(newton, lam, lam_shift), L_eq)
+    W = _newton_matrix(inst.nlp, x, hessian_multipliers, z[:m_g], sigma, JG, inst.params, parts)
+    W = W + rho * Jc.T @ Jc
+    r_g = G + s
+    r_s = s * z - mu
+    # the same right-hand side in both phases: in the Newton phase ρ J̃ᵀ (J̃ dx + c̃) = 0,
+    # added to the first block row, augments the matrix by ρ J̃ᵀJ̃ without changing the step
+    rhs = -(grad + Jc.T @ lam_shift + JG.transpose_times(z)) - JG.transpose_times((z * r_g - r_s) / s)
+
+    # in the Newton phase IPOPT's rule throughout (δ = 0 first): its cut steps come from the
+    # curvature of c, not from a poor quadratic model
+    delta, L = _regularized_cholesky(
+        W, state.regularization, (state.halvings == 0) | newton, settings.regularization_growth
+    )
+    dx = jax.scipy.linalg.cho_solve((L, True), rhs)
+    dx_free = dx  # the step of the inner problem (the AL's), H⁻¹ rhs
+
+    def newton_branch():
+        L_S = _schur_factor(L, Jc)
+        return (L_S, *_constrained(L, L_S, Jc, dx_free, c))
+
+    if inst.newton_possible:
+        al_branch = (jnp.eye(c.shape[0], dtype=x.dtype), dx, jnp.zeros_like(c))
+        L_S, dx, dlam = jax.lax.cond(newton, newton_branch, lambda: al_branch)
+    else:
+        L_S, dlam = None, jnp.zeros_like(c)
+    ds, dz = _dual_step(JG, sigma, z, s, r_g, r_s, dx)
+    tau = jnp.maximum(settings.boundary_fraction, 1.0 - mu)
+    alpha_p = _max_step(tau, s, ds)
+    alpha_d = _max_step(tau, z, dz)
+    return _Direction(
+        rho, lam_shift, sigma, r_g, r_s, delta, L, L_S, dx_free, dx, dlam, ds, dz, tau, alpha_p, alpha_d
+    )
+
+
+def _barrier_function(merit: _Merit, f, c, s):
+    """φ: AL phase ``f + λᵀc̃ + ½ρ‖c̃‖² − μ Σ log s``, Newton phase ``f − μ Σ log s``."""
+    penalty_terms = jnp.where(merit.newton, 0.0, merit.lam @ c + 0.5 * merit.rho * (c @ c))
+    return f + penalty_terms - merit.mu * jnp.sum(jnp.log(s))
+
+
+def _infeasibility(newton, c_raw, r_g):
+    """θ: AL phase ``‖G + s‖₁``, Newton phase ``‖c‖₁ + ‖G + s‖₁``."""
+    return jnp.sum(jnp.abs(r_g)) + jnp.where(newton, jnp.sum(jnp.abs(c_raw)), 0.0)
+
+
+def _accepted(merit: _Merit, alpha, theta, phi):
+    """Whether a trial point with θ ``theta`` and φ ``phi`` at step length ``alpha`` passes the
+    filter holding only the current iterate (Armijo on φ near feasibility; in the Newton phase
+    under IPOPT's switching condition)."""
+    armijo = phi <= merit.phi0 + 1e-4 * alpha * merit.slope
+    filter_ok = (theta <= (1.0 - 1e-5) * merit.theta0) | (phi <= merit.phi0 - 1e-5 * merit.theta0)
+    switching = alpha * jnp.maximum(-merit.slope, 0.0) ** 2.3 > merit.theta0**1.1
+    ok = jnp.where(merit.small & (merit.slope < 0.0) & (switching | ~merit.newton), armijo, filter_ok)
+    theta_ok = theta <= jnp.maximum(1e4, 10.0 * merit.theta0)
+    return ok & jnp.isfinite(theta) & jnp.isfinite(phi) & theta_ok
+
+
+def _trial(inst: _Instance, state: State, L_eq, merit: _Merit, dx, ds, alpha):
+    """``(θ, φ, c̃)`` at ``x + α dx``, ``s + α ds``."""
+    xt = state.x + alpha * dx
+    ft, ct, gt = values(inst.nlp, xt, inst.params)
+    Gt = jnp.concatenate([gt, inst.bounds(xt)])
+    st = state.s + alpha * ds
+    ct_scaled = _scaled(inst, ct, L_eq)
+    return _infeasibility(merit.newton, ct, Gt + st), _barrier_function(merit, ft, ct_scaled, st), ct_scaled
+
+
+def _second_order_correction(inst: _Instance, state: State, first, L_eq, d: _Direction, merit, alpha0, c1):
+    """IPOPT's second-order correction of a rejected whole step ``alpha0`` that raised θ (c̃ at it
+    ``c1``): the same matrices, the equalities' right-hand side ``α c̃(x) + c̃(x + α dx)``, so that
+    the step follows their curvature (the Maratos effect).  Returns ``(accepted, dx, dλ, ds, dz,
+    α, φ)`` of the corrected step."""
+    c, Jc, JG = first[2], first[4], first[5]
+    # the first block row carries ρ' J̃ᵀ × the target (the augmentation): ρ' J̃ᵀ c_soc
+    c_soc = alpha0 * c + c1
+    free = d.dx_free - jax.scipy.linalg.cho_solve((d.L, True), d.rho * (Jc.T @ (c_soc - c)))
+    dx_c, dlam_c = _constrained(d.L, d.L_S, Jc, free, c_soc)
+    ds_c, dz_c = _dual_step(JG, d.sigma, state.z, state.s, d.r_g, d.r_s, dx_c)
+    alpha_c = _max_step(d.tau, state.s, ds_c)
+    theta_c, phi_c, _ = _trial(inst, state, L_eq, merit, dx_c, ds_c, alpha_c)
+    ok = _accepted(merit, alpha0, theta_c, phi_c) & jnp.all(jnp.isfinite(dx_c))
+    return ok, dx_c, dlam_c, ds_c, dz_c, alpha_c, phi_c
+
+
+def _line_search(inst: _Instance, state: State, first, L_eq, newton, d: _Direction) -> _Step:
+    """The step length: the whole step, in the Newton phase its second-order correction, then
+    halvings one after another (the last if none is acceptable), each tested by :func:`_accepted`
+    (θ and φ as :func:`_infeasibility` and :func:`_barrier_function`)."""
+    settings = inst.settings
+    f, grad, c, G, Jc, JG, parts = first
+    s, lam, mu = state.s, state.lam, state.barrier
+    theta0 = _infeasibility(newton, _unscaled(inst, c, L_eq), d.r_g)
+    merit = _Merit(newton, lam, d.rho, mu, theta0, None, None, None)
+    phi0 = _barrier_function(merit, f, c, s)
+    slope = (grad + jnp.where(newton, 0.0, 1.0) * (Jc.T @ d.lam_shift)) @ d.dx - mu * jnp.sum(d.ds / s)
+    alphas = d.alpha_p * 0.5 ** jnp.arange(settings.line_search_steps, dtype=state.x.dtype)
+    scale_theta = jnp.maximum(1.0, state.theta_init)
+    small = theta0 <= jnp.where(newton, 1e-4, 1e-6) * scale_theta
+    merit = merit._replace(phi0=phi0, slope=slope, small=small)
+
+    def search(carry):
+        k, _, _ = carry
+        theta, phi, _ = _trial(inst, state, L_eq, merit, d.dx, d.ds, alphas[k])
+        return k + 1, _accepted(merit, alphas[k], theta, phi), phi
+
+    theta1, phi1, c1 = _trial(inst, state, L_eq, merit, d.dx, d.ds, alphas[0])
+    whole = _accepted(merit, alphas[0], theta1, phi1)
+    corrected, alpha_c = jnp.asarray(False), alphas[0]
+    with_correction = inst.newton_possible and settings.second_order_correction
+    if with_correction:
+
+        def no_correction():
+            return jnp.asarray(False), d.dx, d.dlam, d.ds, d.dz, alphas[0], phi1
+
+        soc = newton & ~whole & (theta1 >= theta0) & jnp.isfinite(theta1)
+        corrected, dx_c, dlam_c, ds_c, dz_c, alpha_c, phi_c = jax.lax.cond(
+            soc,
+            lambda: _second_order_correction(inst, state, first, L_eq, d, merit, alphas[0], c1),
+            no_correction,
+        )
+    tried, _, phi_step = jax.lax.while_loop(
+        lambda carry: ~carry[1] & (carry[0] < settings.line_search_steps),
+        search,
+        (jnp.asarray(1), whole | corrected, phi1),
+    )
+    dx, dlam, ds, dz, alpha_d = d.dx, d.dlam, d.ds, d.dz, d.alpha_d
+    if with_correction:
+        dx, dlam, ds, dz = (
+            jnp.where(corrected, a, b) for a, b in ((dx_c, dx), (dlam_c, dlam), (ds_c, ds), (dz_c, dz))
+        )
+        alpha_d = jnp.where(corrected, _max_step(d.tau, state.z, dz_c), alpha_d)
+        phi_step = jnp.where(corrected, phi_c, phi_step)
+    finite = jnp.all(jnp.isfinite(dx)) & jnp.isfinite(phi_step)
+    alpha = jnp.where(finite, jnp.where(corrected, alpha_c, alphas[tried - 1]), 0.0)
+    return _Step(dx, dlam, ds, dz, alpha, alpha_d, finite, tried)
+
+
+def _take_step(inst: _Instance, state: State, L_eq, step: _Step):
+    """``(x, s, z, λ_step, raw, first)`` after ``step``: ``raw`` the new point's
+    :func:`_with_bounds` tuple, ``first`` that in L's terms; the slacks no smaller than the
+    constraints allow, the duals within IPOPT's safeguard band."""
+    x_new = state.x + step.alpha * step.dx
+    s_new = state.s + step.alpha * step.ds
+    z_new = state.z + jnp.where(step.finite, step.alpha_d, 0.0) * step.dz
+    lam_step = state.lam + step.alpha * jnp.where(step.finite, step.dlam, 0.0)
+    raw_new = inst.first_order(x_new)
+    first_new = _scale_first_order(inst, raw_new, L_eq)
+    G_n = first_new[3]
+    mu = state.barrier
+    s_new = jnp.maximum(s_new, jnp.maximum(-G_n, 1e-14))
+    z_new = jnp.clip(z_new, mu / (1e10 * s_new), 1e10 * mu / s_new)
+    return x_new, s_new, z_new, lam_step, raw_new, first_new
+
+
+def _kkt_at(inst: _Instance, state: State, L_eq, newton, lam_step, raw_new, first_new, z_new, s_new):
+    """``(error_μ, error_0, kkt_multipliers, violation)`` at the new point: the KKT errors at μ
+    and of the original problem (μ = 0; its equality multipliers are λ + ρc in the AL phase, the
+    Newton step's in the Newton phase), the multipliers of c that test used and the violation."""
+    _, grad_n, c_n, G_n, Jc_n, JG_n, _ = first_new
+    nu = jnp.where(newton, lam_step, state.lam + state.penalty * c_n)
+    eq_error = jnp.where(newton, jnp.max(jnp.abs(raw_new[2]), initial=0.0), 0.0)
+    error_mu, error_0 = _kkt_errors(grad_n, G_n, Jc_n, JG_n, nu, z_new, s_new, (state.barrier, 0.0), eq_error)
+    kkt_multipliers = _multiplier_of_c(inst, nu, L_eq)
+    return error_mu, error_0, kkt_multipliers, _violation(raw_new[2], G_n)
+
+
+def _update_barrier(settings: Settings, mu, error_mu):
+    """``(done, μ)``: whether the barrier problem is solved for μ, and μ decreased if so (the
+    Fiacco-McCormick rule)."""
+    done = error_mu <= settings.barrier_kappa * mu
+    mu_next = jnp.maximum(
+        settings.barrier_min, jnp.minimum(settings.barrier_factor * mu, mu**settings.barrier_power)
+    )
+    return done, jnp.where(done, mu_next, mu)
+
+
+def _update_multipliers(settings: Settings, state: State, newton, barrier_done, error_mu, lam_step, c_n):
+    """``(λ, ρ, ‖c̃‖ at the update, updates, updated)``: where the augmented-Lagrangian
+    subproblem is solved to a tolerance that follows ‖c̃‖ (``c_n`` at the new point), λ ← λ + ρc̃
+    and, where ‖c̃‖ did not shrink enough, ρ grows; in the Newton phase λ is the step's."""
+    rho = state.penalty
+    c_norm = jnp.max(jnp.abs(c_n), initial=0.0)
+    omega = jnp.maximum(settings.tol_stationarity, 0.1 * jnp.minimum(1.0, c_norm))
+    updated = (barrier_done | (error_mu <= omega)) & ~newton
+    lam_next = jnp.clip(state.lam + rho * c_n, -settings.multiplier_max, settings.multiplier_max)
+    grow_rho = (c_norm > settings.shrink * state.eq_violation_last) & (c_norm > settings.tol_violation)
+    rho_next = jnp.where(grow_rho, jnp.minimum(rho * settings.penalty_factor, settings.penalty_max), rho)
+    lam = jnp.where(updated, lam_next, jnp.where(newton, lam_step, state.lam))
+    rho = jnp.where(updated, rho_next, rho)
+    eq_last = jnp.where(updated, c_norm, state.eq_violation_last)
+    return lam, rho, eq_last, state.outer + updated, updated
+
+
+def _refactor_equalities(inst: _Instance, raw_new, first_new, L_eq, lam, eq_last, refactor_now):
+    """``(L, λ, first, ‖c̃‖)`` with the preconditioner refactored at the new point where
+    ``refactor_now`` (the metric follows J_c; the multipliers of c kept, λ̃ ← L_newᵀ L⁻ᵀ λ̃, and
+    ‖c̃‖ of the growth rule re-measured)."""
+
+    # only what L changes passes through the cond: its outputs are copied
+    def refactor():
+        L_new = _equality_scaling(raw_new[4], inst.settings.equality_scaling)
+        c_new, Jc_new = _scaled_equalities(inst, raw_new, L_new)
+        lam_new = L_new.T @ _multiplier_of_c(inst, lam, L_eq)
+        return L_new, lam_new, c_new, Jc_new, jnp.max(jnp.abs(c_new), initial=0.0)
+
+    L_eq, lam, c_new, Jc_new, eq_last = jax.lax.cond(
+        refactor_now, refactor, lambda: (L_eq, lam, first_new[2], first_new[4], eq_last)
+    )
+    return L_eq, lam, _with_equalities(first_new, c_new, Jc_new), eq_last
+
+
+def _switch_phase(
+    inst: _Instance, state: State, newton, lam, rho, mu, violation, delta, kkt_multipliers, L_eq, c
+):
+    """``(λ, phase)``: into the Newton phase with the KKT multipliers just tested (in the current
+    L's terms) where the switch's conditions hold; out of it when δ runs away, with λ such that λ
+    + ρc̃ (``c`` c̃ at the new point) are its multipliers."""
+    settings, phase = inst.settings, state.phase
+    if not inst.newton_possible:
+        return lam, phase
+    near = (mu <= settings.newton_barrier) & (violation <= settings.newton_violation)
+    near = near & (delta <= settings.newton_start_regularization)
+    to_newton = (phase % 2 == 0) & (phase < 2 * settings.newton_tries) & near
+    back = newton & ((delta > settings.newton_fallback) | ~jnp.all(jnp.isfinite(lam)))
+    lam_newton = L_eq.T @ kkt_multipliers if inst.preconditioned else kkt_multipliers
+    lam_back = jnp.where(jnp.all(jnp.isfinite(lam)), lam - rho * c, 0.0)
+    lam = jnp.where(to_newton, lam_newton, jnp.where(back, lam_back, lam))
+    return lam, jnp.where(to_newton | back, phase + 1, phase)
+
+
+def _status(settings: Settings, state: State, f, x, violation, error_0, rho, mu, iterations):
+    """``(status, acceptable_count)`` after an iteration: non-finite, converged (or at the
+    acceptable level for ``acceptable_iterations`` in a row), infeasible (ρ and μ at their limits,
+    still violated), at the iteration limit, or running."""
+    finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(x)) & jnp.isfinite(violation)
+    feasible = violation <= settings.tol_violation
+    acceptable = jnp.where(feasible & (error_0 <= settings.tol_acceptable), state.acceptable_count + 1, 0)
+    converged = feasible & (
+        (error_0 <= settings.tol_stationarity) | (acceptable >= settings.acceptable_iterations)
+    )
+    stuck = (
+        (rho >= settings.penalty_max) & (mu <= settings.barrier_min) & (violation > settings.tol_violation)
+    )
+    status = jnp.select(
+        [~finite, converged, stuck, iterations >= settings.max_iterations],
+        [_NON_FINITE, _CONVERGED, _INFEASIBLE, _ITERATION_LIMIT],
+        _RUNNING,
+    )
+    return status, acceptable
+
+
+def _step(inst: _Instance, carry: _Carry) -> _Carry:
+    """One iteration: the Newton direction, the line search, the new point and its KKT errors,
+    the barrier and multiplier updates, the preconditioner, the phase switch, the status."""
+    state, first, _, L_eq = carry
+    newton = state.phase % 2 == 1
+    d = _newton_direction(inst, state, first, L_eq, newton)
+    step = _line_search(inst, state, first, L_eq, newton, d)
+    x_new, s_new, z_new, lam_step, raw_new, first_new = _take_step(inst, state, L_eq, step)
+    error_mu, error_0, kkt_multipliers, violation = _kkt_at(
+        inst, state, L_eq, newton, lam_step, raw_new, first_new, z_new, s_new
+    )
+    barrier_done, mu = _update_barrier(inst.settings, state.barrier, error_mu)
+    lam, rho, eq_last, outer, updated = _update_multipliers(
+        inst.settings, state, newton, barrier_done, error_mu, lam_step, first_new[2]
+    )
+    if inst.preconditioned:
+        refactor_now = (updated | newton) & inst.scaling_on
+        L_eq, lam, first_new, eq_last = _refactor_equalities(
+            inst, raw_new, first_new, L_eq, lam, eq_last, refactor_now
+        )
+    lam, phase = _switch_phase(
+        inst, state, newton, lam, rho, mu, violation, d.delta, kkt_multipliers, L_eq, first_new[2]
+    )
+    iterations = state.iterations + 1
+    status, acceptable = _status(
+        inst.settings, state, first_new[0], x_new, violation, error_0, rho, mu, iterations
+    )
+    new_state = State(
+        x=x_new,
+        lam=lam,
+        z=z_new,
+        s=s_new,
+        penalty=rho,
+        barrier=mu,
+        objective=first_new[0],
+        violation=violation,
+        kkt_error=error_0,
+        outer=outer,
+        iterations=iterations,
+        status=status,
+        eq_violation_last=eq_last,
+        regularization=d.delta,
+        theta_init=state.theta_init,
+        acceptable_count=acceptable,
+        halvings=step.tried - 1,
+        phase=phase,
+    )
+    if inst.preconditioned:
+        return _Carry(new_state, first_new, kkt_multipliers, L_eq)
+    return _Carry(new_state, first_new)
+
+
+def _instance(nlp: NLP, x0, params, lo, hi, settings: Settings):
+    """``(instance, raw0, L0)``: the :class:`_Instance` of one solve, the first-order tuple at
+    ``x0`` and the preconditioner there (whether it is on is decided once, at x0)."""
+    bounds, raw_first_order = _with_bounds(nlp, params, lo, hi)
     raw0 = raw_first_order(x0)
     preconditioned = settings.equality_scaling is not None
     newton_possible = settings.newton_barrier is not None and raw0[2].shape[0] > 0
-    # whether this instance's equalities are preconditioned is decided once, at x0
     scaling_on = _ill_conditioned(raw0[4], settings.equality_scaling_below) if preconditioned else None
     L0 = _equality_scaling(raw0[4], settings.equality_scaling, scaling_on)
+    inst = _Instance(
+        nlp,
+        params,
+        settings,
+        x0.shape[0],
+        bounds,
+        raw_first_order,
+        preconditioned,
+        newton_possible,
+        scaling_on,
+    )
+    return inst, raw0, L0
 
-    def scaled(c, L):
-        return jax.scipy.linalg.solve_triangular(L, c, lower=True) if preconditioned else c
 
-    def unscaled(c_scaled, L):
-        return L @ c_scaled if preconditioned else c_scaled
-
-    def multiplier_of_c(lam_scaled, L):
-        """The multiplier of ``c`` that one of ``c̃`` stands for: L⁻ᵀ λ̃."""
-        if not preconditioned:
-            return lam_scaled
-        return jax.scipy.linalg.solve_triangular(L, lam_scaled, lower=True, trans=1)
-
-    def with_equalities(first, c, Jc):
-        """``first`` (:func:`_with_bounds`'s tuple) with the equalities and their Jacobian replaced."""
-        f, grad, _, G, _, JG, parts = first
-        return f, grad, c, G, Jc, JG, parts
-
-    def scaled_equalities(raw, L):
-        """``(c̃, J̃c)``: the equalities of ``raw`` (:func:`_with_bounds`'s tuple) and their Jacobian
-        in ``L``'s terms."""
-        return scaled(raw[2], L), scaled(raw[4], L)
-
-    def scale_first_order(raw, L):
-        return with_equalities(raw, *scaled_equalities(raw, L))
-
-    def kkt(grad, G, Jc, JG, nu, z, s, mus, eq_error):
-        """The KKT errors at each barrier value in ``mus`` (dual and complementarity scaled as
-        IPOPT does) with equality multipliers ``nu`` (of the c the solver works on) and
-        ``eq_error`` (0, or ``‖c‖∞`` where the equalities are part of the Newton system); the
-        dual residual is computed once."""
-        dual = grad + Jc.T @ nu + JG.transpose_times(z)
-        scale = jnp.maximum(100.0, jnp.mean(jnp.abs(z))) / 100.0
-        base = jnp.maximum(jnp.max(jnp.abs(dual)) / scale, jnp.max(jnp.abs(G + s)))
-        base = jnp.maximum(base, eq_error)
-        return [jnp.maximum(base, jnp.max(jnp.abs(s * z - mu)) / scale) for mu in mus]
-
-    def step(carry):
-        state, first = carry[:2]
-        L_eq = carry[3] if preconditioned else None
-        f, grad, c, G, Jc, JG, parts = first
-        x, s, z, lam = state.x, state.s, state.z, state.lam
-        rho, mu = state.penalty, state.barrier
-        m_g = G.shape[0] - 2 * n
-        # Newton phase: lam are the multipliers themselves (of c̃), else the AL's estimates
-        newton = state.phase % 2 == 1
-        rho = jnp.where(newton, jnp.maximum(rho, settings.newton_penalty), rho)
-        lam_shift = lam + rho * c
-        sigma = z / s
-        hessian_multipliers = multiplier_of_c(jnp.where(newton, lam, lam_shift), L_eq)
-        W = _newton_matrix(functions, x, hessian_multipliers, z[:m_g], sigma, JG, params, parts)
-        W = W + rho * Jc.T @ Jc
-        r_g = G + s
-        r_s = s * z - mu
-        # the same right-hand side in both phases: in the Newton phase ρ J̃ᵀ (J̃ dx + c̃) = 0,
-        # added to the first block row, augments the matrix by ρ J̃ᵀJ̃ without changing the step
-        rhs = -(grad + Jc.T @ lam_shift + JG.transpose_times(z)) - JG.transpose_times((z * r_g - r_s) / s)
-
-        # in the Newton phase IPOPT's rule throughout (δ = 0 first): its cut steps come from the
-        # curvature of c, not from a poor quadratic model
-        delta, L = _regularized_cholesky(
-            W, state.regularization, (state.halvings == 0) | newton, settings.regularization_growth
-        )
-        dx = jax.scipy.linalg.cho_solve((L, True), rhs)
-
-        def newton_step():
-            """The Cholesky factor of the Schur complement ``S = J̃ H⁻¹ J̃ᵀ`` (H = W + ρ J̃ᵀJ̃ + δI
-            factored as L Lᵀ), with which :func:`constrained` solves ``[H J̃ᵀ; J̃ 0] [dx; dλ] =
-            [rhs; −c̃]``."""
-            A = _forward_substitution(L, Jc.T)  # L⁻¹ J̃ᵀ
-            S = A.T @ A
-            L_S = jnp.linalg.cholesky(S)
-            ridge = 1e-8 * jnp.trace(S) / S.shape[0] * jnp.eye(S.shape[0], dtype=S.dtype)
-            L_S = jnp.where(jnp.all(jnp.isfinite(L_S)), L_S, jnp.linalg.cholesky(S + ridge))
-            return L_S
-
-        def constrained(L_S, c_target, free=None):
-            """(dx, dλ) with ``J̃ dx = −c_target`` from the factors of the Newton phase; ``free``:
-            H⁻¹ times the first block row's right-hand side (default that of ``c_target = c̃``)."""
-            free = dx_free if free is None else free
-            dlam = jax.scipy.linalg.cho_solve((L_S, True), Jc @ free + c_target)
-            return free - jax.scipy.linalg.cho_solve((L, True), Jc.T @ dlam), dlam
-
-        def newton_branch():
-            L_S = newton_step()
-            return (L_S, *constrained(L_S, c))
-
-        dx_free = dx  # the step of the inner problem (the AL's), H⁻¹ rhs
-        if newton_possible:
-            al_branch = (jnp.eye(c.shape[0], dtype=x.dtype), dx, jnp.zeros_like(c))
-            L_S, dx, dlam = jax.lax.cond(newton, newton_branch, lambda: al_branch)
-        else:
-            dlam = jnp.zeros_like(c)
-
-        def dual_step(dx):
-            JG_dx = JG.times(dx)
-            return -r_g - JG_dx, sigma * JG_dx + (z * r_g - r_s) / s
-
-        ds, dz = dual_step(dx)
-
-        tau = jnp.maximum(settings.boundary_fraction, 1.0 - mu)
-
-        def max_step(v, dv):
-            ratio = jnp.where(dv < 0.0, -tau * v / jnp.where(dv < 0.0, dv, -1.0), jnp.inf)
-            return jnp.minimum(1.0, jnp.min(ratio))
-
-        alpha_p = max_step(s, ds)
-        alpha_d = max_step(z, dz)
-
-        # line search over the halvings of the step: accept one that reduces the infeasibility
-        # θ or the barrier function φ (a filter holding only the current iterate); near
-        # feasibility φ must satisfy Armijo.  AL phase: θ = ‖G + s‖₁, φ includes the penalty;
-        # Newton phase (IPOPT's): θ = ‖c‖₁ + ‖G + s‖₁, φ = f − μ Σ log s, Armijo under IPOPT's
-        # switching condition
-        def barrier_function(f, c, s):
-            penalty_terms = jnp.where(newton, 0.0, lam @ c + 0.5 * rho * (c @ c))
-            return f + penalty_terms - mu * jnp.sum(jnp.log(s))
-
-        def infeasibility(c_raw, r_g):
-            return jnp.sum(jnp.abs(r_g)) + jnp.where(newton, jnp.sum(jnp.abs(c_raw)), 0.0)
-
-        theta0 = infeasibility(unscaled(c, L_eq), r_g)
-        phi0 = barrier_function(f, c, s)
-        slope = (grad + jnp.where(newton, 0.0, 1.0) * (Jc.T @ lam_shift)) @ dx - mu * jnp.sum(ds / s)
-        alphas = alpha_p * 0.5 ** jnp.arange(settings.line_search_steps, dtype=x.dtype)
-
-        def trial_along(dx, ds, alpha):
-            xt = x + alpha * dx
-            ft, ct, gt = _values(functions, xt, params)
-            Gt = jnp.concatenate([gt, bounds(xt)])
-            st = s + alpha * ds
-            ct_scaled = scaled(ct, L_eq)
-            return infeasibility(ct, Gt + st), barrier_function(ft, ct_scaled, st), ct_scaled
-
-        def trial(alpha):
-            return trial_along(dx, ds, alpha)[:2]
-
-        scale_theta = jnp.maximum(1.0, state.theta_init)
-        small = theta0 <= jnp.where(newton, 1e-4, 1e-6) * scale_theta
-
-        def accepted(alpha, theta, phi):
-            armijo = phi <= phi0 + 1e-4 * alpha * slope
-            filter_ok = (theta <= (1.0 - 1e-5) * theta0) | (phi <= phi0 - 1e-5 * theta0)
-            switching = alpha * jnp.maximum(-slope, 0.0) ** 2.3 > theta0**1.1
-            ok = jnp.where(small & (slope < 0.0) & (switching | ~newton), armijo, filter_ok)
-            return ok & jnp.isfinite(theta) & jnp.isfinite(phi) & (theta <= jnp.maximum(1e4, 10.0 * theta0))
-
-        def search(carry):
-            k, _, _ = carry
-            theta, phi = trial(alphas[k])
-            return k + 1, accepted(alphas[k], theta, phi), phi
-
-        # the whole step first; in the Newton phase, where it is rejected and raised θ, one
-        # second-order correction (IPOPT's): the same matrix, the equalities' right-hand side
-        # α c̃(x) + c̃(x + α dx), so that the step follows their curvature (the Maratos effect:
-        # a whole Newton step that raises both f and ‖c‖ near a solution)
-        theta1, phi1, c1 = trial_along(dx, ds, alphas[0])
-        whole = accepted(alphas[0], theta1, phi1)
-        corrected, alpha_c = jnp.asarray(False), alphas[0]
-        with_correction = newton_possible and settings.second_order_correction
-        if with_correction:
-
-            def correction():
-                # the first block row carries ρ' J̃ᵀ × the target (the augmentation): ρ' J̃ᵀ c_soc
-                c_soc = alphas[0] * c + c1
-                free = dx_free - jax.scipy.linalg.cho_solve((L, True), rho * (Jc.T @ (c_soc - c)))
-                dx_c, dlam_c = constrained(L_S, c_soc, free)
-                ds_c, dz_c = dual_step(dx_c)
-                alpha_c = max_step(s, ds_c)
-                theta_c, phi_c, _ = trial_along(dx_c, ds_c, alpha_c)
-                ok = accepted(alphas[0], theta_c, phi_c) & jnp.all(jnp.isfinite(dx_c))
-                return ok, dx_c, dlam_c, ds_c, dz_c, alpha_c, phi_c
-
-            def no_correction():
-                return jnp.asarray(False), dx, dlam, ds, dz, alphas[0], phi1
-
-            soc = newton & ~whole & (theta1 >= theta0) & jnp.isfinite(theta1)
-            corrected, dx_c, dlam_c, ds_c, dz_c, alpha_c, phi_c = jax.lax.cond(soc, correction, no_correction)
-        # then the halvings, tried one after another (the last if none is acceptable)
-        tried, _, phi_step = jax.lax.while_loop(
-            lambda carry: ~carry[1] & (carry[0] < settings.line_search_steps),
-            search,
-            (jnp.asarray(1), whole | corrected, phi1),
-        )
-        if with_correction:
-            dx, dlam, ds, dz = (
-                jnp.where(corrected, a, b) for a, b in ((dx_c, dx), (dlam_c, dlam), (ds_c, ds), (dz_c, dz))
-            )
-            alpha_d = jnp.where(corrected, max_step(z, dz_c), alpha_d)
-            phi_step = jnp.where(corrected, phi_c, phi_step)
-        finite_step = jnp.all(jnp.isfinite(dx)) & jnp.isfinite(phi_step)
-        alpha = jnp.where(finite_step, jnp.where(corrected, alpha_c, alphas[tried - 1]), 0.0)
-
-        x_new = x + alpha * dx
-        s_new = s + alpha * ds
-        z_new = z + jnp.where(finite_step, alpha_d, 0.0) * dz
-        lam_step = lam + alpha * jnp.where(finite_step, dlam, 0.0)
-        raw_new = raw_first_order(x_new)
-        first_new = scale_first_order(raw_new, L_eq)
-        f_n, grad_n, c_n, G_n, Jc_n, JG_n, _ = first_new
-        # slacks no smaller than the constraints allow; duals within IPOPT's safeguard band
-        s_new = jnp.maximum(s_new, jnp.maximum(-G_n, 1e-14))
-        z_new = jnp.clip(z_new, mu / (1e10 * s_new), 1e10 * mu / s_new)
-
-        # at μ, and the original problem's (μ = 0; its equality multipliers are λ + ρc in the AL
-        # phase, the Newton step's in the Newton phase)
-        rho = state.penalty  # the AL's ρ from here on (the Newton phase's ρ' only shaped the step)
-        nu = jnp.where(newton, lam_step, lam + rho * c_n)
-        eq_error = jnp.where(newton, jnp.max(jnp.abs(raw_new[2]), initial=0.0), 0.0)
-        error_mu, error_0 = kkt(grad_n, G_n, Jc_n, JG_n, nu, z_new, s_new, (mu, 0.0), eq_error)
-        # the KKT multipliers of c this test used (before λ and ρ are updated below)
-        kkt_multipliers = multiplier_of_c(nu, L_eq)
-        violation = _violation(raw_new[2], G_n)
-        iterations = state.iterations + 1
-
-        # the barrier problem is solved for this μ: decrease μ
-        barrier_done = error_mu <= settings.barrier_kappa * mu
-        mu_next = jnp.maximum(
-            settings.barrier_min, jnp.minimum(settings.barrier_factor * mu, mu**settings.barrier_power)
-        )
-        # the augmented-Lagrangian subproblem is solved to a tolerance that follows ‖c‖: update λ
-        # and, where ‖c‖ did not shrink enough, ρ
-        c_norm = jnp.max(jnp.abs(c_n), initial=0.0)
-        omega = jnp.maximum(settings.tol_stationarity, 0.1 * jnp.minimum(1.0, c_norm))
-        multipliers_done = (barrier_done | (error_mu <= omega)) & ~newton
-        lam_next = jnp.clip(lam + rho * c_n, -settings.multiplier_max, settings.multiplier_max)
-        grow_rho = (c_norm > settings.shrink * state.eq_violation_last) & (c_norm > settings.tol_violation)
-        rho_next = jnp.where(grow_rho, jnp.minimum(rho * settings.penalty_factor, settings.penalty_max), rho)
-        lam = jnp.where(multipliers_done, lam_next, jnp.where(newton, lam_step, lam))
-        rho = jnp.where(multipliers_done, rho_next, rho)
-        eq_last = jnp.where(multipliers_done, c_norm, state.eq_violation_last)
-        mu = jnp.where(barrier_done, mu_next, mu)
-        outer = state.outer + multipliers_done
-        if preconditioned:
-            # the metric follows J_c: refactor at the new iterate with each multiplier update,
-            # the multipliers of c kept (λ̃ ← L_newᵀ L⁻ᵀ λ̃) and ‖c̃‖ of the growth rule re-measured
-            # (only what L changes passes through the cond: its outputs are copied)
-            def refactor():
-                L_new = _equality_scaling(raw_new[4], settings.equality_scaling)
-                c_new, Jc_new = scaled_equalities(raw_new, L_new)
-                lam_new = L_new.T @ multiplier_of_c(lam, L_eq)
-                return L_new, lam_new, c_new, Jc_new, jnp.max(jnp.abs(c_new), initial=0.0)
-
-            L_eq, lam, c_new, Jc_new, eq_last = jax.lax.cond(
-                (multipliers_done | newton) & scaling_on,
-                refactor,
-                lambda: (L_eq, lam, first_new[2], first_new[4], eq_last),
-            )
-            first_new = with_equalities(first_new, c_new, Jc_new)
-        # into the Newton phase with the KKT multipliers just tested (in the current L's terms);
-        # out of it when δ runs away, with λ such that λ + ρc̃ are its multipliers
-        phase = state.phase
-        if newton_possible:
-            near = (mu <= settings.newton_barrier) & (violation <= settings.newton_violation)
-            near = near & (delta <= settings.newton_start_regularization)
-            to_newton = (phase % 2 == 0) & (phase < 2 * settings.newton_tries) & near
-            back = newton & ((delta > settings.newton_fallback) | ~jnp.all(jnp.isfinite(lam)))
-            lam_newton = L_eq.T @ kkt_multipliers if preconditioned else kkt_multipliers
-            lam_back = jnp.where(jnp.all(jnp.isfinite(lam)), lam - rho * first_new[2], 0.0)
-            lam = jnp.where(to_newton, lam_newton, jnp.where(back, lam_back, lam))
-            phase = jnp.where(to_newton | back, phase + 1, phase)
-
-        finite = jnp.isfinite(f_n) & jnp.all(jnp.isfinite(x_new)) & jnp.isfinite(violation)
-        feasible = violation <= settings.tol_violation
-        acceptable = jnp.where(feasible & (error_0 <= settings.tol_acceptable), state.acceptable_count + 1, 0)
-        converged = feasible & (
-            (error_0 <= settings.tol_stationarity) | (acceptable >= settings.acceptable_iterations)
-        )
-        stuck = (
-            (rho >= settings.penalty_max)
-            & (mu <= settings.barrier_min)
-            & (violation > settings.tol_violation)
-        )
-        status = jnp.where(
-            ~finite,
-            NON_FINITE,
-            jnp.where(
-                converged,
-                CONVERGED,
-                jnp.where(
-                    stuck,
-                    INFEASIBLE,
-                    jnp.where(iterations >= settings.max_iterations, ITERATION_LIMIT, RUNNING),
-                ),
-            ),
-        )
-        if DEBUG:  # λ, ρ, μ as updated by this iteration; dual, comp scaled as in kkt()
-            z_scale = jnp.maximum(100.0, jnp.mean(jnp.abs(z_new))) / 100.0
-            dual_n = grad_n + Jc_n.T @ nu + JG_n.transpose_times(z_new)
-            jax.debug.print(
-                "it {i} phase {ph} f {f:.6f} viol {v:.2e} kkt_mu {e:.2e} kkt {k:.2e} mu {m:.1e} rho {r:.1e} "
-                "alpha {a:.2e} alpha_d {ad:.2e} delta {d:.1e} dual {du:.1e} comp {co:.1e} slack {sl:.1e} "
-                "ceq {ce:.1e}",
-                i=iterations,
-                ph=phase,
-                f=f_n,
-                v=violation,
-                e=error_mu,
-                k=error_0,
-                m=mu,
-                r=rho,
-                a=alpha,
-                d=delta,
-                ad=jnp.where(finite_step, alpha_d, 0.0),
-                du=jnp.max(jnp.abs(dual_n)) / z_scale,
-                co=jnp.max(jnp.abs(s_new * z_new - mu)) / z_scale,
-                sl=jnp.max(jnp.abs(G_n + s_new)),
-                ce=jnp.max(jnp.abs(raw_new[2])),
-            )
-        new_state = State(
-            x=x_new,
-            lam=lam,
-            z=z_new,
-            s=s_new,
-            penalty=rho,
-            barrier=mu,
-            objective=f_n,
-            violation=violation,
-            kkt_error=error_0,
-            outer=outer,
-            iterations=iterations,
-            status=status,
-            eq_violation_last=eq_last,
-            regularization=delta,
-            theta_init=state.theta_init,
-            acceptable_count=acceptable,
-            halvings=tried - 1,
-            phase=phase,
-        )
-        return (new_state, first_new, kkt_multipliers, L_eq) if preconditioned else (new_state, first_new)
-
+def _init(inst: _Instance, x0, raw0, L0, duals: Duals | None) -> _Carry:
+    """The carry at ``x0``: cold duals, or warm from ``duals`` (:class:`Duals`)."""
+    settings = inst.settings
     f0, grad0, c0, G0, Jc0, JG0, _ = raw0
-    first0 = scale_first_order(raw0, L0)
+    first0 = _scale_first_order(inst, raw0, L0)
     if duals is None:
         zero = jnp.zeros((), x0.dtype)
         duals = Duals(jnp.zeros_like(c0), jnp.zeros_like(G0), zero, zero)
@@ -842,7 +970,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
     finite0 = finite0 & jnp.all(jnp.isfinite(x0))
     initial = State(
         x=x0,
-        lam=jnp.where(warm, L0.T @ duals.lam if preconditioned else duals.lam, 0.0),
+        lam=jnp.where(warm, L0.T @ duals.lam if inst.preconditioned else duals.lam, 0.0),
         z=z0,
         s=s0,
         penalty=jnp.where(warm, duals.penalty, settings.penalty_init).astype(x0.dtype),
@@ -852,7 +980,7 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         kkt_error=jnp.asarray(jnp.inf, x0.dtype),
         outer=jnp.asarray(0),
         iterations=jnp.asarray(0),
-        status=jnp.where(finite0, RUNNING, NON_FINITE),
+        status=jnp.where(finite0, _RUNNING, _NON_FINITE),
         eq_violation_last=jnp.asarray(jnp.inf, x0.dtype),
         regularization=jnp.asarray(0.0, x0.dtype),
         theta_init=jnp.sum(jnp.abs(G0 + s0)),
@@ -860,16 +988,33 @@ def _solve(functions: Functions, x0, params, lo, hi, settings: Settings, duals: 
         halvings=jnp.asarray(0),
         phase=jnp.asarray(0),
     )
-    carry = (initial, first0, jnp.zeros_like(c0), L0) if preconditioned else (initial, first0)
-    state, last, *extra = jax.lax.while_loop(lambda carry: carry[0].status == RUNNING, step, carry)
-    if not preconditioned:  # reported such that lam + penalty · c are the KKT multipliers
-        newton = state.phase % 2 == 1
+    if inst.preconditioned:
+        return _Carry(initial, first0, jnp.zeros_like(c0), L0)
+    return _Carry(initial, first0)
+
+
+def _running(carry: _Carry):
+    return carry.state.status == _RUNNING
+
+
+def _postprocess(inst: _Instance, carry: _Carry) -> State:
+    """The final state, ``lam`` reported for ``c`` itself such that ``lam + penalty · c`` are the
+    KKT multipliers of c the last convergence test used (an instance left unscaled returns what
+    the plain solver would)."""
+    state, last, nu, L_last = carry
+    newton = state.phase % 2 == 1
+    if not inst.preconditioned:
         return state._replace(lam=jnp.where(newton, state.lam - state.penalty * last[2], state.lam))
-    # lam for c itself, such that lam + penalty · c are the KKT multipliers of c the last
-    # convergence test used (an instance left unscaled returns what the plain solver would)
-    nu, L_last = extra
-    lam = nu - state.penalty * unscaled(last[2], L_last)
-    return state._replace(lam=jnp.where(scaling_on | (state.phase % 2 == 1), lam, state.lam))
+    lam = nu - state.penalty * _unscaled(inst, last[2], L_last)
+    return state._replace(lam=jnp.where(inst.scaling_on | newton, lam, state.lam))
+
+
+def _solve(nlp: NLP, x0, params, lo, hi, settings: Settings, duals: Duals | None) -> State:
+    """:func:`solve` of one instance: x0, lo, hi (n,) arrays of one dtype."""
+    inst, raw0, L0 = _instance(nlp, x0, params, lo, hi, settings)
+    carry = _init(inst, x0, raw0, L0, duals)
+    carry = jax.lax.while_loop(_running, functools.partial(_step, inst), carry)
+    return _postprocess(inst, carry)
 
 
 def _ill_conditioned(Jc, below: float):
@@ -893,197 +1038,3 @@ def _equality_scaling(Jc, eps: float | None, on=True):
     A = Jc @ Jc.T
     L = jnp.linalg.cholesky(A + eps * jnp.trace(A) / m * identity)
     return jnp.where(jnp.all(jnp.isfinite(L)) & on, L, identity)
-
-
-def instance_of(args, i: int):
-    """Instance ``i`` of batched ``args`` (a pytree of arrays with a leading batch axis), as
-    NumPy arrays."""
-    return jax.tree_util.tree_map(lambda a: np.asarray(a)[i], args)
-
-
-def _signature(args) -> tuple:
-    """What the compiled program of one instance like ``args`` depends on: the pytree's structure
-    and its leaves' shapes and dtypes."""
-    leaves, tree = jax.tree_util.tree_flatten(args)
-    return tree, tuple((np.shape(a), np.result_type(a).str) for a in leaves)
-
-
-_EXECUTABLES: dict = {}
-"""Compiled single-instance programs, keyed by (functions, settings, signature, device)."""
-
-
-def _compile(functions: Functions, settings: Settings, one_instance, devices) -> tuple[list, bool]:
-    """Compile :func:`solve` of one instance like ``one_instance`` (``(x0, params, lo, hi,
-    duals)``, unbatched) for each of ``devices`` not compiled for yet (into ``_EXECUTABLES``), the
-    compiles at the same time (one thread each; XLA's compiler releases the GIL); returns the
-    programs' keys, one per device, and whether any was compiled."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    def program(x0, params, lo, hi, duals):
-        return solve(functions, x0, params, lo, hi, settings, duals)
-
-    signature = _signature(one_instance)
-    keys = [(functions, settings, signature, d) for d in devices]
-    missing = [(k, d) for k, d in zip(keys, devices, strict=True) if k not in _EXECUTABLES]
-    if missing:
-        jitted = jax.jit(program)
-        lowered = [jitted.lower(*jax.device_put(one_instance, d)) for _, d in missing]
-        with ThreadPoolExecutor(len(lowered)) as pool:
-            compiled = list(pool.map(lambda low: low.compile(), lowered))
-        _EXECUTABLES.update(zip((k for k, _ in missing), compiled, strict=True))
-    return keys, bool(missing)
-
-
-def _executables(functions: Functions, settings: Settings, one_instance, devices) -> list:
-    """The compiled programs of :func:`_compile` for each of ``devices`` (compiled now where
-    missing)."""
-    keys, _ = _compile(functions, settings, one_instance, devices)
-    return [_EXECUTABLES[k] for k in keys]
-
-
-def _float_dtype(x0: np.ndarray):
-    """The dtype of the solve: ``x0``'s if floating, else float64."""
-    return x0.dtype if np.issubdtype(x0.dtype, np.floating) else np.float64
-
-
-def _batch_args(x0, params, lo, hi, duals: Duals | None, sizes: tuple[int, int]):
-    """``(x0, params, lo, hi, duals)`` as NumPy arrays with a leading batch axis; ``duals`` cold
-    (:func:`cold_duals` of ``sizes`` = :func:`dual_sizes`) where not given."""
-    x0 = np.asarray(x0)
-    dtype = _float_dtype(x0)
-    if duals is None:
-        duals = cold_duals(*sizes, batch=(x0.shape[0],), dtype=dtype)
-    else:
-        duals = Duals(*(np.asarray(a, dtype) for a in duals))
-    return (*jax.tree_util.tree_map(np.asarray, (x0, params, lo, hi)), duals)
-
-
-def _run_instances(executables: list, devices: list, args) -> State:
-    """Solve every instance of ``args`` (batched, NumPy) with the compiled single-instance
-    programs, one per device: one thread per device takes the next unsolved instance whenever its
-    device is free.  Returns the :class:`State` s stacked (NumPy, leaves (batch, ...)).
-
-    Ctrl-C stops the devices from starting new instances and raises ``KeyboardInterrupt`` once
-    the instances being solved are done.  In the main thread, under Python's own SIGINT handler,
-    the handler sets the stop itself before it raises: a ``KeyboardInterrupt`` raised while the
-    main thread runs a finalizer (a garbage collection) is lost, and the batch would run on."""
-    import signal
-    import threading
-    from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
-
-    batch = int(np.shape(args[0])[0])
-    states: list = [None] * batch
-    next_instance = iter(range(batch))
-    lock, stop, interrupted = threading.Lock(), threading.Event(), threading.Event()
-
-    def work(executable, device):
-        try:
-            while not stop.is_set():
-                with lock:
-                    i = next(next_instance, None)
-                if i is None:
-                    return
-                out = executable(*jax.device_put(instance_of(args, i), device))
-                states[i] = jax.tree_util.tree_map(np.asarray, out)  # waits for the device
-        except BaseException:
-            stop.set()  # the other devices start no new instance
-            raise
-
-    def on_interrupt(signum, frame):
-        interrupted.set()
-        stop.set()
-        raise KeyboardInterrupt
-
-    install = threading.current_thread() is threading.main_thread() and (
-        signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    )
-    previous = signal.signal(signal.SIGINT, on_interrupt) if install else None
-    pool = ThreadPoolExecutor(len(executables))
-    try:
-        pending = {pool.submit(work, e, d) for e, d in zip(executables, devices, strict=True)}
-        while pending:  # waits of 0.25 s at most: the main thread handles a Ctrl-C between them
-            done, pending = wait(pending, timeout=0.25, return_when=FIRST_EXCEPTION)
-            for future in done:
-                future.result()  # a device's error, raised here
-        if interrupted.is_set():  # its KeyboardInterrupt was lost on the way (docstring)
-            raise KeyboardInterrupt
-    except BaseException:  # e.g. Ctrl-C: wait only for the instances being solved
-        stop.set()
-        raise
-    finally:
-        pool.shutdown(wait=True)
-        if previous is not None:
-            signal.signal(signal.SIGINT, previous)
-    return jax.tree_util.tree_map(lambda *leaves: np.stack(leaves), *states)
-
-
-def _devices(devices: list, batch: int) -> list:
-    """The devices a batch of ``batch`` instances uses: ``devices``, at most one per instance."""
-    return devices[: max(1, min(len(devices), batch))]
-
-
-class CompiledBatch:
-    """The batched solve of instances of one problem shape (:func:`compiled_batch_for`): call it
-    as ``run(x0, params, lo, hi, duals=None) -> State`` (NumPy, leaves (batch, ...)) on a batch
-    of any size — x0, lo, hi (batch, n), params leaves (batch, ...), ``duals`` (:class:`Duals`,
-    leaves (batch, ...)) warm-starting some or all instances, the same program either way.  It
-    hands the instances to the devices as they free (one host thread per device, at most one
-    device per instance), so a batch costs the sum of its instances' iterations over the device
-    count, whatever their spread; each instance's result is that of :func:`solve` alone (jitted),
-    whichever device ran it.  A batch larger than any before may use devices not compiled for
-    yet: they are compiled on first use, or ahead of time by :meth:`compile_for`."""
-
-    def __init__(self, functions: Functions, settings: Settings, devices: list, sizes, one_instance):
-        self._functions, self._settings, self._every = functions, settings, devices
-        self._sizes, self._one_instance = sizes, one_instance
-
-    def compile_for(self, batch: int) -> float:
-        """Compile the programs a batch of ``batch`` instances runs (one per device it uses) that
-        are not compiled yet, the compiles at the same time; returns the seconds that took (0
-        when there was nothing to compile)."""
-        t0 = time.perf_counter()
-        used = _devices(self._every, batch)
-        _, compiled = _compile(self._functions, self._settings, self._one_instance, used)
-        return time.perf_counter() - t0 if compiled else 0.0
-
-    def __call__(self, x0, params, lo, hi, duals: Duals | None = None) -> State:
-        args = _batch_args(x0, params, lo, hi, duals, self._sizes)
-        used = _devices(self._every, int(np.shape(x0)[0]))
-        executables = _executables(self._functions, self._settings, instance_of(args, 0), used)
-        return _run_instances(executables, used, args)
-
-
-def compiled_batch_for(
-    functions: Functions, settings: Settings, x0, params, lo, hi, devices=None
-) -> CompiledBatch:
-    """Compile (ahead of time) the solve of one instance like those of this batch — x0, lo, hi
-    (batch, n), params leaves (batch, ...) — for each of ``devices`` (default all) this batch
-    uses (at most one per instance), the compiles at the same time; returns the
-    :class:`CompiledBatch` that solves batches of **any** size with instances like these.  One
-    compile per problem shape and device: the program does not depend on the batch size."""
-    every = list(devices if devices is not None else jax.local_devices())
-    x0 = np.asarray(x0)
-    first = instance_of(params, 0)
-    sizes = dual_sizes(functions, jnp.asarray(x0[0], _float_dtype(x0)), first)  # traced once, not per run
-    one_instance = instance_of(_batch_args(x0, params, lo, hi, None, sizes), 0)
-    run = CompiledBatch(functions, settings, every, sizes, one_instance)
-    run.compile_for(int(x0.shape[0]))
-    return run
-
-
-def solve_batch(
-    functions: Functions,
-    x0,
-    params,
-    lo,
-    hi,
-    settings: Settings = Settings(),
-    devices=None,
-    duals: Duals | None = None,
-) -> State:
-    """Solve a batch (leading axis of ``x0``, ``params``, ``lo``, ``hi``; x0, lo, hi (batch, n))
-    over ``devices`` (default: all local devices) as :class:`CompiledBatch` does,
-    compiling on first use per problem shape and device.  Returns the :class:`State` (NumPy,
-    leaves (batch, ...)); each instance's is that of :func:`solve` alone, whatever the device
-    count."""
-    return compiled_batch_for(functions, settings, x0, params, lo, hi, devices)(x0, params, lo, hi, duals)

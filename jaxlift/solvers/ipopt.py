@@ -1,10 +1,11 @@
 """A reference solver: the same NLP handed to IPOPT (``cyipopt``) with exact JAX derivatives.
 
-Solves ``min f(x)  s.t.  c_eq(x) = 0,  c_in(x) <= 0,  lo <= x <= hi`` for one task on the CPU,
-one instance at a time — a check on :mod:`jaxlift.solvers.alm`, not a batched solver.  The
+Solves an :class:`~jaxlift.solvers.nlp.NLP`, ``min f(x)  s.t.  c_eq(x) = 0,  c_in(x) <= 0,  lo
+<= x <= hi``, for one instance on the CPU, one at a time — a check on :mod:`jaxlift.solvers.alm`,
+not a batched solver — and returns the common :class:`~jaxlift.solvers.nlp.Solution`.  The
 objective, its gradient, the constraints ``c = [c_eq, c_in]`` (m,), their Jacobian (m, n) and the
-Lagrangian's Hessian (lower triangle) are jitted once per :class:`ProblemConfig` with the task's
-params as arguments, so tasks of one shape share the compiled functions.
+Lagrangian's Hessian (lower triangle) are jitted once per NLP object with the instance's params
+as arguments, so instances of one problem share the compiled functions.
 
 IPOPT is given the nonzero pattern of the Jacobian and of the Hessian (``structure="sparse"``,
 the default), as a user of IPOPT (or CasADi) would: its sparse linear solver then factors only
@@ -29,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxlift.errors import JaxliftError
+from jaxlift.solvers.nlp import NLP, NO_BOUND, Solution, Status, bound_rows_np, sizes, values
 
 
 def require_cyipopt(message: str) -> None:
@@ -40,76 +42,77 @@ def require_cyipopt(message: str) -> None:
         raise JaxliftError(message) from None
 
 
-NO_BOUND = 1e20
+_NO_CONSTRAINT_BOUND = 1e20  # IPOPT's "no bound" on the constraints' lower side (nlp_lower_bound_inf)
 STATUS = {
-    0: "converged",
-    1: "acceptable",
-    -1: "iteration_limit",
-    2: "infeasible",
-    -4: "time_limit",
-    -5: "time_limit",
+    0: Status.CONVERGED,
+    1: Status.ACCEPTABLE,
+    -1: Status.ITERATION_LIMIT,
+    2: Status.INFEASIBLE,
+    -4: Status.TIME_LIMIT,
+    -5: Status.TIME_LIMIT,
 }
+"""IPOPT's exit codes as :class:`~jaxlift.solvers.nlp.Status` (any other: ``Status.FAILED``)."""
 _CACHE: dict = {}
 
 
-class IpoptResult(NamedTuple):
-    """What :func:`solve_ipopt` returns (all on the scaled problem).
+class IpoptStats(NamedTuple):
+    """IPOPT's own part of a :class:`~jaxlift.solvers.nlp.Solution` (its ``state``).
 
-    x: (n_variables,) the last iterate.  status: ``"converged"``, ``"acceptable"``,
-    ``"iteration_limit"``, ``"infeasible"``, ``"time_limit"`` or ``"failed: <IPOPT's message>"``.
-    objective: scaled f(x).  iterations: IPOPT's iteration count.  solve_time_s,
-    compile_time_s: wall-clock seconds of the IPOPT run (finding the sparsity pattern included)
-    and of jitting and warming up the derivatives (0 when they came from the cache).
-    callback_time_s: the part of ``solve_time_s`` spent in the callbacks IPOPT calls (the JAX
-    functions and the copies to NumPy; the rest is IPOPT's own work and finding the pattern).
-    max_violation: max of |c_eq|, max(c_in, 0) and the bound violation at ``x``.  multipliers:
-    (m,) IPOPT's multipliers of ``c = [c_eq, c_in]`` (``∇f + Jᵀ λ − z_L + z_U = 0``);
-    bound_multipliers: (z_L, z_U), (n,) each.
+    solve_time_s, compile_time_s: wall-clock seconds of the IPOPT run (finding the sparsity
+    pattern included) and of jitting and warming up the derivatives (0 when they came from the
+    cache).  callback_time_s: the part of ``solve_time_s`` spent in the callbacks IPOPT calls
+    (the JAX functions and the copies to NumPy; the rest is IPOPT's own work and finding the
+    pattern).  code, message: IPOPT's exit status and its message.  multipliers: (m,) IPOPT's
+    multipliers of ``c = [c_eq, c_in]`` (``∇f + Jᵀ λ − z_L + z_U = 0``); bound_multipliers:
+    (z_L, z_U), (n,) each.
     """
 
-    x: np.ndarray
-    status: str
-    objective: float
-    iterations: int
     solve_time_s: float
     compile_time_s: float
-    max_violation: float
-    multipliers: np.ndarray | None = None
-    bound_multipliers: tuple[np.ndarray, np.ndarray] | None = None
-    callback_time_s: float = 0.0
+    callback_time_s: float
+    code: int
+    message: str
+    multipliers: np.ndarray
+    bound_multipliers: tuple[np.ndarray, np.ndarray]
 
 
-def _compiled(problem, hessian: bool):
-    """The jitted functions of ``(x, params)`` for ``problem``'s config, built once."""
-    key = (type(problem), problem.config, hessian)
+def status_label(solution: Solution) -> str:
+    """The text of an IPOPT solution's status: ``"converged"``, ``"acceptable"``,
+    ``"iteration_limit"``, ``"infeasible"``, ``"time_limit"`` or ``"failed: <IPOPT's message>"``."""
+    status = Status(int(solution.status))
+    return f"failed: {solution.state.message}" if status == Status.FAILED else status.label
+
+
+def _compiled(nlp: NLP, hessian: bool, n: int, m_eq: int):
+    """The jitted functions of ``(x, params)`` for ``nlp`` (n variables, m_eq equalities), built
+    once."""
+    key = (nlp, hessian, n, m_eq)
     if key in _CACHE:
         return _CACHE[key], False
-    n = problem.n_variables
     rows, cols = np.tril_indices(n)
 
     def f(x, p):
-        return problem.evaluate(x, p).objective
+        return nlp.objective(x, p)
 
     def c(x, p):
-        ev = problem.evaluate(x, p)
-        return jnp.concatenate([ev.eq, ev.ineq])
+        _, eq, ineq = values(nlp, x, p)
+        return jnp.concatenate([eq, ineq])
 
     fns = {"f": jax.jit(f), "grad": jax.jit(jax.grad(f)), "c": jax.jit(c)}
-    if hasattr(problem, "linearize"):  # the chain-rule Jacobian (jacfwd through x is ~5x slower)
+    if nlp.linearize is not None:  # the chain-rule Jacobian (jacfwd through x is ~5x slower)
 
         def jac(x, p):
-            _, _, _, _, Jc, Jg = problem.linearize(x, p)
+            _, _, _, _, Jc, Jg = nlp.linearize(x, p)
             return jnp.concatenate([Jc, Jg])
 
         fns["jac"] = jax.jit(jac)
     else:
         fns["jac"] = jax.jit(jax.jacfwd(c))
     if hessian:
-        m_eq = problem.n_eq
-        if hasattr(problem, "lagrangian_hessian"):
+        if nlp.lagrangian_hessian is not None:
 
             def hess(x, lam, sigma, p):
-                return problem.lagrangian_hessian(x, sigma, lam[:m_eq], lam[m_eq:], p)[rows, cols]
+                return nlp.lagrangian_hessian(x, sigma, lam[:m_eq], lam[m_eq:], p)[rows, cols]
 
         else:
 
@@ -198,9 +201,11 @@ class _NlpExact(_Nlp):
 
 
 def solve_ipopt(
-    problem,
+    nlp: NLP,
     params,
     x0,
+    lo,
+    hi,
     *,
     tol: float = 1e-8,
     constr_viol_tol: float = 1e-6,
@@ -210,11 +215,14 @@ def solve_ipopt(
     scaling: str = "none",
     structure: str = "sparse",
     options: dict | None = None,
-) -> IpoptResult:
-    """Solve ``problem`` (a :class:`jaxlift.problem.LiftProblem`) for one task with IPOPT.
+) -> Solution:
+    """Solve one instance of ``nlp`` with IPOPT; returns the :class:`~jaxlift.solvers.nlp.Solution`
+    (NumPy; ``lam`` IPOPT's equality multipliers, penalty 0; ``z`` those of ``G = [g, lo − x, x −
+    hi]``, 0 on a missing bound, and ``s = max(−G, 0)``; ``state`` its :class:`IpoptStats`).
 
     Args:
-        params: the task's :class:`LiftParams` (unbatched).  x0: (n_variables,) start.
+        params: the instance's params (unbatched), handed to ``nlp``'s functions.  x0: (n,)
+            start.  lo, hi: (n,) the bounds (beyond ±``NO_BOUND``: none).
         tol, constr_viol_tol, max_iter, print_level: IPOPT's options of those names.
         hessian: ``"exact"`` (JAX Hessian of the Lagrangian) or ``"limited-memory"`` (L-BFGS).
         scaling: IPOPT's ``nlp_scaling_method`` (``"none"``: the problem is already scaled, or
@@ -232,9 +240,11 @@ def solve_ipopt(
     if structure not in ("sparse", "dense"):
         raise JaxliftError(f"structure must be 'sparse' or 'dense', got {structure!r}")
     exact = hessian == "exact"
-    fns, fresh = _compiled(problem, exact)
-    n, m = problem.n_variables, problem.n_eq + problem.n_ineq
     x0 = np.asarray(x0, dtype=np.float64)
+    n = x0.shape[0]
+    m_eq, m_in = sizes(nlp, x0, params)
+    m = m_eq + m_in
+    fns, fresh = _compiled(nlp, exact, n, m_eq)
     t0 = time.perf_counter()
     warm = [fns["f"](x0, params), fns["grad"](x0, params), fns["c"](x0, params), fns["jac"](x0, params)]
     if exact:
@@ -242,16 +252,16 @@ def solve_ipopt(
     jax.block_until_ready(warm)
     compile_time = time.perf_counter() - t0 if fresh else 0.0
 
-    lo, hi = (np.asarray(b, dtype=np.float64) for b in problem.bounds(params))
-    cl = np.concatenate([np.zeros(problem.n_eq), np.full(problem.n_ineq, -NO_BOUND)])
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    cl = np.concatenate([np.zeros(m_eq), np.full(m_in, -_NO_CONSTRAINT_BOUND)])
     cu = np.zeros(m)
     t0 = time.perf_counter()  # the solve's time includes finding the pattern
     if structure == "sparse":
         pattern = _sparsity(fns, params, x0, m, exact)
     else:
         pattern = _dense_pattern(fns, n, m, exact)
-    nlp = (_NlpExact if exact else _Nlp)(fns, params, pattern)
-    solver = cyipopt.Problem(n=n, m=m, problem_obj=nlp, lb=lo, ub=hi, cl=cl, cu=cu)
+    nlp_callbacks = (_NlpExact if exact else _Nlp)(fns, params, pattern)
+    solver = cyipopt.Problem(n=n, m=m, problem_obj=nlp_callbacks, lb=lo, ub=hi, cl=cl, cu=cu)
     settings = {
         "sb": "yes",
         "tol": float(tol),
@@ -270,24 +280,37 @@ def solve_ipopt(
 
     c = np.asarray(fns["c"](x, params))
     violation = max(
-        float(np.max(np.abs(c[: problem.n_eq]))),
-        float(np.max(c[problem.n_eq :])),
+        float(np.max(np.abs(c[:m_eq]), initial=0.0)),
+        float(np.max(c[m_eq:], initial=0.0)),
         0.0,
         float(np.max(np.maximum(lo - x, x - hi))),
     )
     code = int(info["status"])
     message = info["status_msg"]
     message = message.decode() if isinstance(message, bytes) else str(message)
-    status = STATUS.get(code, f"failed: {message}")
-    return IpoptResult(
-        x=np.asarray(x),
-        status=status,
-        objective=float(fns["f"](x, params)),
-        iterations=nlp.iterations,
+    multipliers = np.asarray(info["mult_g"])
+    z_lo, z_hi = np.asarray(info["mult_x_L"]), np.asarray(info["mult_x_U"])
+    has_lo, has_hi = lo > -NO_BOUND, hi < NO_BOUND
+    G = np.concatenate([c[m_eq:], bound_rows_np(x, lo, hi)])
+    stats = IpoptStats(
         solve_time_s=solve_time,
         compile_time_s=compile_time,
-        max_violation=violation,
-        multipliers=np.asarray(info["mult_g"]),
-        bound_multipliers=(np.asarray(info["mult_x_L"]), np.asarray(info["mult_x_U"])),
-        callback_time_s=nlp.callback_s,
+        callback_time_s=nlp_callbacks.callback_s,
+        code=code,
+        message=message,
+        multipliers=multipliers,
+        bound_multipliers=(z_lo, z_hi),
+    )
+    return Solution(
+        x=np.asarray(x),
+        objective=np.asarray(float(fns["f"](x, params))),
+        violation=np.asarray(violation),
+        iterations=np.asarray(nlp_callbacks.iterations),
+        status=np.asarray(int(STATUS.get(code, Status.FAILED))),
+        lam=multipliers[:m_eq],
+        z=np.concatenate([multipliers[m_eq:], np.where(has_lo, z_lo, 0.0), np.where(has_hi, z_hi, 0.0)]),
+        s=np.maximum(-G, 0.0),
+        penalty=np.asarray(0.0),
+        barrier=np.asarray(0.0),
+        state=stats,
     )
