@@ -9,8 +9,10 @@ notebook runs as fast, and to the same bits, as ``jaxlift solve``.  What it does
 * the persistent compilation cache (:func:`enable_compilation_cache`), always — unless the
   process already names a cache directory of its own (``jax_compilation_cache_dir``);
 * where JAX's backend has not started yet: the CPU device count (``devices``), XLA's CPU flags
-  (:func:`xla_cpu_flags`) and thread pools of one thread (:func:`start_cpu_backend`), each of
-  which only acts before the backend starts;
+  (:func:`xla_cpu_flags`) and thread pools of one thread (:func:`start_cpu_backend`;
+  ``$JAXLIFT_CPU_THREADS`` for more), each of which only acts before the backend starts.
+  :func:`jaxlift.sensitivity.optimal_x` with IPOPT needs pools of 2 or more threads: as the
+  first need it asks for 2; after a solve started pools of one, it refuses in one line;
 * where it has (the user ran JAX before jaxlift's first solve): it leaves the backend as it is
   and says so once (a :class:`RuntimeSetupWarning`): solves work, but slower than the CLI's and
   not to its last bits.  To have the set-up there, call :func:`ensure` before touching JAX.
