@@ -91,12 +91,16 @@ CASES = {
         np.array([1.6146857]),
         np.array([5.5229366, 1.08787121, 0, 0, 0, 0, 0, 0, 0]),
     ),
-    # x = 1 and x = −1 at once: no solver may report success, and every point violates by ≥ 1
+    # x + y = 1 and x + y ≤ −1: no solver may report success, every point violates by ≥ 1
     "infeasible": Case(
-        NLP(objective=lambda x, p: x @ x, eq=lambda x, p: jnp.array([x[0] - 1.0, x[0] + 1.0]), ineq=_none),
-        np.array([0.3]),
-        np.full(1, -FREE),
-        np.full(1, FREE),
+        NLP(
+            objective=lambda x, p: x @ x,
+            eq=lambda x, p: jnp.array([x[0] + x[1] - 1.0]),
+            ineq=lambda x, p: jnp.array([x[0] + x[1] + 1.0]),
+        ),
+        np.array([0.3, 0.1]),
+        np.full(2, -FREE),
+        np.full(2, FREE),
         None,
         None,
         None,
@@ -118,6 +122,7 @@ def _ipopt(nlp, x0, lo, hi) -> Solution:
 
 
 SOLVERS = {"alm": _alm, "ipopt": _ipopt, "slsqp": lambda nlp, x0, lo, hi: solve_slsqp(nlp, x0, None, lo, hi)}
+DETECT_INFEASIBILITY = {"alm", "ipopt"}  # SLSQP runs to its iteration limit
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -129,6 +134,7 @@ def test_every_solver_finds_the_known_solution(solver, case):
     status = Status(int(result.status))
     if c.x is None:  # infeasible
         assert status not in (Status.CONVERGED, Status.ACCEPTABLE), status
+        assert status == Status.INFEASIBLE or solver not in DETECT_INFEASIBILITY, status
         assert float(result.violation) >= 0.99
         return
     assert status == Status.CONVERGED, status.label
