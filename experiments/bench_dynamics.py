@@ -1,4 +1,4 @@
-"""Benchmark ``jaxlift.dynamics`` inverse dynamics against Pinocchio's RNEA (issue 2).
+"""Benchmark ``jaxlift.dynamics`` inverse dynamics against Pinocchio's RNEA.
 
 For each chain (human arm, Sawyer, box), in one run and on the same states:
 

@@ -1,4 +1,4 @@
-"""Benchmark of the batched lift solver against IPOPT (issue 3).
+"""Benchmark of the batched lift solver against IPOPT.
 
 Measures, in one run on this machine: the compile time of the batched solver; the solve time of
 the paper's task after compiling; batch throughput (lifts per second) for the given batch sizes
@@ -12,7 +12,8 @@ objectives and violations are recorded beside the times.  Prints a Markdown tabl
 
     python experiments/bench_solve.py --n-ctrl 6 --n-time 5 --batches 1 8 --out experiments/results/solve.json
 
-Run it on an otherwise idle machine; the figures in experiments/README.md say which.
+Run it on an otherwise idle machine; docs/benchmarks.md, "Throughput against IPOPT", has the current
+figures with date and machine.
 """
 
 from __future__ import annotations

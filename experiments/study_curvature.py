@@ -10,7 +10,7 @@ and box control points, wrenches: shares of the squared norm).
 
     python experiments/study_curvature.py 120 300
 
-(experiments/README.md, "Second-order corrections and eigenvalue modification".)
+(Why it matters: docs/design.md, "Solving lifts"; figures: docs/benchmarks.md, "Solver studies".)
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ primal-dual interior point that takes Newton steps on the equalities too, as IPO
   minimum-norm step toward the linearised constraints (a one-step restoration); ``--z0``: start
   the inequality duals at this value (IPOPT's bound_mult_init_val) instead of μ/s.
 
-Runs (results in experiments/README.md, "A filter interior-point step"):
+Runs (outcome: docs/benchmarks.md, "Solver studies"; why not adopted: docs/design.md, "Solving lifts"):
 
     python experiments/study_filter_step.py paper --config default --dc 1e-2
     python experiments/study_filter_step.py batch --tasks 64 --soc 0    # small config, vs ALM

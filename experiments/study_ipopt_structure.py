@@ -1,4 +1,5 @@
-"""IPOPT given the nonzero pattern of the Jacobian and Hessian vs every entry (issue 3's baseline).
+"""IPOPT given the nonzero pattern of the Jacobian and Hessian vs every entry
+(the throughput comparison's baseline).
 
 ``jaxlift.solvers.ipopt.solve_ipopt`` gives IPOPT the pattern by default (``structure="sparse"``);
 before, it handed over every entry (``"dense"``).  This solves the paper's task and the first

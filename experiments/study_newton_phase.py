@@ -1,4 +1,4 @@
-"""The batched solver with and without its Newton phase on the equalities (issue 3).
+"""The batched solver with and without its Newton phase on the equalities.
 
 Solves the paper's task followed by the first ``--tasks`` − 1 of bench_solve's seeded tasks in one
 batch on 2 CPU devices, once per variant of ``alm.Settings`` (``VARIANTS``: the default, the
@@ -10,8 +10,8 @@ sum and median, the statuses, and the objectives against IPOPT's from a bench_so
     python experiments/study_newton_phase.py --tasks 65 \
         --reference experiments/results/solve_default_e11cf14.json --paper-reference 0.14703
 
-Scratch runs of the same kind chose the phase's defaults (``experiments/README.md``, "A Newton
-phase on the equalities").
+Scratch runs of the same kind chose the phase's defaults (docs/design.md, "Solving lifts";
+figures: docs/benchmarks.md, "Solver studies").
 """
 
 from __future__ import annotations

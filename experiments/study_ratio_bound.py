@@ -1,4 +1,4 @@
-"""What bounds the batched solver's throughput ratio to IPOPT (issue 3's goal: ≥ 10×).
+"""What bounds the batched solver's throughput ratio to IPOPT (the goal: ≥ 10×).
 
 IPOPT's callbacks are the same jitted JAX derivatives that the batched solver evaluates at every
 iteration, so a cheaper derivative speeds up both.  On the paper's task (default configuration,

@@ -6,7 +6,7 @@ Solves the paper's task and 7 variants (box mass 5-15 kg, goal moved) with IPOPT
 with the batched solver in one batch, and re-solves ``--restarts`` times from each task's best
 point so far (cold duals), as ``solve_tasks(..., restarts=N)`` does; prints each round's
 objective / IPOPT's per task and the batch's iterations.  A final warm-started polish (x and duals,
-μ₀ = 1e-2, ρ = 10) is printed too.  experiments/README.md, "Restarts", has a run.
+μ₀ = 1e-2, ρ = 10) is printed too.  docs/benchmarks.md, "Solver studies", has the current figure.
 """
 
 from __future__ import annotations

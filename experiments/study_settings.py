@@ -5,7 +5,7 @@ iterations per task, statuses and objective / IPOPT's, one line per settings str
 
 Each argument is keyword arguments of ``jaxlift.solvers.alm.Settings``; IPOPT is solved once
 first (its iterations are printed too).  Iterations do not depend on the machine's load.
-experiments/README.md, "After the fix: settings", has a run.
+docs/benchmarks.md, "Solver studies", has the current figure.
 """
 
 from __future__ import annotations

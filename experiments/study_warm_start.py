@@ -6,8 +6,8 @@ of a built database: iterations, statuses and objective / cold, one line per set
 
 The held-out tasks are drawn as bench_build.py draws them (``--seed 1`` gives its 16); each is
 solved cold and from its nearest stored lift's variables and duals, all in batches of 16 over 2
-CPU devices.  Iterations do not depend on the machine's load.  experiments/README.md, "Warm
-starts", has a run.
+CPU devices.  Iterations do not depend on the machine's load.  docs/benchmarks.md, "A build and
+warm starts", has the current figure.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""HDF5 databases of solved lifts: one row per lift (the layout is public; see the README).
+"""HDF5 databases of solved lifts: one row per lift (the layout is public:
+the README's table, docs/design.md "Lift databases").
 
 Writing: :func:`write_lifts` creates a file, :func:`append_lifts` adds rows.  Both write a new
 file beside the target (a copy of it, for an append) and move it into place with ``os.replace``

@@ -35,9 +35,9 @@ those units per parameter unit.
 **Where the KKT point comes from.**  The derivative is only as good as the multipliers.  IPOPT
 (:func:`solve`, tolerances :data:`TIGHT_IPOPT`) gives KKT points whose Lagrangian gradient
 vanishes to ~1e-12; the batched solver stops at a scaled KKT error of 1e-6 (its default
-``tol_stationarity``), so its lifts give derivatives good to about that.  (Before the NLP left out
-the box's identically-zero progress rows at t = 0 and T, its "converged" lifts had ‖∇ₓL‖∞ ~ 0.1:
-those rows drove z to ~1e9 and the stationarity test divides by the mean |z|.)
+``tol_stationarity``), so its lifts give derivatives good to about that.  (The NLP has no
+identically-zero row: one would drive its multiplier z without bound, and the stationarity test,
+which divides by the mean |z|, would then pass points with ‖∇ₓL‖∞ ~ 0.1.)
 ``diagnostics["dual_residual"]`` shows how close a lift is.
 
 **Well-posedness.**  With the paper's objective (human torques only, ``robot_weight = 0``) the

@@ -12,7 +12,7 @@ the default), as a user of IPOPT (or CasADi) would: its sparse linear solver the
 the nonzeros of the KKT matrix.  The pattern is found numerically, per solve: the entries that
 are nonzero at the start or at either of two random points near it (the NLP's functions are
 analytic in x, so an entry that vanishes there vanishes everywhere), with the Hessian's diagonal
-always in.  ``structure="dense"`` hands IPOPT every entry instead (what this module did before).
+always in.  ``structure="dense"`` hands IPOPT every entry instead.
 On the lifting NLP's paper configuration (8 / 11, before the speed rows) 17 % of the Jacobian's
 entries and 41 % of the Hessian's lower triangle are nonzero, and IPOPT runs 2-3× faster with
 the pattern: its sparse factorisation then skips the zeros.
