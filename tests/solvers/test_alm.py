@@ -81,6 +81,7 @@ def test_acceptable_level_stops_a_solve_that_cannot_reach_its_tolerance():
     assert int(stopped.iterations) < 60
 
 
+@pytest.mark.slow
 def test_warm_start_from_a_neighbours_duals_saves_iterations_and_finds_the_same_solution():
     # HS071 with the equality's radius² moved from 40 to 40.1: start from the solution of 40
     def problem(radius2):
@@ -210,12 +211,13 @@ SHARDED_SCRIPT = textwrap.dedent(
 def _fresh_interpreter_env() -> dict:
     """The environment of a fresh interpreter that sets its own XLA_FLAGS (the device count) and
     imports this tree's jaxlift."""
-    root = str(Path(__file__).resolve().parents[1])
+    root = str(Path(__file__).resolve().parents[2])
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
     env.pop("XLA_FLAGS", None)
     return env
 
 
+@pytest.mark.slow
 def test_sharded_solve_on_two_devices_finishes_and_equals_one_device():
     env = _fresh_interpreter_env()
     try:
@@ -260,6 +262,7 @@ INTERRUPTED_SCRIPT = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_an_interrupted_batch_stops_within_seconds():
     import signal
     import time
@@ -323,6 +326,7 @@ LOST_INTERRUPT_SCRIPT = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_a_lost_keyboard_interrupt_still_stops_the_batch():
     run = subprocess.run(
         [sys.executable, "-c", LOST_INTERRUPT_SCRIPT],
@@ -394,6 +398,7 @@ def test_second_order_correction_keeps_the_newton_phases_whole_steps():
     assert np.asarray(multiplier) == pytest.approx([-1.5], abs=1e-6)
 
 
+@pytest.mark.slow
 def test_equality_scaling_solves_nearly_dependent_equalities():
     """Rows 1e-3 apart (σ_min/σ_max ≈ 4e-4): on ``c`` the penalty has to grow to 1e5 before they
     hold; on ``L⁻¹ c`` (``equality_scaling``, forced on) ρ stays at its start, the solution is the
@@ -439,6 +444,7 @@ def test_equality_scaling_is_decided_per_instance_by_the_conditioning_at_x0():
         np.testing.assert_array_equal(np.asarray(getattr(one, name)), np.asarray(getattr(other, name)))
 
 
+@pytest.mark.slow
 def test_newton_phase_solves_the_equalities_with_their_multipliers():
     """Once μ and the violation are small the equalities' multipliers join the Newton system
     (phase 1): on nearly dependent rows (σ_min/σ_max ≈ 4e-4, not preconditioned) that reaches

@@ -26,6 +26,8 @@ from jaxlift.database import LiftDB, temporary_files
 from jaxlift.errors import JaxliftError
 from jaxlift.grid import grid_from_dict, load_grid
 
+pytestmark = pytest.mark.slow  # solves lifts or compiles the solver: not in the quick run
+
 
 @pytest.fixture(scope="module")
 def client():

@@ -17,6 +17,8 @@ from jaxlift.lift import compile_tasks, solve_tasks
 from jaxlift.problem import ProblemConfig
 from jaxlift.task import paper_variants
 
+pytestmark = pytest.mark.slow  # solves lifts or compiles the solver: not in the quick run
+
 SMALL = ProblemConfig(n_ctrl=6, n_time=5)
 
 
@@ -167,7 +169,7 @@ SHARDED_SCRIPT = textwrap.dedent(
 
 def test_sharded_solve_on_two_devices_equals_the_one_device_solve(tmp_path, solved):
     _, results = solved
-    here = Path(__file__).resolve().parent
+    here = Path(__file__).resolve().parents[1]
     path = [str(here.parent), str(here), os.environ.get("PYTHONPATH")]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, path)))
     env.pop("XLA_FLAGS", None)

@@ -5,6 +5,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 import jaxlift
 from jaxlift.runtime import XLA_CPU_FLAGS
 
@@ -160,6 +162,7 @@ print(json.dumps({
 """
 
 
+@pytest.mark.slow
 def test_a_library_entry_point_sets_the_process_up_as_the_cli():
     """A notebook that imports jaxlift and calls a library entry point (here the sensitivities'
     evaluate_quantities: a small program) gets the CLI's set-up from it, once: the compile cache,
@@ -191,6 +194,7 @@ def test_a_library_entry_point_sets_the_process_up_as_the_cli():
     assert late["x64"] and len(late["notes"]) == 1 and "JAX's backend started before" in late["notes"][0]
 
 
+@pytest.mark.slow
 def test_ensure_devices_and_a_users_own_cache(tmp_path):
     """ensure(devices=N) (the CLI's --devices) starts the backend with N CPU devices; a later
     call asking for another count is a one-line JaxliftError; a cache directory the user named

@@ -89,6 +89,7 @@ def test_objective_is_the_trapezoidal_integral_of_squared_human_torques(setup):
     assert float(np.sum(np.asarray(ev.residuals) ** 2)) == pytest.approx(float(ev.objective), rel=1e-12)
 
 
+@pytest.mark.slow
 def test_solver_functions_agree_with_evaluate(setup):
     problem, params, x0, ev = setup
     functions = problem.solver_functions()
@@ -98,6 +99,7 @@ def test_solver_functions_agree_with_evaluate(setup):
     assert float(functions.objective(x0, params)) == pytest.approx(float(f), rel=1e-12)
 
 
+@pytest.mark.slow
 def test_chain_rule_jacobians_and_hessian_match_autodiff(setup):
     """linearize's Jacobians and lagrangian_hessian against JAX autodiff of evaluate, probed in 3
     random directions V: J V by forward mode, H V by forward-over-reverse (a wrong entry shows in a
@@ -141,6 +143,7 @@ def test_chain_rule_jacobians_and_hessian_match_autodiff(setup):
     assert np.allclose(W, reference, rtol=0, atol=1e-12 * (1 + np.abs(reference).max()))
 
 
+@pytest.mark.slow
 def test_flange_equalities_are_nearly_dependent_only_on_the_default_configuration():
     """σ_min/σ_max of the equality Jacobian at the initial guess, which decides whether the
     batched solver preconditions the equalities (``alm.Settings.equality_scaling_below``): the

@@ -69,6 +69,7 @@ def test_a_family_added_by_one_declaration_gets_its_rows_offsets_and_labels(floo
     assert all(labels[i - 1].endswith("/box_front[0]") for i in floor_rows)
 
 
+@pytest.mark.slow
 def test_the_added_family_is_evaluated_and_differentiated_by_the_nlp(floored):
     problem, params, x0 = floored
     base = LiftProblem(CONFIG)
@@ -127,6 +128,7 @@ def _closed_form(q, qd, qdd, g=9.81):
     ])
 
 
+@pytest.mark.slow
 def test_a_two_link_chain_from_data_has_the_closed_form_dynamics():
     chain = chain_from_dict(_two_link_data(), source="two_link")
     assert chain.agent == Agent("two_link", ("shoulder", "elbow"), ("actuated", "actuated"))
@@ -140,6 +142,7 @@ def test_a_two_link_chain_from_data_has_the_closed_form_dynamics():
         assert np.allclose(tau, np.asarray(reference), rtol=0, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_the_nlp_builds_evaluates_and_differentiates_with_a_two_link_robot_from_data():
     chain = chain_from_dict(_two_link_data(), source="two_link")
     problem = LiftProblem(CONFIG, agents=Agents(HUMAN_ARM, chain.agent, BOX))

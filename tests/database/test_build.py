@@ -11,6 +11,8 @@ from tiny_build import TINY, run
 from jaxlift.database import LiftDB, temporary_files
 from jaxlift.grid import load_grid
 
+pytestmark = pytest.mark.slow  # solves lifts or compiles the solver: not in the quick run
+
 
 def test_killed_build_resumes_to_the_full_set(built):
     grid, out, before, (code, stdout, stderr) = built

@@ -26,7 +26,7 @@ from jaxlift.kinematics import forward_kinematics
 from jaxlift.models.pinocchio import rnea, to_pinocchio
 
 CHAINS = ["human_arm", "sawyer", "box"]
-REFERENCE = json.loads((Path(__file__).parent / "data" / "sawyer_reference_torques.json").read_text())
+REFERENCE = json.loads((Path(__file__).parents[1] / "data" / "sawyer_reference_torques.json").read_text())
 
 
 @partial(jax.jit, static_argnames=())

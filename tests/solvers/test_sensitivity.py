@@ -26,6 +26,8 @@ from jaxlift import sensitivity as sens
 from jaxlift.problem import LiftProblem, ProblemConfig, make_params
 from jaxlift.task import paper_task
 
+pytestmark = pytest.mark.slow  # solves lifts or compiles the solver: not in the quick run
+
 SMALL = ProblemConfig(n_ctrl=6, n_time=5, robot_weight=0.01, speed_limits=False, torque_margin=0.0)
 SMALL_TOML = """[problem]
 n_ctrl = 6

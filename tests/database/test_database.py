@@ -290,7 +290,7 @@ def test_a_writer_killed_at_any_moment_leaves_a_complete_file(tmp_path, tasks):
     """SIGKILL a process appending lifts one at a time, at several moments: the file always
     opens, and every lift it holds is complete and exactly what was written."""
     rng = np.random.default_rng(0)
-    tests = os.path.dirname(__file__)
+    tests = os.path.dirname(os.path.dirname(__file__))
     for attempt in range(3):
         path = tmp_path / f"db{attempt}.h5"
         script = WRITER.format(tests=tests, grid=GRID, path=str(path))
