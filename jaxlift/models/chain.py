@@ -103,13 +103,13 @@ class Chain:
 
     @property
     def free(self) -> slice:
-        """The joints the design variables move (every role but ``fixed``), as a slice."""
-        return _run(self.joint_roles, (PASSIVE, ACTUATED))
+        """The joints the design variables move (:attr:`Agent.free`), as a slice."""
+        return self.agent.free
 
     @property
     def actuated(self) -> slice:
-        """The joints whose torques count (role ``actuated``), as a slice."""
-        return _run(self.joint_roles, (ACTUATED,))
+        """The joints whose torques count (:attr:`Agent.actuated`), as a slice."""
+        return self.agent.actuated
 
     def index(self, joint_name: str) -> int:
         """Position of ``joint_name`` in the chain."""
