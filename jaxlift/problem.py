@@ -751,17 +751,23 @@ class LiftProblem(Derivatives):
             ev = self.evaluate(x, params)
             return ev.objective, ev.eq, ev.ineq, ev.residuals
 
+        # Each function jitted: a solver calls them at several places of its program (the first
+        # iterate, the step, the line search), and JAX traces a jitted function once per argument
+        # shapes, where it would trace a plain one at every call (seconds each for the Jacobians
+        # and the Hessian).  XLA inlines them when it compiles the solver's program.
         return NLP(
-            objective=lambda x, p: self.evaluate(x, p).objective,
-            eq=lambda x, p: self.evaluate(x, p).eq,
-            ineq=lambda x, p: self.evaluate(x, p).ineq,
-            residuals=lambda x, p: self.evaluate(x, p).residuals,
-            combined=combined,
-            linearize=self.linearize,
-            lagrangian_hessian=self.lagrangian_hessian,
-            linearize_with_parts=self.linearize_with_jacobians,
-            newton_matrix=lambda x, sigma, lam_eq, lam_in, d, p, parts: self.lagrangian_hessian(
-                x, sigma, lam_eq, lam_in, p, parts, ineq_weights=d
+            objective=jax.jit(lambda x, p: self.evaluate(x, p).objective),
+            eq=jax.jit(lambda x, p: self.evaluate(x, p).eq),
+            ineq=jax.jit(lambda x, p: self.evaluate(x, p).ineq),
+            residuals=jax.jit(lambda x, p: self.evaluate(x, p).residuals),
+            combined=jax.jit(combined),
+            linearize=jax.jit(self.linearize),
+            lagrangian_hessian=jax.jit(self.lagrangian_hessian),
+            linearize_with_parts=jax.jit(self.linearize_with_jacobians),
+            newton_matrix=jax.jit(
+                lambda x, sigma, lam_eq, lam_in, d, p, parts: self.lagrangian_hessian(
+                    x, sigma, lam_eq, lam_in, p, parts, ineq_weights=d
+                )
             ),
         )
 
