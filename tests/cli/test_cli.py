@@ -8,18 +8,22 @@ import sys
 import pytest
 
 import jaxlift
-from jaxlift.runtime import XLA_CPU_FLAGS
+from jaxlift.cli import main
+from jaxlift.errors import JaxliftError
+from jaxlift.runtime import XLA_CPU_FLAGS, start_cpu_backend
 
 
 def run(*args):
     return subprocess.run([sys.executable, "-m", "jaxlift.cli", *args], capture_output=True, text=True)
 
 
-def test_version_and_help():
-    out = run("--version")
-    assert out.returncode == 0 and out.stdout.strip() == f"jaxlift {jaxlift.__version__}"
-    out = run("--help")
-    assert out.returncode == 0 and "models" in out.stdout
+def test_version_and_help(capsys):
+    for flag in ("--version", "--help"):
+        with pytest.raises(SystemExit) as exit:
+            main([flag])
+        assert exit.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"jaxlift {jaxlift.__version__}\n") and "models" in out
 
 
 def test_bad_input_is_one_line_and_exit_2(tmp_path):
@@ -30,35 +34,32 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
     assert not (tmp_path / "figs").exists()
 
 
-def test_models_draws_every_model(tmp_path):
-    out = run("models", "--out", str(tmp_path))
-    assert out.returncode == 0, out.stderr
+def test_models_draws_every_model(tmp_path, capsys):
+    assert main(["models", "--out", str(tmp_path)]) == 0
     for name in ("human_arm", "human_joint_directions", "sawyer", "box", "scene"):
         for suffix in (".png", ".pdf"):
             assert (tmp_path / f"{name}{suffix}").stat().st_size > 5000
-    assert "right_j6" in out.stdout and "shoulder_flexion" in out.stdout
+    out = capsys.readouterr().out
+    assert "right_j6" in out and "shoulder_flexion" in out
 
 
-def test_solver_ipopt_without_cyipopt_is_one_line_and_exit_2(tmp_path):
+def test_solver_ipopt_without_cyipopt_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys):
     """Every command that takes ``--solver ipopt`` says in one line that the extra is missing —
     before it solves or writes anything — when cyipopt cannot be imported."""
-    blocked = (
-        "import sys; sys.modules['cyipopt'] = None; "
-        "from jaxlift.cli import main; sys.exit(main(sys.argv[1:]))"
-    )
+    monkeypatch.setitem(sys.modules, "cyipopt", None)  # `import cyipopt` raises ImportError
     out_db = tmp_path / "lifts.h5"
     for args in (
         ["paper", "--solver", "ipopt", "--out", str(tmp_path / "paper")],
         ["solve", "--paper", "--solver", "ipopt"],
         ["build-db", "--solver", "ipopt", "--out", str(out_db)],
     ):
-        out = subprocess.run([sys.executable, "-c", blocked, *args], capture_output=True, text=True)
-        assert out.returncode == 2, (args, out.stderr)
-        assert out.stderr.strip().count("\n") == 0 and "needs cyipopt" in out.stderr, out.stderr
-        assert "Traceback" not in out.stderr
+        assert main(args) == 2, args
+        err = capsys.readouterr().err
+        assert err.strip().count("\n") == 0 and "needs cyipopt" in err, err
     assert not out_db.exists() and not (tmp_path / "paper").exists()
 
 
+@pytest.mark.slow
 def test_xla_cpu_flags_only_before_jax_starts_and_never_over_a_users_flag():
     script = (
         "import json, os, jax; from jaxlift.runtime import xla_cpu_flags as s; "
@@ -101,7 +102,8 @@ print(started, names['tf_XLAEigen'], len(cores), same, start_cpu_backend(1))
 """
 
 
-def test_start_cpu_backend_sizes_the_pools_and_gives_the_cores_back():
+@pytest.mark.slow
+def test_start_cpu_backend_sizes_the_pools_and_gives_the_cores_back(monkeypatch):
     def pool(threads):
         out = subprocess.run([sys.executable, "-c", POOL_SCRIPT, threads], capture_output=True, text=True)
         started, eigen, cores, same, again = out.stdout.split()
@@ -113,13 +115,12 @@ def test_start_cpu_backend_sizes_the_pools_and_gives_the_cores_back():
     assert (started, eigen, same) == ("False", cores, "True")  # XLA's default: one per core
     if cores > 1:
         assert pool("2")[:2] == ("True", 2)
-    script = "from jaxlift.runtime import start_cpu_backend as s; s(0)"
-    code = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
-    assert code.returncode != 0 and "threads must be a positive integer, got 0" in code.stderr
-    env = {**os.environ, "JAXLIFT_CPU_THREADS": "0"}
-    script = "from jaxlift.runtime import start_cpu_backend as s; s()"
-    code = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env)
-    assert code.returncode != 0 and "JAXLIFT_CPU_THREADS must be a positive integer, got '0'" in code.stderr
+    # bad sizes are refused before anything else (so here too, where the backend runs already)
+    with pytest.raises(JaxliftError, match="^threads must be a positive integer, got 0$"):
+        start_cpu_backend(0)
+    monkeypatch.setenv("JAXLIFT_CPU_THREADS", "0")
+    with pytest.raises(JaxliftError, match="^JAXLIFT_CPU_THREADS must be a positive integer, got '0'$"):
+        start_cpu_backend()
 
 
 def test_the_library_never_imports_the_cli():

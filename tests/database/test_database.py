@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from fake_lifts import CONFIG, fake_result
 
+from jaxlift.cli import main
 from jaxlift.database import LiftDB, append_lifts, temporary_files, write_lifts
 from jaxlift.errors import JaxliftError
 from jaxlift.grid import grid_from_dict, load_grid
@@ -244,7 +245,7 @@ def test_nearest_in_a_one_lift_database(tmp_path, tasks):
 
 
 @pytest.mark.parametrize("content", [b"", b"not an hdf5 file at all", None])
-def test_bad_databases_get_one_line_errors(tmp_path, content):
+def test_bad_databases_get_one_line_errors(tmp_path, content, capsys):
     path = tmp_path / "bad.h5"
     if content is None:
         with h5py.File(path, "w") as f:
@@ -254,10 +255,9 @@ def test_bad_databases_get_one_line_errors(tmp_path, content):
     with pytest.raises(JaxliftError) as err:
         LiftDB(path)
     assert str(path) in str(err.value) and "\n" not in str(err.value)
-    run = subprocess.run(
-        [sys.executable, "-m", "jaxlift.cli", "info", str(path)], capture_output=True, text=True
-    )
-    assert run.returncode == 2 and run.stderr.count("\n") == 1 and "jaxlift: error:" in run.stderr
+    assert main(["info", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("jaxlift: error:")
 
 
 def test_truncated_database_is_refused(tmp_path, tasks):
@@ -286,6 +286,7 @@ WRITER = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_a_writer_killed_at_any_moment_leaves_a_complete_file(tmp_path, tasks):
     """SIGKILL a process appending lifts one at a time, at several moments: the file always
     opens, and every lift it holds is complete and exactly what was written."""

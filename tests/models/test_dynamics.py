@@ -94,23 +94,28 @@ def test_box_generalized_forces_are_its_newton_euler_residual(chains):
     box = chains["box"]
     rng = np.random.default_rng(3)
     size = np.array([0.3, 0.4, 0.2])
+
+    def omega(q, qd):
+        frames, dframes = jax.jvp(lambda x: forward_kinematics(box, x), (q,), (qd,))
+        W = dframes[-1, :3, :3] @ frames[-1, :3, :3].T
+        return jnp.array([W[2, 1], W[0, 2], W[1, 0]])
+
+    @jax.jit
+    def ours_and_kinematics(q, qd, qdd, wrench):
+        """τ, the frames, ω and ω̇ (ω̇ by differentiating ω along the motion)."""
+        tau = inverse_dynamics(box, q, qd, qdd, wrench=wrench)
+        w, w_dot = jax.jvp(omega, (q, qd), (qd, qdd))
+        return tau, forward_kinematics(box, q), w, w_dot
+
     for _ in range(10):
         q, qd, qdd = random_state(box, rng)
         # two grasp forces at points on the box and two couples
         forces = 60 * rng.normal(size=(2, 3))
         moments = 3 * rng.normal(size=(2, 3))
         points = (rng.uniform(-0.5, 0.5, size=(2, 3))) * size
-        tau = np.asarray(inverse_dynamics(box, q, qd, qdd, wrench=Wrench(forces, moments, points)))
-
-        def omega(q, qd):
-            frames, dframes = jax.jvp(lambda x: forward_kinematics(box, x), (q,), (qd,))
-            W = dframes[-1, :3, :3] @ frames[-1, :3, :3].T
-            return jnp.array([W[2, 1], W[0, 2], W[1, 0]])
-
-        frames = np.asarray(forward_kinematics(box, q))
+        wrench = Wrench(forces, moments, points)
+        tau, frames, w, w_dot = map(np.asarray, ours_and_kinematics(q, qd, qdd, wrench))
         R, centre = frames[-1, :3, :3], frames[-1, :3, 3]
-        w = np.asarray(omega(q, qd))
-        w_dot = np.asarray(jax.jvp(lambda x, v: omega(x, v), (q, qd), (qd, qdd))[1])
         m, inertia = box.mass[-1], R @ box.inertia[-1] @ R.T
         points_world = points @ R.T + centre
         force_residual = m * (qdd[:3] - np.array(GRAVITY)) - forces.sum(0)
@@ -160,9 +165,10 @@ def test_vmap_over_human_sizes(chains):
     stacked = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *humans)
     rng = np.random.default_rng(5)
     q, qd, qdd = random_state(humans[0], rng)
-    batched = jax.vmap(lambda c: inverse_dynamics(c, q, qd, qdd))(stacked)
+    one = jax.jit(lambda c: inverse_dynamics(c, q, qd, qdd))
+    batched = jax.jit(jax.vmap(one))(stacked)
     for k, human in enumerate(humans):
-        assert np.abs(np.asarray(batched[k]) - np.asarray(inverse_dynamics(human, q, qd, qdd))).max() <= 1e-10
+        assert np.abs(np.asarray(batched[k]) - np.asarray(one(human))).max() <= 1e-10
     assert not np.allclose(batched[0], batched[2])
 
 
@@ -193,7 +199,8 @@ def test_chunked_batch_equals_vmap(chains):
     q, qd, qdd = (np.stack(x) for x in zip(*states, strict=True))
     wrench = Wrench(rng.normal(size=(37, 3)), rng.normal(size=(37, 3)), rng.normal(size=(37, 3)))
     chunked = inverse_dynamics_batch(chain, q, qd, qdd, wrench=wrench, chunk_size=8)
-    vmapped = jax.vmap(lambda a, b, c, w: inverse_dynamics(chain, a, b, c, wrench=w))(q, qd, qdd, wrench)
+    one = jax.vmap(lambda a, b, c, w: inverse_dynamics(chain, a, b, c, wrench=w))
+    vmapped = jax.jit(one)(q, qd, qdd, wrench)
     assert np.abs(np.asarray(chunked) - np.asarray(vmapped)).max() <= 1e-10
     assert chunked.shape == (37, chain.n)
 
@@ -208,12 +215,19 @@ def test_weighted_inverse_dynamics_and_frames(chains, name):
     g = np.array(GRAVITY) + rng.normal(size=3)
     two = [random_wrench(rng) for _ in range(2)]
     wrenches = [None, Wrench(*two[0]), Wrench(*(np.stack(parts) for parts in zip(*two, strict=True)))]
+
+    @jax.jit
+    def three_ways(q, qd, qdd, y, wrench):
+        return (
+            inverse_dynamics_with_frames(chain, q, qd, qdd, gravity=g, wrench=wrench),
+            weighted_inverse_dynamics(chain, q, qd, qdd, y, gravity=g, wrench=wrench),
+            inverse_dynamics(chain, q, qd, qdd, gravity=g, wrench=wrench),
+        )
+
     for wrench in wrenches:
         q, qd, qdd = random_state(chain, rng)
         y = rng.normal(size=chain.n)
-        tau, frames = inverse_dynamics_with_frames(chain, q, qd, qdd, gravity=g, wrench=wrench)
-        power, frames_w = weighted_inverse_dynamics(chain, q, qd, qdd, y, gravity=g, wrench=wrench)
-        plain = inverse_dynamics(chain, q, qd, qdd, gravity=g, wrench=wrench)
+        (tau, frames), (power, frames_w), plain = three_ways(q, qd, qdd, y, wrench)
         assert np.allclose(tau, plain, rtol=0, atol=1e-12)
         assert float(power) == pytest.approx(float(y @ np.asarray(tau)), rel=1e-12, abs=1e-10)
         reference = np.asarray(forward_kinematics(chain, q))
