@@ -1,9 +1,10 @@
-# jaxlift: `make demo` runs the main job (default database + the paper's lift), `make test` the tests. Both build .venv from nothing.
+# jaxlift: `make demo` runs the main job (default database + the paper's lift), `make test` the tests
+# (all but those marked slow; `make test-all` every test). Each builds .venv from nothing.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test lint bench figures clean
+.PHONY: demo test test-all lint bench figures clean
 
 $(BIN)/activate:
 	@echo "== making the virtual environment $(VENV)"
@@ -23,7 +24,11 @@ demo: $(VENV)/.installed
 	$(BIN)/jaxlift models --out figures
 
 test: $(VENV)/.installed
-	@echo "== running the tests on two pytest-xdist workers"
+	@echo "== running the tests not marked slow on two pytest-xdist workers (every test: make test-all)"
+	$(BIN)/python -m pytest -n 2 --dist loadfile --no-loadscope-reorder -m "not slow"
+
+test-all: $(VENV)/.installed
+	@echo "== running every test on two pytest-xdist workers (about 25 minutes on 2 cores)"
 	$(BIN)/python -m pytest -n 2 --dist loadfile --no-loadscope-reorder
 
 lint: $(VENV)/.installed
