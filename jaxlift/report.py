@@ -105,16 +105,182 @@ def paper_claims(lift) -> list[Claim]:
             holds=ranked[0] == "shoulder_flexion",
         )
     )
+    claims += _trend_claims(lift, params)
     return claims
 
 
-def write_report(lift, path: str | Path, figures: list[Path] | None = None) -> Path:
-    """A Markdown reproduction report of ``lift`` (the paper's task, normally) at ``path``."""
-    path = Path(path)
-    problem = LiftProblem(lift.config)
-    counts = problem.counts()
-    claims = paper_claims(lift)
+def _correlation(a: np.ndarray, b: np.ndarray) -> float:
+    """Pearson's r of two profiles over the time points (0 where either is constant)."""
+    a, b = a - a.mean(), b - b.mean()
+    norm = np.linalg.norm(a) * np.linalg.norm(b)
+    return float(a @ b / norm) if norm > 0 else 0.0
+
+
+TREND_R = 0.7
+"""Profiles "have similar trends" where Pearson's r between them is at least this."""
+STILL_DEG = 1.0
+"""A robot joint that moves less than this over the lift (deg) has no trend to compare."""
+
+
+def _trend_claims(lift, params) -> list[Claim]:
+    """The paper's claims on the shape of the motion: the box's start and end not symmetric, the
+    human's shoulder- and elbow-flexion angles alike in trend, and every robot joint's too."""
     task = lift.task
+    offset = np.hypot(*(np.asarray(task.box_goal)[:2] - np.asarray(task.box_start)[:2]))
+    claims = [
+        Claim(
+            claim="the box's start and end are not symmetric (the given goal)",
+            criterion="the goal is not the start raised straight up: horizontal offset ≥ 1 cm",
+            ours=f"horizontal offset {100 * offset:.1f} cm, rise {100 * (task.box_goal[2] - task.box_start[2]):.1f} cm",
+            holds=bool(offset >= 0.01),
+        )
+    ]
+    names = list(params.human.joint_names)
+    shoulder = lift.human_q[:, names.index("shoulder_flexion")]
+    elbow = lift.human_q[:, names.index("elbow_flexion")]
+    r = _correlation(shoulder, elbow)
+    claims.append(
+        Claim(
+            claim="the human's shoulder- and elbow-flexion angles have similar trends",
+            criterion=f"Pearson's r of the two angle profiles ≥ {TREND_R:g} (our joint conventions)",
+            ours=f"r = {r:.2f}; shoulder {np.rad2deg(shoulder[0]):.0f}° → {np.rad2deg(shoulder[-1]):.0f}°, "
+            f"elbow {np.rad2deg(elbow[0]):.0f}° → {np.rad2deg(elbow[-1]):.0f}°",
+            holds=r >= TREND_R,
+        )
+    )
+    arm = params.robot.actuated
+    robot_names = params.robot.joint_names[arm]
+    height = lift.box_q[:, 2]
+    moving = np.ptp(lift.robot_q[:, arm], axis=0) >= np.deg2rad(STILL_DEG)
+    rs = np.array([_correlation(q, height) for q in lift.robot_q[:, arm].T])
+    alike = np.abs(rs) >= TREND_R
+    odd = [f"{n} (r = {v:.2f})" for n, v, ok, m in zip(robot_names, rs, alike, moving, strict=True) if m and not ok]
+    claims.append(
+        Claim(
+            claim="all the robot's joint angles have similar trends",
+            criterion=f"every arm joint that moves ≥ {STILL_DEG:g}° follows the box's height: |r| ≥ {TREND_R:g}",
+            ours=f"{int((alike & moving).sum())} of {int(moving.sum())} moving joints"
+            + (f"; not: {', '.join(odd)}" if odd else ""),
+            holds=not odd,
+        )
+    )
+    return claims
+
+
+@dataclasses.dataclass(frozen=True)
+class Biomechanics:
+    """What a biomechanist checks first on a lift.
+
+    human_share: the human's vertical grasp force over the box's weight, at each time point
+    (n_time,): 1 the human carries it all, below 0 it pushes the box down.  human_strength:
+    the largest |τ| / strength of each physical human joint over the time points, by name.
+    at_torque_limit, at_speed_limit: the joints (``agent/joint``) whose |τ| reaches
+    :data:`AT_LIMIT` of the bound the NLP holds at the time points (the limit less the torque
+    margin), or whose |q̇| reaches :data:`AT_LIMIT` of its speed limit."""
+
+    human_share: np.ndarray
+    human_strength: dict
+    at_torque_limit: list
+    at_speed_limit: list
+
+    @property
+    def pushes_down(self) -> bool:
+        """The human pushes the box down at some time point."""
+        return bool(self.human_share.min() < 0)
+
+    @property
+    def plausible(self) -> bool:
+        """A lift a biomechanist believes: the human lifts (never pushes down), within its
+        strength, and neither agent sits at a torque limit."""
+        return not self.pushes_down and max(self.human_strength.values()) <= 1.0 and not self.at_torque_limit
+
+
+def human_effort(lift) -> float:
+    """∫ Σ τ² dt over the human's actuated joints by the trapezoidal rule on the lift's time
+    points, N²·m²·s: the paper's objective, whichever objective the lift minimised."""
+    params = make_params(lift.task)
+    integrand = (lift.human_tau[:, params.human.actuated] ** 2).sum(axis=1)
+    return float(np.sum(0.5 * (integrand[1:] + integrand[:-1]) * np.diff(lift.time)))
+
+
+AT_LIMIT = 0.99
+"""A joint is "at its limit" where it reaches this fraction of it."""
+
+
+def biomechanics(lift) -> Biomechanics:
+    """:class:`Biomechanics` of ``lift`` (a :class:`~jaxlift.lift.LiftResult`)."""
+    params = make_params(lift.task)
+    weight = lift.task.box_mass * abs(GRAVITY[2])
+    keep = 1.0 - lift.config.torque_margin
+    torque, speed = [], []
+    strength = {}
+    agents = (("human", params.human, lift.human_tau, lift.human_qd), ("robot", params.robot, lift.robot_tau, lift.robot_qd))
+    for agent, chain, tau, qd in agents:
+        joints = np.arange(len(chain.joint_names))[chain.actuated]
+        limit = np.where(tau[:, joints] >= 0, chain.tau_max[joints], -chain.tau_min[joints])
+        ratio = np.abs(tau[:, joints]) / limit
+        speed_ratio = np.abs(qd[:, joints]) / chain.qd_max[joints]
+        for k, j in enumerate(joints):
+            name = chain.joint_names[j]
+            if agent == "human":
+                strength[name] = float(ratio[:, k].max())
+            if ratio[:, k].max() >= AT_LIMIT * keep:
+                torque.append(f"{agent}/{name}")
+            if np.isfinite(chain.qd_max[j]) and speed_ratio[:, k].max() >= AT_LIMIT:
+                speed.append(f"{agent}/{name}")
+    return Biomechanics(lift.human_wrench[:, 2] / weight, strength, torque, speed)
+
+
+def _cell(text: str) -> str:
+    return str(text).replace("|", "\\|")
+
+
+def _row(*cells) -> str:
+    return "| " + " | ".join(_cell(c) for c in cells) + " |"
+
+
+def verdict(lifts: dict) -> list[str]:
+    """Sentences, computed from ``lifts`` (objective name → lift of the paper's task), on which
+    objective gives a plausible lift (:attr:`Biomechanics.plausible`) and which of the paper's
+    claims each reproduces."""
+    lines = []
+    for name, lift in lifts.items():
+        bio, claims = biomechanics(lift), paper_claims(lift)
+        held = [c for c in claims if c.holds]
+        reasons = []
+        if bio.pushes_down:
+            reasons.append(f"the human pushes the box down (its share of the weight reaches {bio.human_share.min():.2f})")
+        if max(bio.human_strength.values()) > 1.0:
+            worst = max(bio.human_strength, key=bio.human_strength.get)
+            reasons.append(f"{worst} exceeds its strength ({bio.human_strength[worst]:.0%})")
+        if bio.at_torque_limit:
+            reasons.append("at its torque limit: " + ", ".join(bio.at_torque_limit))
+        lines.append(
+            f"* `{name}`: {'a plausible lift' if bio.plausible else 'not plausible — ' + '; '.join(reasons)}; "
+            f"{len(held)} of {len(claims)} of the paper's claims hold"
+            + (f" (not: {'; '.join(c.claim for c in claims if not c.holds)})" if len(held) < len(claims) else "")
+            + "."
+        )
+    return lines
+
+
+def write_report(lifts, path: str | Path, figures: list[Path] | None = None, default: str | None = None) -> Path:
+    """A Markdown reproduction report at ``path`` of ``lifts``: objective name → the lift of one
+    task (the paper's, normally) under it, set side by side (a single lift: one column);
+    ``default`` names the objective whose figures are shown."""
+    from jaxlift.objectives import OBJECTIVES, objective_of
+
+    if not isinstance(lifts, dict):
+        lifts = {objective_of(lifts.config) or "lift": lifts}
+    path = Path(path)
+    names = list(lifts)
+    first = lifts[names[0]]
+    problem = LiftProblem(first.config)
+    counts = problem.counts()
+    task = first.task
+    claims = {n: paper_claims(lift) for n, lift in lifts.items()}
+    bio = {n: biomechanics(lift) for n, lift in lifts.items()}
+    heads = [f"`{n}`" for n in names]
     lines = [
         "# Reproduction of Arefeen & Xiang (IDETC 2021), the collaborative lift of Table 4",
         "",
@@ -126,18 +292,44 @@ def write_report(lift, path: str | Path, figures: list[Path] | None = None) -> P
         f"* human {task.human_height:g} m, {task.human_mass:g} kg, {task.human_sex}, feet at {task.human_position};",
         f"* Sawyer `right_arm_base_link` above {task.robot_position} at {task.robot_base_height:g} m.",
         "" if task == paper_task() else "\n**Note: this is not the paper's task.**\n",
+        "Objectives (`jaxlift.objectives`; `--objective` chooses one):",
+        "",
+        *(f"* `{n}`: {OBJECTIVES[n].meaning}" + (" — the default" if n == default else "") for n in names if n in OBJECTIVES),
+        "",
         "## Problem and solve, beside the paper",
         "",
-        "| | paper | jaxlift |",
-        "|---|---|---|",
-        f"| design variables | {PAPER['n_variables']} | {counts['n_variables']} |",
-        f"| constraints | {PAPER['n_constraints']} | {counts['n_constraints']} "
-        f"({counts['n_equality']} equalities, {counts['n_speed']} linear speed rows) |",
-        f"| control points / time points | 8 / ? | {lift.config.n_ctrl} / {lift.config.n_time} |",
-        f"| solver | {PAPER['solver']} | {lift.solver} |",
-        f"| status | optimal | {lift.status} ({lift.iterations} iterations, max violation {lift.max_violation:.1e}) |",
-        f"| solve time | {PAPER['solve_time_s']:g} s | {lift.solve_time_s:.1f} s (+ {lift.compile_time_s:.1f} s compile) |",
-        f"| objective | — | {lift.objective:.6g} (scaled); ∫Στ² dt = {lift.objective_physical:.1f} N²·m²·s |",
+        _row("", "paper", *heads),
+        "|---" * (2 + len(names)) + "|",
+        _row("design variables", PAPER["n_variables"], *(counts["n_variables"] for _ in names)),
+        _row(
+            "constraints",
+            PAPER["n_constraints"],
+            *(f"{counts['n_constraints']} ({counts['n_equality']} equalities, {counts['n_speed']} linear speed rows)"
+              for _ in names),
+        ),
+        _row("control points / time points", "8 / ?", *(f"{lifts[n].config.n_ctrl} / {lifts[n].config.n_time}" for n in names)),
+        _row("solver", PAPER["solver"], *(lifts[n].solver for n in names)),
+        _row(
+            "status",
+            "optimal",
+            *(f"{lifts[n].status} ({lifts[n].iterations} iterations, max violation {lifts[n].max_violation:.1e})"
+              for n in names),
+        ),
+        _row(
+            "solve time",
+            f"{PAPER['solve_time_s']:g} s",
+            *(f"{lifts[n].solve_time_s:.1f} s (+ {lifts[n].compile_time_s:.1f} s compile)" for n in names),
+        ),
+        _row(
+            "objective",
+            "—",
+            *(f"{lifts[n].objective:.6g} (scaled)" for n in names),
+        ),
+        _row(
+            "the human's effort ∫ Σ τ² dt (the paper's objective)",
+            "—",
+            *(f"{human_effort(lifts[n]):.1f} N²·m²·s" for n in names),
+        ),
         "",
         "Our counts differ from the paper's because the formulations differ where the paper leaves",
         'room (`docs/design.md`, "The lifting task and NLP", says how).  Our constraints, family by family',
@@ -146,38 +338,58 @@ def write_report(lift, path: str | Path, figures: list[Path] | None = None) -> P
         "| family | kind | rows per time point | rows | scaled to | holds |",
         "|---|---|---|---|---|---|",
         *(
-            "| " + " | ".join(
-                str(cell).replace("|", "\\|")
-                for cell in (f["name"], f["kind"], f["per_time"] or "—", f["rows"], f["scale"], f["meaning"])
-            ) + " |"
+            _row(f["name"], f["kind"], f["per_time"] or "—", f["rows"], f["scale"], f["meaning"])
             for f in problem.constraint_table()
         ),
         "",
-        f"The continuous motion, {summary_line(lift.certificate)} (status {lift.status})."
-        if lift.certificate is not None
-        else "The continuous motion between the time points: no certificate (a lift stored before them).",
+        *(
+            f"`{n}`: the continuous motion, {summary_line(lifts[n].certificate)} (status {lifts[n].status})."
+            if lifts[n].certificate is not None
+            else f"`{n}`: no certificate of the motion between the time points (a lift stored before them)."
+            for n in names
+        ),
         "",
         "## The paper's qualitative results (§5)",
         "",
-        "| claim | criterion | ours | holds |",
-        "|---|---|---|---|",
+        _row("claim", "criterion", *heads),
+        "|---" * (2 + len(names)) + "|",
     ]
-    for c in claims:
-        cells = (c.claim, c.criterion, c.ours, "yes" if c.holds else "**no**")
-        lines.append("| " + " | ".join(cell.replace("|", "\\|") for cell in cells) + " |")
-    lines += (
-        []
-        if all(c.holds for c in claims)
-        else [
-            "",
-            "Where a claim does not hold: our objective counts only the human's torques, so the optimum",
-            "lets the robot take nearly all of the box's weight and the human's trunk joints (and the",
-            "free hip height) carry what remains — the paper's model and weights are not given fully",
-            "enough to say whether it differs from ours there or in the local solution found.",
-        ]
-    )
+    for k, claim in enumerate(claims[names[0]]):
+        lines.append(
+            _row(
+                claim.claim,
+                claim.criterion,
+                *(("yes" if claims[n][k].holds else "**no**") + f": {claims[n][k].ours}" for n in names),
+            )
+        )
+    lines += [
+        "",
+        "## What a biomechanist checks first",
+        "",
+        "The human's share of the box's weight is its vertical grasp force over m·g (below 0: it pushes",
+        f"the box down); efforts are peak |τ| over each joint's strength; a joint is at a limit where it reaches "
+        f"{AT_LIMIT:.0%} of it.",
+        "",
+        _row("", *heads),
+        "|---" * (1 + len(names)) + "|",
+        _row("human's share of the weight at t = 0 / T", *(f"{b.human_share[0]:.2f} / {b.human_share[-1]:.2f}" for b in bio.values())),
+        _row("lowest / highest share", *(f"{b.human_share.min():.2f} / {b.human_share.max():.2f}" for b in bio.values())),
+        _row("pushes the box down", *("**yes**" if b.pushes_down else "no" for b in bio.values())),
+        _row(
+            "largest efforts (of strength)",
+            *(", ".join(f"{j} {v:.0%}" for j, v in sorted(b.human_strength.items(), key=lambda kv: -kv[1])[:3])
+              for b in bio.values()),
+        ),
+        _row("at a torque limit", *(", ".join(b.at_torque_limit) or "none" for b in bio.values())),
+        _row("at a speed limit", *(", ".join(b.at_speed_limit) or "none" for b in bio.values())),
+        _row("plausible", *("yes" if b.plausible else "**no**" for b in bio.values())),
+        "",
+        "## Verdict",
+        "",
+        *verdict(lifts),
+    ]
     if figures:
-        lines += ["", "## Figures", ""]
+        lines += ["", f"## Figures{f' (`{default}`)' if default else ''}", ""]
         for f in figures:
             if f.suffix in (".png", ".gif"):
                 lines.append(f"![{f.stem}]({f.name})")

@@ -10,6 +10,7 @@ import numpy as np
 
 from jaxlift.cli.common import add_restarts_flag, check_solver, restarts, warning
 from jaxlift.errors import JaxliftError
+from jaxlift.objectives import DEFAULT_OBJECTIVE, OBJECTIVES
 
 
 def add_models(sub) -> None:
@@ -71,6 +72,13 @@ def add_paper(sub) -> None:
         choices=["alm", "ipopt"],
         default="alm",
         help="default: alm (batched, JAX)",
+    )
+    paper.add_argument(
+        "--objective",
+        choices=["all", *OBJECTIVES],
+        default="all",
+        help="solve under this objective only (default all, side by side; the figures are the default "
+        f"objective's, {DEFAULT_OBJECTIVE}; the paper's own: paper)",
     )
     add_restarts_flag(paper)
     paper.set_defaults(func=cmd_paper)
@@ -144,25 +152,38 @@ def cmd_export(args) -> int:
 
 
 def cmd_paper(args) -> int:
-    """Solve the paper's task, write its figures and a Markdown reproduction report."""
+    """Solve the paper's task under each objective (or the one named), write the figures of the
+    default objective's lift and a Markdown reproduction report that sets them side by side."""
     from jaxlift.database import write_lifts
     from jaxlift.figures import lift_figures
     from jaxlift.lift import solve_task
     from jaxlift.problem import ProblemConfig
-    from jaxlift.report import paper_claims, write_report
+    from jaxlift.report import biomechanics, paper_claims, write_report
     from jaxlift.task import paper_task
 
     check_solver(args.solver)
     out = Path(args.out)
-    lift = solve_task(paper_task(), ProblemConfig(), solver=args.solver, **restarts(args))
-    write_lifts(out / "paper_lift.h5", [lift])
-    figures = lift_figures(lift, out)
-    report = write_report(lift, out / "report.md", figures)
-    print(
-        f"the paper's lift: {lift.status} after {lift.iterations} iterations, {lift.solve_time_s:.1f} s "
-        f"(+ {lift.compile_time_s:.1f} s compile); objective {lift.objective:.6g}"
-    )
-    for c in paper_claims(lift):
-        print(f"  [{'holds' if c.holds else 'does not hold'}] {c.claim}: {c.ours}")
-    print(f"wrote {out / 'paper_lift.h5'}, {len(figures)} figure files and {report}")
-    return 0 if lift.converged else 1
+    names = list(OBJECTIVES) if args.objective == "all" else [args.objective]
+    lifts = {}
+    for name in names:
+        config = OBJECTIVES[name].applied_to(ProblemConfig())
+        lift = solve_task(paper_task(), config, solver=args.solver, **restarts(args))
+        lifts[name] = lift
+        bio = biomechanics(lift)
+        claims = paper_claims(lift)
+        print(
+            f"the paper's lift, objective {name}: {lift.status} after {lift.iterations} iterations, "
+            f"{lift.solve_time_s:.1f} s (+ {lift.compile_time_s:.1f} s compile); "
+            f"objective {lift.objective:.6g}; "
+            f"{sum(c.holds for c in claims)} of {len(claims)} claims hold; "
+            f"{'plausible' if bio.plausible else 'not plausible'}"
+        )
+    for name, lift in lifts.items():
+        write_lifts(out / f"paper_lift_{name}.h5", [lift])
+    shown = DEFAULT_OBJECTIVE if DEFAULT_OBJECTIVE in lifts else names[0]
+    figures = lift_figures(lifts[shown], out)
+    report = write_report(lifts, out / "report.md", figures, default=shown)
+    for c in paper_claims(lifts[shown]):
+        print(f"  [{'holds' if c.holds else 'does not hold'}] {c.claim} ({shown}): {c.ours}")
+    print(f"wrote {len(lifts)} lift file(s) paper_lift_*.h5, {len(figures)} figure files ({shown}), {report}")
+    return 0 if all(lift.converged for lift in lifts.values()) else 1

@@ -7,6 +7,7 @@ import numpy as np
 from jaxlift.cli.common import add_restarts_flag, add_task_flags, check_solver, restarts, task_from_args
 from jaxlift.errors import JaxliftError
 from jaxlift.grid import describe_config
+from jaxlift.objectives import DEFAULT_OBJECTIVE, OBJECTIVES
 
 
 def add_solve(sub) -> None:
@@ -35,6 +36,12 @@ def add_solve(sub) -> None:
         help="start from the nearest converged lift of a database (and solve in its configuration; "
         "with --config, the two must agree)",
     )
+    solve.add_argument(
+        "--objective",
+        choices=list(OBJECTIVES),
+        help="minimise this objective (jaxlift.objectives; over --config's fields; default: the "
+        f"configuration's, {DEFAULT_OBJECTIVE} by default; the paper's own: paper)",
+    )
     add_restarts_flag(solve)
     solve.set_defaults(func=cmd_solve)
 
@@ -46,13 +53,15 @@ def solve_config(args, db):
     from jaxlift.problem import ProblemConfig
 
     config = load_problem_config(args.config) if args.config else None
+    if args.objective is not None:
+        config = OBJECTIVES[args.objective].applied_to(config or ProblemConfig())
     if db is None:
         return config or ProblemConfig()
     if config is not None and config != db.config:
         raise JaxliftError(
-            f"--config {args.config} ({describe_config(config)}) is not the configuration of "
+            f"--config / --objective ({describe_config(config)}) is not the configuration of "
             f"--warm-start {args.warm_start} ({describe_config(db.config)}); a warm start solves in "
-            "its database's configuration: drop --config or make it agree"
+            "its database's configuration: drop --config / --objective or make them agree"
         )
     return db.config
 

@@ -261,7 +261,7 @@ def test_paper_claims_are_decided_by_their_criteria(built):
     _, out, _, _ = built
     lift = LiftDB(out).lift(0)
     claims = paper_claims(lift)
-    assert len(claims) == 5
+    assert len(claims) == 8
     weight = next(c for c in claims if "weight" in c.claim)
     assert weight.holds  # the box is at rest at both ends: physics, not a choice
     robot = next(c for c in claims if "right_j1" in c.claim)
