@@ -396,3 +396,27 @@ def write_report(lifts, path: str | Path, figures: list[Path] | None = None, def
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def lift_file(directory: str | Path, objective: str) -> Path:
+    """Where ``jaxlift paper`` stores the lift of one objective in ``directory``."""
+    return Path(directory) / f"paper_lift_{objective}.h5"
+
+
+def rewrite_report(directory: str | Path) -> Path:
+    """Write ``directory/report.md`` again from what ``jaxlift paper --out directory`` stored there
+    (its lifts, :func:`lift_file`, and figures), solving nothing: the report the current code makes
+    of those lifts."""
+    from jaxlift.database import read_lift
+    from jaxlift.objectives import DEFAULT_OBJECTIVE, OBJECTIVES
+
+    directory = Path(directory)
+    lifts = {n: read_lift(lift_file(directory, n)) for n in OBJECTIVES if lift_file(directory, n).exists()}
+    if not lifts:
+        from jaxlift.errors import JaxliftError
+
+        raise JaxliftError(f"{directory} holds no lift of `jaxlift paper` (paper_lift_<objective>.h5)")
+    figures = sorted(directory.glob("fig*.png")) + sorted(directory.glob("lift.gif"))
+    shown = DEFAULT_OBJECTIVE if DEFAULT_OBJECTIVE in lifts else next(iter(lifts))
+    return write_report(lifts, directory / "report.md", figures, default=shown)
+

@@ -158,7 +158,7 @@ def cmd_paper(args) -> int:
     from jaxlift.figures import lift_figures
     from jaxlift.lift import solve_task
     from jaxlift.problem import ProblemConfig
-    from jaxlift.report import biomechanics, paper_claims, write_report
+    from jaxlift.report import biomechanics, lift_file, paper_claims, write_report
     from jaxlift.task import paper_task
 
     check_solver(args.solver)
@@ -179,7 +179,7 @@ def cmd_paper(args) -> int:
             f"{'plausible' if bio.plausible else 'not plausible'}"
         )
     for name, lift in lifts.items():
-        write_lifts(out / f"paper_lift_{name}.h5", [lift])
+        write_lifts(lift_file(out, name), [lift])
     shown = DEFAULT_OBJECTIVE if DEFAULT_OBJECTIVE in lifts else names[0]
     figures = lift_figures(lifts[shown], out)
     report = write_report(lifts, out / "report.md", figures, default=shown)

@@ -2,14 +2,26 @@
 built to pass or fail it; the report sets objectives side by side from those numbers."""
 
 import dataclasses
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 from fake_lifts import fake_result
 
+from jaxlift.database import read_lift
 from jaxlift.dynamics import GRAVITY
+from jaxlift.objectives import OBJECTIVES
 from jaxlift.problem import make_params
-from jaxlift.report import AT_LIMIT, biomechanics, human_effort, paper_claims, verdict, write_report
+from jaxlift.report import (
+    AT_LIMIT,
+    biomechanics,
+    human_effort,
+    paper_claims,
+    rewrite_report,
+    verdict,
+    write_report,
+)
 from jaxlift.task import paper_task
 
 TASK = paper_task()
@@ -106,3 +118,35 @@ def test_human_effort_is_the_papers_objective_of_the_lift():
     w = np.full(len(lift.time), h)
     w[[0, -1]] = h / 2
     assert human_effort(lift) == pytest.approx(float(w @ (tau**2).sum(1)), rel=1e-12)
+
+
+PAPER_DIR = Path(__file__).resolve().parents[2] / "docs" / "paper"
+
+
+def test_the_committed_report_is_what_the_code_makes_of_its_lifts(tmp_path):
+    """docs/paper/report.md is, byte for byte, the report the current code writes from the lifts
+    stored beside it (`jaxlift paper --out docs/paper` regenerates both; README, "The paper")."""
+    for f in PAPER_DIR.iterdir():
+        if f.suffix == ".h5":
+            shutil.copy(f, tmp_path / f.name)
+        elif f.suffix in (".png", ".gif"):
+            (tmp_path / f.name).touch()  # the report names the figures only
+    assert sorted(p.name for p in tmp_path.glob("*.h5")) == [f"paper_lift_{n}.h5" for n in sorted(OBJECTIVES)]
+    assert rewrite_report(tmp_path).read_text() == (PAPER_DIR / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_the_committed_lifts_are_what_jaxlift_paper_solves():
+    """The lifts in docs/paper are what the paper's task solves to today under each objective
+    (objective to 1e-6, status, every claim's and check's verdict): the committed report drifts
+    from the code's figures nowhere."""
+    from jaxlift.lift import solve_task
+    from jaxlift.problem import ProblemConfig
+
+    for name, o in OBJECTIVES.items():
+        stored = read_lift(PAPER_DIR / f"paper_lift_{name}.h5")
+        lift = solve_task(TASK, o.applied_to(ProblemConfig()))
+        assert lift.status == stored.status and lift.config == stored.config, name
+        assert lift.objective == pytest.approx(stored.objective, rel=1e-6), name
+        assert [c.holds for c in paper_claims(lift)] == [c.holds for c in paper_claims(stored)], name
+        assert biomechanics(lift).plausible == biomechanics(stored).plausible, name

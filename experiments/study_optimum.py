@@ -1,0 +1,112 @@
+"""How close to IPOPT's optimum does the batched solver settle?  The same NLP from the same start
+(the inverse-kinematics guess): IPOPT once per task, then the batched solver with each settings
+string (and ``--restarts``) side by side in one run; per variant the objective ratio to IPOPT's
+(min / median / max over the tasks that both converged), iterations and solve time.
+
+    python experiments/study_optimum.py --tasks variants --variants "" "barrier_init=1.0" \
+        --out experiments/results/optimum.json
+
+``--tasks variants``: the paper's task and its 7 variants (``jaxlift.task.paper_variants``);
+``--tasks bench64``: the 64 lifts of ``grids/bench64.toml`` (``--first N`` of them); both at the
+default configuration unless ``--config FILE.toml`` names another.  A variant string is keyword
+arguments of ``jaxlift.solvers.alm.Settings`` ("" the defaults), optionally with ``restarts=N``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import platform
+import statistics
+import time
+from datetime import date
+from pathlib import Path
+
+import numpy as np
+
+
+def parse_variant(text: str) -> tuple[dict, int]:
+    pairs = (item.split("=") for item in text.split(",") if item.strip())
+    kwargs = {k.strip(): ast.literal_eval(v.strip()) for k, v in pairs}
+    return kwargs, int(kwargs.pop("restarts", 0))
+
+
+def main() -> None:
+    formatter = argparse.RawDescriptionHelpFormatter
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=formatter)
+    parser.add_argument("--tasks", choices=["variants", "bench64"], default="variants")
+    parser.add_argument("--first", type=int, default=None, help="only the first N tasks")
+    parser.add_argument("--config", type=Path, default=None, help="a TOML [problem] (default: the default)")
+    parser.add_argument("--variants", nargs="+", default=[""], help='e.g. "" "restarts=1" "barrier_init=1.0"')
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+
+    from jaxlift.grid import load_grid, load_problem_config
+    from jaxlift.lift import solve_tasks
+    from jaxlift.problem import ProblemConfig
+    from jaxlift.solvers.alm import Settings
+    from jaxlift.task import paper_variants
+
+    config = load_problem_config(args.config) if args.config else ProblemConfig()
+    if args.tasks == "variants":
+        tasks = paper_variants()
+    else:
+        tasks = load_grid(Path(__file__).parent / "grids" / "bench64.toml").tasks()
+    tasks = tasks[: args.first]
+    t0 = time.perf_counter()
+    ipopt = solve_tasks(tasks, config, solver="ipopt")
+    ipopt_wall = time.perf_counter() - t0
+    reference = np.array([r.objective for r in ipopt])
+    ok_ipopt = np.array([r.status == "converged" or r.status == "uncertified" for r in ipopt])
+    rows = [
+        {
+            "variant": "ipopt",
+            "statuses": [r.status for r in ipopt],
+            "iterations": [int(r.iterations) for r in ipopt],
+            "objectives": reference.tolist(),
+            "solve_s": [r.solve_time_s for r in ipopt],
+            "wall_s": ipopt_wall,
+        }
+    ]
+    print(
+        f"ipopt: {ok_ipopt.sum()} of {len(tasks)} converged, "
+        f"median {statistics.median(rows[0]['iterations'])} it, "
+        f"{sum(rows[0]['solve_s']):.1f} s solving",
+        flush=True,
+    )
+    for text in args.variants:
+        kwargs, restarts = parse_variant(text)
+        t0 = time.perf_counter()
+        results = solve_tasks(tasks, config, settings=Settings(**kwargs), restarts=restarts)
+        wall = time.perf_counter() - t0
+        objective = np.array([r.objective for r in results])
+        ok = np.array([r.status in ("converged", "uncertified") for r in results]) & ok_ipopt
+        ratio = objective[ok] / reference[ok]
+        row = {
+            "variant": text or "defaults",
+            "statuses": [r.status for r in results],
+            "iterations": [int(r.iterations) for r in results],
+            "objectives": objective.tolist(),
+            "ratios": (objective / reference).tolist(),
+            "solve_s": sum(r.solve_time_s for r in results),
+            "compile_s": sum(r.compile_time_s for r in results),
+            "wall_s": wall,
+        }
+        rows.append(row)
+        print(
+            f"{row['variant']!r}: {ok.sum()} of {len(tasks)} converged with IPOPT; objective / IPOPT "
+            f"min {ratio.min():.4f} median {np.median(ratio):.4f} max {ratio.max():.4f}; "
+            f"{(ratio > 1.01).sum()} above 1.01; median {statistics.median(row['iterations'])} it; "
+            f"{row['solve_s']:.1f} s solving (+ {row['compile_s']:.1f} s compile)",
+            flush=True,
+        )
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        meta = {"date": date.today().isoformat(), "machine": platform.machine(), "tasks": args.tasks,
+                "config": str(config)}
+        args.out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
