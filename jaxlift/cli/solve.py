@@ -58,8 +58,11 @@ def solve_config(args, db):
     if db is None:
         return config or ProblemConfig()
     if config is not None and config != db.config:
+        flags = [f"--config {args.config}"] if args.config else []
+        flags += [f"--objective {args.objective}"] if args.objective else []
+        chosen = " with ".join(flags)
         raise JaxliftError(
-            f"--config / --objective ({describe_config(config)}) is not the configuration of "
+            f"{chosen} ({describe_config(config)}) is not the configuration of "
             f"--warm-start {args.warm_start} ({describe_config(db.config)}); a warm start solves in "
             "its database's configuration: drop --config / --objective or make them agree"
         )

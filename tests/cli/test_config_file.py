@@ -112,11 +112,15 @@ def test_config_must_agree_with_the_warm_start_database(tmp_path, capsys):
     same.write_text("[problem]\nn_ctrl = 6\nn_time = 5\n")
     other.write_text("[problem]\nn_ctrl = 6\nn_time = 7\n")
 
-    def args(config):
-        return SimpleNamespace(config=config and str(config), warm_start=str(db_path))
+    def args(config, objective=None):
+        return SimpleNamespace(config=config and str(config), warm_start=str(db_path), objective=objective)
 
     assert solve_config(args(same), db) == SMALL
     assert solve_config(args(None), db) == SMALL
+    assert solve_config(args(same, objective="paper"), db) == SMALL  # the database's objective
+    mismatch = f"^--config {same} with --objective strength .* is not the configuration"
+    with pytest.raises(JaxliftError, match=mismatch):
+        solve_config(args(same, objective="strength"), db)
     out = tmp_path / "lift.h5"
     argv = ["solve", "--config", str(other), "--warm-start", str(db_path), "--out", str(out)]
     assert cli.main(argv) == 2
