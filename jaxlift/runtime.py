@@ -8,7 +8,9 @@ notebook runs as fast, and to the same bits, as ``jaxlift solve``.  What it does
 
 * the persistent compilation cache (:func:`enable_compilation_cache`), always — unless the
   process already names a cache directory of its own (``jax_compilation_cache_dir``);
-* where JAX's backend has not started yet: the CPU device count (``devices``), XLA's CPU flags
+* where JAX's backend has not started yet: the CPU device count (``devices``; default
+  :func:`default_devices`, one per core this process may use, so that a batch uses every core
+  unless told otherwise), XLA's CPU flags
   (:func:`xla_cpu_flags`) and thread pools of one thread (:func:`start_cpu_backend`;
   ``$JAXLIFT_CPU_THREADS`` for more), each of which only acts before the backend starts.
   :func:`jaxlift.sensitivity.optimal_x` with IPOPT needs pools of 2 or more threads: as the
@@ -105,6 +107,23 @@ def run_all_threads_on(cores) -> None:
 
 
 CPU_THREADS_VARIABLE = "JAXLIFT_CPU_THREADS"
+DEVICES_VARIABLE = "JAXLIFT_DEVICES"
+
+
+def default_devices() -> int:
+    """The CPU devices :func:`ensure` starts JAX with when not told: ``$JAXLIFT_DEVICES``, else
+    one per core this process may use (``os.sched_getaffinity``; ``os.cpu_count()`` where that is
+    missing).  A batch's lifts are shared among the devices, one lift per device at a time, so
+    this uses every core; each lift is solved alone on whichever device, to the same bits.  A
+    Dask worker pinned to one core (``build-db --workers N``) counts that one core."""
+    text = os.environ.get(DEVICES_VARIABLE)
+    if text is not None:
+        if not text.strip().isdigit() or int(text) < 1:
+            raise JaxliftError(f"{DEVICES_VARIABLE} must be a positive integer, got {text!r}")
+        return int(text)
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
 _pool_threads: int | None = None
 
 
@@ -189,7 +208,8 @@ def ensure(
     calls only check ``devices``.  Returns whether this call started JAX's backend with
     jaxlift's flags and pools.
 
-    devices: CPU devices to start the backend with (``jax_num_cpu_devices``; default JAX's, 1);
+    devices: CPU devices to start the backend with (``jax_num_cpu_devices``; default
+    :func:`default_devices`);
     a backend already started with another count is a :class:`JaxliftError`.  threads: the
     pools' threads (default ``$JAXLIFT_CPU_THREADS``, else 1), at least ``min_threads``.
     cache_dir: the compilation cache (default: the process's own if it names one, else
@@ -216,8 +236,7 @@ def ensure(
     if started and _pool_threads is not None:
         return False  # started by start_cpu_backend, as the experiments do: set up already
     if not started:
-        if devices is not None:
-            jax.config.update("jax_num_cpu_devices", devices)
+        jax.config.update("jax_num_cpu_devices", default_devices() if devices is None else devices)
         xla_cpu_flags()
         if start_cpu_backend(threads):
             return True

@@ -13,6 +13,9 @@ CACHE = Path(os.environ.get("JAXLIFT_TEST_CACHE", Path(__file__).resolve().paren
 # XLA_FLAGS): the CLI's are one thread, but jaxlift.sensitivity.optimal_x with IPOPT needs two
 # (jaxlift.runtime.start_cpu_backend); the compile cache as the CLI's, with smaller programs kept too
 os.environ["JAXLIFT_CPU_THREADS"] = "2"
+# one CPU device (jaxlift's default is one per core): a program compiles once per device, and the
+# tests that share a batch among devices ask for them
+os.environ["JAXLIFT_DEVICES"] = "1"
 assert ensure(cache_dir=CACHE, min_compile_time_s=0.2), "JAX or SciPy's LAPACK started before conftest"
 
 

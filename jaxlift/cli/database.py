@@ -15,7 +15,10 @@ def add_build_db(sub) -> None:
     build.add_argument("--out", default="db/lifts.h5", metavar="FILE.h5", help="default: db/lifts.h5")
     build.add_argument("--batch", type=int, default=8, help="lifts per batched solve (default 8)")
     build.add_argument(
-        "--devices", type=int, metavar="N", help="CPU devices to share each batch among (default: 1)"
+        "--devices",
+        type=int,
+        metavar="N",
+        help="CPU devices to share each batch among (default: one per core, or $JAXLIFT_DEVICES)",
     )
     build.add_argument("--solver", choices=["alm", "ipopt"], default="alm", help="default: alm (batched)")
     where = build.add_mutually_exclusive_group()

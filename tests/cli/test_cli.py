@@ -174,7 +174,8 @@ def test_a_library_entry_point_sets_the_process_up_as_the_cli():
     from jaxlift.problem import LiftProblem, ProblemConfig
 
     n = LiftProblem(ProblemConfig(n_ctrl=6, n_time=5)).counts()["n_variables"]
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXLIFT_CPU_THREADS")}
+    ours_only = ("XLA_FLAGS", "JAXLIFT_CPU_THREADS", "JAXLIFT_DEVICES")  # the tests' own settings
+    env = {k: v for k, v in os.environ.items() if k not in ours_only}
     env["JAXLIFT_CACHE_DIR"] = str(CACHE)
 
     def notebook(mode):
@@ -187,7 +188,8 @@ def test_a_library_entry_point_sets_the_process_up_as_the_cli():
     ours = " ".join(f"--{name}={value}" for name, value in XLA_CPU_FLAGS.items())
     fresh = notebook("notebook")
     assert fresh["cache"] == str(CACHE) and fresh["xla_flags"] == ours
-    assert (fresh["pool"], fresh["eigen"], fresh["devices"]) == (1, 1, 1)
+    # a device per core (every core by default), each XLA pool a thread per device at least
+    assert fresh["devices"] == fresh["cores"] and fresh["pool"] == fresh["eigen"] == fresh["cores"]
     assert fresh["x64"] and fresh["again"] is False and fresh["notes"] == []
     late = notebook("user-first")
     assert late["cache"] == str(CACHE) and late["xla_flags"] is None
@@ -215,3 +217,18 @@ def test_ensure_devices_and_a_users_own_cache(tmp_path):
     assert error == (
         "JAX's backend has started with 2 device(s) already: 3 must be asked for before anything runs on JAX"
     )
+
+
+def test_every_core_is_a_device_unless_told(monkeypatch):
+    """jaxlift's default CPU device count: one per core this process may use, or
+    $JAXLIFT_DEVICES; a bad value is one line."""
+    from jaxlift.runtime import default_devices
+
+    monkeypatch.delenv("JAXLIFT_DEVICES")
+    assert default_devices() == len(os.sched_getaffinity(0))
+    monkeypatch.setenv("JAXLIFT_DEVICES", "3")
+    assert default_devices() == 3
+    for bad in ("0", "two", "-1"):
+        monkeypatch.setenv("JAXLIFT_DEVICES", bad)
+        with pytest.raises(JaxliftError, match=f"^JAXLIFT_DEVICES must be a positive integer, got '{bad}'$"):
+            default_devices()
