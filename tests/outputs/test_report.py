@@ -2,7 +2,10 @@
 built to pass or fail it; the report sets objectives side by side from those numbers."""
 
 import dataclasses
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -136,16 +139,20 @@ def test_the_committed_report_is_what_the_code_makes_of_its_lifts(tmp_path):
 
 
 @pytest.mark.slow
-def test_the_committed_lifts_are_what_jaxlift_paper_solves():
-    """The lifts in docs/paper are what the paper's task solves to today under each objective
-    (objective to 1e-6, status, every claim's and check's verdict): the committed report drifts
-    from the code's figures nowhere."""
-    from jaxlift.lift import solve_task
-    from jaxlift.problem import ProblemConfig
-
-    for name, o in OBJECTIVES.items():
+def test_the_committed_lifts_are_what_jaxlift_paper_solves(tmp_path):
+    """`jaxlift paper --out DIR`, run as a user runs it (the CLI's own runtime: not the tests' pools
+    of two threads, in which the human_robot lift settles in another local optimum, 12 % higher),
+    solves the paper's task to the lifts committed in docs/paper under each objective: status,
+    objective to 1e-6, every claim's and check's verdict — the committed report does not drift from
+    the code's figures."""
+    ours = ("XLA_FLAGS", "JAXLIFT_CPU_THREADS", "JAXLIFT_DEVICES")
+    env = {k: v for k, v in os.environ.items() if k not in ours}
+    run = subprocess.run([sys.executable, "-m", "jaxlift", "paper", "--out", str(tmp_path)], env=env,
+                         capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr[-2000:]
+    for name in OBJECTIVES:
         stored = read_lift(PAPER_DIR / f"paper_lift_{name}.h5")
-        lift = solve_task(TASK, o.applied_to(ProblemConfig()))
+        lift = read_lift(tmp_path / f"paper_lift_{name}.h5")
         assert lift.status == stored.status and lift.config == stored.config, name
         assert lift.objective == pytest.approx(stored.objective, rel=1e-6), name
         assert [c.holds for c in paper_claims(lift)] == [c.holds for c in paper_claims(stored)], name
