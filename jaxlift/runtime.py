@@ -108,6 +108,7 @@ def run_all_threads_on(cores) -> None:
 
 CPU_THREADS_VARIABLE = "JAXLIFT_CPU_THREADS"
 DEVICES_VARIABLE = "JAXLIFT_DEVICES"
+_pool_threads: int | None = None
 
 
 def default_devices() -> int:
@@ -116,15 +117,12 @@ def default_devices() -> int:
     missing).  A batch's lifts are shared among the devices, one lift per device at a time, so
     this uses every core; each lift is solved alone on whichever device, to the same bits.  A
     Dask worker pinned to one core (``build-db --workers N``) counts that one core."""
-    text = os.environ.get(DEVICES_VARIABLE)
-    if text is not None:
-        if not text.strip().isdigit() or int(text) < 1:
-            raise JaxliftError(f"{DEVICES_VARIABLE} must be a positive integer, got {text!r}")
-        return int(text)
+    asked = _positive_variable(DEVICES_VARIABLE)
+    if asked is not None:
+        return asked
     if hasattr(os, "sched_getaffinity"):
         return len(os.sched_getaffinity(0))
     return os.cpu_count() or 1
-_pool_threads: int | None = None
 
 
 def pool_threads() -> int | None:
@@ -133,12 +131,20 @@ def pool_threads() -> int | None:
     return _pool_threads
 
 
+def _positive_variable(name: str) -> int | None:
+    """The positive integer the environment variable ``name`` holds (None: unset); a one-line
+    :class:`JaxliftError` for anything else."""
+    text = os.environ.get(name)
+    if text is None:
+        return None
+    if not text.strip().isdigit() or int(text) < 1:
+        raise JaxliftError(f"{name} must be a positive integer, got {text!r}")
+    return int(text)
+
+
 def configured_threads() -> int:
     """The thread pools' size that ``$JAXLIFT_CPU_THREADS`` asks for (default 1)."""
-    text = os.environ.get(CPU_THREADS_VARIABLE, "1")
-    if not text.strip().isdigit() or int(text) < 1:
-        raise JaxliftError(f"{CPU_THREADS_VARIABLE} must be a positive integer, got {text!r}")
-    return int(text)
+    return _positive_variable(CPU_THREADS_VARIABLE) or 1
 
 
 def start_cpu_backend(threads: int | None = None) -> bool:
