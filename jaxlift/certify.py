@@ -153,9 +153,14 @@ def _dense_physics():
     return jax.jit(jax.vmap(LiftProblem.physics, in_axes=(0, None)))
 
 
+def limit_ratios(value, lower, upper):
+    """Each value over its limit of that sign (limits: lower < 0 < upper): 1 at the limit."""
+    return np.maximum(value / upper, value / lower)
+
+
 def _ratio(value, lower, upper):
-    """Largest value / its limit of that sign, over the columns (limits: lower < 0 < upper)."""
-    return float(np.max(np.maximum(value / upper, value / lower), initial=0.0))
+    """Largest of :func:`limit_ratios`, over the columns."""
+    return float(np.max(limit_ratios(value, lower, upper), initial=0.0))
 
 
 def _excess(q, lower, upper):

@@ -12,8 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxlift.certify import summary_line
+from jaxlift.certify import limit_ratios, summary_line
 from jaxlift.dynamics import GRAVITY
+from jaxlift.errors import JaxliftError
 from jaxlift.problem import LiftProblem, make_params
 from jaxlift.task import paper_task
 
@@ -217,8 +218,7 @@ def biomechanics(lift) -> Biomechanics:
     agents = (("human", params.human, lift.human_tau, lift.human_qd), ("robot", params.robot, lift.robot_tau, lift.robot_qd))
     for agent, chain, tau, qd in agents:
         joints = np.arange(len(chain.joint_names))[chain.actuated]
-        limit = np.where(tau[:, joints] >= 0, chain.tau_max[joints], -chain.tau_min[joints])
-        ratio = np.abs(tau[:, joints]) / limit
+        ratio = limit_ratios(tau[:, joints], chain.tau_min[joints], chain.tau_max[joints])
         speed_ratio = np.abs(qd[:, joints]) / chain.qd_max[joints]
         for k, j in enumerate(joints):
             name = chain.joint_names[j]
@@ -243,9 +243,15 @@ def verdict(lifts: dict) -> list[str]:
     """Sentences, computed from ``lifts`` (objective name → lift of the paper's task), on which
     objective gives a plausible lift (:attr:`Biomechanics.plausible`) and which of the paper's
     claims each reproduces."""
+    return _verdict_lines({n: paper_claims(lift) for n, lift in lifts.items()},
+                          {n: biomechanics(lift) for n, lift in lifts.items()})
+
+
+def _verdict_lines(claims_of: dict, bio_of: dict) -> list[str]:
+    """:func:`verdict` from each objective's claims and :class:`Biomechanics`, computed once."""
     lines = []
-    for name, lift in lifts.items():
-        bio, claims = biomechanics(lift), paper_claims(lift)
+    for name, claims in claims_of.items():
+        bio = bio_of[name]
         held = [c for c in claims if c.holds]
         reasons = []
         if bio.pushes_down:
@@ -386,7 +392,7 @@ def write_report(lifts, path: str | Path, figures: list[Path] | None = None, def
         "",
         "## Verdict",
         "",
-        *verdict(lifts),
+        *_verdict_lines(claims, bio),
     ]
     if figures:
         lines += ["", f"## Figures{f' (`{default}`)' if default else ''}", ""]
@@ -413,8 +419,6 @@ def rewrite_report(directory: str | Path) -> Path:
     directory = Path(directory)
     lifts = {n: read_lift(lift_file(directory, n)) for n in OBJECTIVES if lift_file(directory, n).exists()}
     if not lifts:
-        from jaxlift.errors import JaxliftError
-
         raise JaxliftError(f"{directory} holds no lift of `jaxlift paper` (paper_lift_<objective>.h5)")
     figures = sorted(directory.glob("fig*.png")) + sorted(directory.glob("lift.gif"))
     shown = DEFAULT_OBJECTIVE if DEFAULT_OBJECTIVE in lifts else next(iter(lifts))
