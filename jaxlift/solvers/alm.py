@@ -62,6 +62,16 @@ again, from λ with λ + ρc̃ = the Newton multipliers) until the switch's cond
 ≤ ``Settings.newton_start_regularization`` among them), for ``Settings.newton_tries`` phases at
 most. On the lifting NLP the phase takes the paper's task from ~400 iterations to ~115.
 
+**Warm starts** (:class:`Duals` from a solved neighbour) begin in the Newton phase
+(``Settings.warm_newton``) with the neighbour's multipliers, and are always preconditioned.  The
+preconditioner is otherwise decided at x0, and J_c is far better conditioned at a solution than at
+the initial guess (σ_min/σ_max above ``equality_scaling_below`` at the paper's lift, ~2e-6 at its
+guess): decided at a solved x0, a warm start ran on c itself, where ``W + ρ' J_cᵀJ_c`` is not
+positive definite (δ ≈ 0.1-0.4 at every step, even restarted at the solution of the same task),
+and crawled; from the augmented-Lagrangian phase with ρ ≤ 10 it also waited for multiplier updates
+the neighbour's λ did not need (measured on a 9-lift database of the default configuration: 1000
+iterations at the iteration limit before, 12 after).
+
 Why not the textbook PHR augmented Lagrangian on the inequalities too: on the lifting NLP its
 inner problems are only C¹ across hundreds of active torque, couple and bound constraints, and
 Levenberg-Marquardt / Newton / L-BFGS inner solves stalled at violations of ~1e-4 (measured);
@@ -165,6 +175,9 @@ class Settings(NamedTuple):
     second_order_correction: in the Newton phase, where the whole step is rejected and raises
         θ, try once the step corrected for the equalities' curvature (IPOPT's second-order
         correction) before halving.
+    warm_newton: a warm start (:class:`Duals`) begins in the Newton phase, its multipliers those
+        of the solved neighbour (module docstring, "Warm starts"); False: in the augmented
+        Lagrangian, as a cold start.
     newton_penalty: the Newton phase's matrix is ``W + ρ' J̃ᵀJ̃`` with ρ' = max(ρ, this): the
         step does not depend on ρ', but the larger it is, the fewer directions off the
         equalities' null space need δ for a positive definite matrix.
@@ -197,6 +210,7 @@ class Settings(NamedTuple):
     newton_tries: int = 3
     newton_start_regularization: float = 1.0
     second_order_correction: bool = True
+    warm_newton: bool = True
 
 
 class State(NamedTuple):
@@ -930,14 +944,17 @@ def _step(inst: _Instance, carry: _Carry) -> _Carry:
     return _Carry(new_state, first_new)
 
 
-def _instance(nlp: NLP, x0, params, lo, hi, settings: Settings):
+def _instance(nlp: NLP, x0, params, lo, hi, settings: Settings, warm=False):
     """``(instance, raw0, L0)``: the :class:`_Instance` of one solve, the first-order tuple at
-    ``x0`` and the preconditioner there (whether it is on is decided once, at x0)."""
+    ``x0`` and the preconditioner there (whether it is on is decided once, at x0, and always on
+    for a ``warm`` start: module docstring, "Warm starts")."""
     bounds, raw_first_order = _with_bounds(nlp, params, lo, hi)
     raw0 = raw_first_order(x0)
     preconditioned = settings.equality_scaling is not None
     newton_possible = settings.newton_barrier is not None and raw0[2].shape[0] > 0
-    scaling_on = _ill_conditioned(raw0[4], settings.equality_scaling_below) if preconditioned else None
+    scaling_on = None
+    if preconditioned:
+        scaling_on = _ill_conditioned(raw0[4], settings.equality_scaling_below) | jnp.asarray(warm)
     L0 = _equality_scaling(raw0[4], settings.equality_scaling, scaling_on)
     inst = _Instance(
         nlp,
@@ -986,7 +1003,7 @@ def _init(inst: _Instance, x0, raw0, L0, duals: Duals | None) -> _Carry:
         theta_init=jnp.sum(jnp.abs(G0 + s0)),
         acceptable_count=jnp.asarray(0),
         halvings=jnp.asarray(0),
-        phase=jnp.asarray(0),
+        phase=jnp.where(warm & inst.newton_possible & settings.warm_newton, 1, 0),
     )
     if inst.preconditioned:
         return _Carry(initial, first0, jnp.zeros_like(c0), L0)
@@ -1011,7 +1028,8 @@ def _postprocess(inst: _Instance, carry: _Carry) -> State:
 
 def _solve(nlp: NLP, x0, params, lo, hi, settings: Settings, duals: Duals | None) -> State:
     """:func:`solve` of one instance: x0, lo, hi (n,) arrays of one dtype."""
-    inst, raw0, L0 = _instance(nlp, x0, params, lo, hi, settings)
+    warm = False if duals is None else duals.barrier > 0.0
+    inst, raw0, L0 = _instance(nlp, x0, params, lo, hi, settings, warm)
     carry = _init(inst, x0, raw0, L0, duals)
     carry = jax.lax.while_loop(_running, functools.partial(_step, inst), carry)
     return _postprocess(inst, carry)
