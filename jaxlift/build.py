@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxlift.continuation import COLD, Plan
+from jaxlift.continuation import plan as continuation_plan
 from jaxlift.database import (
     CHAIN_FIELDS,
     CHAINS,
@@ -55,6 +57,12 @@ class BuildReport:
     """Lifts that came back for a grid index already written (a chunk solved twice), not stored."""
     chunks: list = dataclasses.field(default_factory=list)
     """A :class:`ChunkTiming` per chunk received, in the order they were written."""
+    n_warm: int = 0
+    """Lifts solved now that started from a solved neighbour (a continuation build)."""
+    n_fallback: int = 0
+    """Of those, lifts whose warm start did not converge and were solved again from the guess."""
+    iterations: int = 0
+    """Solver iterations of the lifts solved now, in all (a fallback's warm attempt included)."""
 
     @property
     def lifts_per_second(self) -> float:
@@ -201,25 +209,36 @@ def solve_chunk(
     solver: str = "alm",
     settings: alm.Settings = alm.Settings(),
     devices=None,
+    starts=None,
 ) -> list:
     """Solve ``tasks`` (1 to ``batch`` :class:`~jaxlift.task.LiftTask`) in one batched solver call.
 
     The batched solver's program does not depend on the chunk's size (it compiles once per
-    process and device).  Returns ``len(tasks)`` :class:`~jaxlift.lift.LiftResult`.  This is what a Dask
-    worker runs for each chunk (:mod:`jaxlift.cluster`), and what the in-process build runs.
+    process and device).  starts: per task, the solved lift to warm-start it from, or None for
+    the initial guess (default: every task from the guess); a warm start that does not converge
+    is solved again from the guess (``LiftResult.start``).  IPOPT starts from the lift's x.
+    Returns ``len(tasks)`` :class:`~jaxlift.lift.LiftResult`.  This is what a Dask worker runs for
+    each chunk (:mod:`jaxlift.cluster`), and what the in-process build runs.
     """
-    from jaxlift.lift import solve_tasks
+    from jaxlift.lift import solve_tasks, starting_points
 
     tasks = list(tasks)
     if not 1 <= len(tasks) <= batch:
         raise JaxliftError(f"a chunk holds 1 to {batch} tasks, got {len(tasks)}")
-    return solve_tasks(tasks, config, solver=solver, settings=settings, devices=devices)
+    if starts is None or all(start is None for start in starts):
+        return solve_tasks(tasks, config, solver=solver, settings=settings, devices=devices)
+    x0, duals = starting_points(tasks, config, list(starts))
+    if solver != "alm":
+        duals = None
+    return solve_tasks(
+        tasks, config, solver=solver, settings=settings, devices=devices, x0=x0, duals=duals, fallback=True
+    )
 
 
 def in_process_solver(config, *, batch: int, solver: str, settings: alm.Settings, devices=None):
     """The ``solve_chunks`` of :func:`run_build` that solves the chunks one after another here."""
 
-    def solve_chunks(tasks, chunks):
+    def solve_chunks(tasks, chunks, starts=None):
         for indices in chunks:
             t0 = time.time()
             results = solve_chunk(
@@ -229,6 +248,7 @@ def in_process_solver(config, *, batch: int, solver: str, settings: alm.Settings
                 solver=solver,
                 settings=settings,
                 devices=devices,
+                starts=None if starts is None else [starts.get(int(i)) for i in indices],
             )
             t1 = time.time()
             timing = ChunkTiming(
@@ -254,6 +274,8 @@ def run_build(
     solver: str = "alm",
     settings: alm.Settings = alm.Settings(),
     progress: bool = True,
+    continuation: bool = False,
+    seeds: int | None = None,
 ) -> BuildReport:
     """Plan a build, then for each finished chunk: append it to ``out`` and advance the progress.
 
@@ -267,14 +289,22 @@ def run_build(
     already written are dropped (counted in ``BuildReport.n_duplicates_dropped``), and a lift that
     never came back raises :class:`JaxliftError` at the end (the file keeps what was written; run
     again to finish).  Lifts that do not converge are stored with their status.
+
+    continuation: solve the grid in waves (:mod:`jaxlift.continuation`, at most ``seeds`` seeds
+    solved cold, default ``batch``): each wave once the one before it is stored, each lift of it
+    warm-started from its parent's stored lift (``solve_chunks(tasks, chunks, starts)``,
+    ``starts``: grid index → that lift; none where the parent did not converge); else every lift
+    from the initial guess, the chunks in grid order.
     """
     if not isinstance(batch, int) or isinstance(batch, bool) or batch < 1:
         raise JaxliftError(f"batch must be a positive integer, got {batch!r}")
+    if seeds is not None and (not isinstance(seeds, int) or isinstance(seeds, bool) or seeds < 1):
+        raise JaxliftError(f"seeds must be a positive integer, got {seeds!r}")
     out = Path(out)
     settings_dict = _settings_dict(solver, settings)
     t_start = time.perf_counter()
     timings: list[ChunkTiming] = []
-    n_solved = n_dropped = 0
+    n_solved = n_dropped = n_warm = n_fallback = iterations = 0
     with _Lock(out):
         for stale in temporary_files(out):
             stale.unlink(missing_ok=True)
@@ -284,7 +314,8 @@ def run_build(
         n_converged = int(LiftDB(out).converged.sum()) if out.exists() else 0
         bar = _progress(len(tasks), n_before, progress)
         bar.set_postfix_str(f"converged {n_converged}/{n_before}")
-        chunks = iter(solve_chunks(tasks, chunk_indices(todo, batch)))
+        waves = continuation_plan(grid.shape, batch if seeds is None else seeds) if continuation else None
+        chunks = iter(_solved_chunks(out, tasks, todo, solve_chunks, batch, waves))
         try:
             for chunk in chunks:
                 keep = []
@@ -307,6 +338,9 @@ def run_build(
                         )
                     n_solved += len(results)
                     n_converged += sum(r.converged for r in results)
+                    n_warm += sum(r.start != "guess" for r in results)
+                    n_fallback += sum(r.start == "guess after warm" for r in results)
+                    iterations += sum(int(r.iterations) for r in results)
                     bar.update(len(results))
                     bar.set_postfix_str(f"converged {n_converged}/{n_before + n_solved}")
                 chunk.timing.written = time.time()
@@ -332,7 +366,41 @@ def run_build(
         elapsed_s=time.perf_counter() - t_start,
         n_duplicates_dropped=n_dropped,
         chunks=timings,
+        n_warm=n_warm,
+        n_fallback=n_fallback,
+        iterations=iterations,
     )
+
+
+def _solved_chunks(out: Path, tasks, todo, solve_chunks, batch: int, waves: Plan | None):
+    """The :class:`SolvedChunk` of a build: ``solve_chunks`` over ``todo`` in chunks, or wave
+    by wave (``waves``), each wave's starts read from ``out`` once the waves before it are
+    written (the caller appends every chunk before it asks for the next)."""
+    if waves is None:
+        yield from solve_chunks(tasks, chunk_indices(todo, batch))
+        return
+    for wave in waves.waves(todo):
+        starts = _parent_lifts(out, waves, wave)
+        if starts:
+            yield from solve_chunks(tasks, chunk_indices(wave, batch), starts)
+        else:
+            yield from solve_chunks(tasks, chunk_indices(wave, batch))
+
+
+def _parent_lifts(out: Path, waves: Plan, wave: np.ndarray) -> dict:
+    """Grid index → its parent's stored lift, for the lifts of ``wave`` whose parent ``out``
+    holds, converged (certified or not)."""
+    parents = {int(i): int(waves.parent[i]) for i in wave if waves.parent[i] != COLD}
+    if not parents or not out.exists():
+        return {}
+    db = LiftDB(out)
+    row_of = {int(g): r for r, g in enumerate(db.grid_index)}
+    starts = {}
+    for i, p in parents.items():
+        row = row_of.get(p)
+        if row is not None and db.solver_converged[row]:
+            starts[i] = db.lift(row)
+    return starts
 
 
 def build_database(
@@ -344,14 +412,17 @@ def build_database(
     solver: str = "alm",
     settings: alm.Settings = alm.Settings(),
     progress: bool = True,
+    continuation: bool = True,
+    seeds: int | None = None,
 ) -> BuildReport:
     """Solve every lift of ``grid`` that ``out`` does not hold, here, and append them to ``out``.
 
     batch: lifts per solver call (the last one may hold fewer; the solver compiles once whatever
     the size).  devices: JAX devices to share each batch's lifts among (default: all).  solver:
     ``"alm"`` (batched) or ``"ipopt"`` (one by one).  Lifts that do not converge are stored with
-    their status.  Returns a :class:`BuildReport`.  On a Dask
-    cluster: :func:`jaxlift.cluster.build_database_on_cluster`.
+    their status.  continuation, seeds: solve in waves from solved neighbours (default; False:
+    every lift cold, from the initial guess — :func:`run_build`).  Returns a
+    :class:`BuildReport`.  On a Dask cluster: :func:`jaxlift.cluster.build_database_on_cluster`.
     """
     ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
     return run_build(
@@ -362,4 +433,126 @@ def build_database(
         solver=solver,
         settings=settings,
         progress=progress,
+        continuation=continuation,
+        seeds=seeds,
+    )
+
+
+@dataclasses.dataclass
+class PolishReport:
+    """What a polish pass did (:func:`polish_database`).
+
+    n_lifts: lifts in the database.  n_solves: warm solves run (one per lift and stored grid
+    neighbour).  n_improved: lifts replaced by a lower optimum or a better status.
+    improvements (n_improved,): each replaced lift's relative
+    objective decrease, 1 − new / old (NaN where the old one had not converged).  iterations:
+    solver iterations in all.  elapsed_s: seconds.
+    """
+
+    path: Path
+    n_lifts: int
+    n_solves: int
+    n_improved: int
+    improvements: np.ndarray
+    iterations: int
+    elapsed_s: float
+
+
+def grid_neighbours(shape: tuple[int, ...], index: int) -> list[int]:
+    """The grid indices one step from ``index`` along each axis of a grid of ``shape``."""
+    coords = np.unravel_index(int(index), shape)
+    out = []
+    for axis, n in enumerate(shape):
+        for step in (-1, 1):
+            c = list(coords)
+            c[axis] += step
+            if 0 <= c[axis] < n:
+                out.append(int(np.ravel_multi_index(c, shape)))
+    return out
+
+
+def _rank(lift) -> int:
+    """2: converged and certified, 1: converged, uncertified, 0: not converged."""
+    return 2 if lift.converged else 1 if lift.solver_converged else 0
+
+
+def polish_database(
+    grid: TaskGrid,
+    out: str | Path,
+    *,
+    batch: int = 8,
+    devices=None,
+    settings: alm.Settings = alm.Settings(),
+    progress: bool = True,
+) -> PolishReport:
+    """Re-solve every lift of the database ``out`` (built from ``grid`` by the batched solver)
+    from each stored, converged grid neighbour's solution, and keep the lowest converged
+    objective: a multi-start that carries a better local optimum found at one grid point to its
+    neighbours (one pass).  A lift is replaced by one of a better status (certified over
+    uncertified over not converged), or of the same converged status and a lower objective.
+    The file is rewritten once, atomically (:func:`jaxlift.database.write_lifts`), under the
+    build's lock.  Returns a
+    :class:`PolishReport`."""
+    from jaxlift.lift import solve_tasks, starting_points
+
+    ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
+    out = Path(out)
+    t0 = time.perf_counter()
+    with _Lock(out):
+        tasks, _ = plan_build(grid, out, solver="alm", settings=settings)
+        if not out.exists():
+            raise JaxliftError(f"database {out} does not exist: build it first")
+        db = LiftDB(out)
+        row_of = {int(g): r for r, g in enumerate(db.grid_index)}
+        pairs = [
+            (row, row_of[nb])
+            for row, g in enumerate(db.grid_index)
+            for nb in grid_neighbours(grid.shape, int(g))
+            if nb in row_of and db.solver_converged[row_of[nb]]
+        ]
+        lifts = [db.lift(r) for r in range(len(db))]
+        best = {row: lifts[row] for row in range(len(db))}
+        bar = _progress(len(pairs), 0, progress)
+        iterations = 0
+        try:
+            for first in range(0, len(pairs), batch):
+                chunk = pairs[first : first + batch]
+                chunk_tasks = [tasks[int(db.grid_index[row])] for row, _ in chunk]
+                x0, duals = starting_points(chunk_tasks, db.config, [lifts[nb] for _, nb in chunk])
+                results = solve_tasks(
+                    chunk_tasks, db.config, settings=settings, x0=x0, duals=duals, devices=devices
+                )
+                for (row, _), result in zip(chunk, results, strict=True):
+                    iterations += int(result.iterations)
+                    held = best[row]
+                    if _rank(result) > _rank(held) or (
+                        _rank(result) == _rank(held) > 0 and result.objective < held.objective
+                    ):
+                        best[row] = result
+                bar.update(len(chunk))
+        finally:
+            bar.close()
+        improved = [row for row in range(len(db)) if best[row] is not lifts[row]]
+        gains = np.array(
+            [
+                1 - best[r].objective / lifts[r].objective if lifts[r].solver_converged else np.nan
+                for r in improved
+            ]
+        )
+        if improved:
+            write_lifts(
+                out,
+                [best[r] for r in range(len(db))],
+                grid=grid,
+                grid_index=db.grid_index,
+                solver_settings=json.loads(db.attrs["solver_settings"]),
+            )
+    return PolishReport(
+        path=out,
+        n_lifts=len(lifts),
+        n_solves=len(pairs),
+        n_improved=len(improved),
+        improvements=gains,
+        iterations=iterations,
+        elapsed_s=time.perf_counter() - t0,
     )

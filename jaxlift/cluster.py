@@ -81,7 +81,9 @@ def _first_line(err: BaseException) -> str:
     return text.splitlines()[0] if text else type(err).__name__
 
 
-def _solve_chunk_task(key, indices, tasks, config, batch, solver, settings, version) -> SolvedChunk:
+def _solve_chunk_task(
+    key, indices, tasks, config, batch, solver, settings, version, starts=None
+) -> SolvedChunk:
     """One chunk on a worker: the lifts of ``tasks`` (grid ``indices``), timed by the worker's clock."""
     import jax
 
@@ -92,7 +94,7 @@ def _solve_chunk_task(key, indices, tasks, config, batch, solver, settings, vers
     if not jax.config.jax_enable_x64:
         raise JaxliftError("worker's JAX is not in float64 mode")
     started = time.time()
-    results = solve_chunk(tasks, config, batch=batch, solver=solver, settings=settings)
+    results = solve_chunk(tasks, config, batch=batch, solver=solver, settings=settings, starts=starts)
     finished = time.time()
     try:
         worker = distributed.get_worker().address
@@ -115,7 +117,7 @@ def cluster_solver(client, config, *, batch: int, solver: str, settings: alm.Set
     worker killed under it more often than Dask's ``allowed-failures``) raises
     :class:`JaxliftError` and cancels the rest."""
 
-    def solve_chunks(tasks, chunks):
+    def solve_chunks(tasks, chunks, starts=None):
         token = uuid.uuid4().hex[:8]
         submitted, remaining = {}, {}
         for indices in chunks:
@@ -131,6 +133,7 @@ def cluster_solver(client, config, *, batch: int, solver: str, settings: alm.Set
                 solver,
                 settings,
                 __version__,
+                None if starts is None else [starts.get(int(i)) for i in indices],
                 key=key,
                 pure=False,
             )
@@ -193,6 +196,8 @@ def build_database_on_cluster(
     cache_dir: str | Path | None = None,
     connect_timeout_s: float = CONNECT_TIMEOUT_S,
     pin: bool | None = None,
+    continuation: bool = True,
+    seeds: int | None = None,
 ) -> BuildReport:
     """Like :func:`jaxlift.build.build_database`, with the chunks solved on a Dask cluster.
 
@@ -201,7 +206,9 @@ def build_database_on_cluster(
     end).  batch: lifts per chunk = per solver call on a worker.  cache_dir: the workers'
     persistent compilation cache (default: each worker's own, ``$JAXLIFT_CACHE_DIR`` or
     ``~/.cache/jaxlift/jax``).  pin: pin the workers to a core each (:class:`WorkerSetup`; default:
-    when they are the local cluster started here).  The database is written by this process only.
+    when they are the local cluster started here).  continuation, seeds: as
+    :func:`jaxlift.build.run_build`'s (each wave's chunks are submitted once the wave before it
+    is stored).  The database is written by this process only.
     Returns a :class:`~jaxlift.build.BuildReport` whose ``chunks`` say where and when each chunk
     was solved.
     """
@@ -236,6 +243,8 @@ def build_database_on_cluster(
             solver=solver,
             settings=settings,
             progress=progress,
+            continuation=continuation,
+            seeds=seeds,
         )
     finally:
         if own_client:

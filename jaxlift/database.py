@@ -543,7 +543,8 @@ class LiftDB:
                 raise JaxliftError(f"{self.path} holds no {'converged ' if converged_only else ''}lifts")
             mean = features.mean(axis=0)
             scale = features.std(axis=0)
-            varying = scale > 0
+            # not scale > 0: the std of a column of equal values can be ~1e-17, not 0
+            varying = np.ptp(features, axis=0) > 0
             scale = np.where(varying, scale, 1.0)
             standard = (features[rows] - mean) / scale
             self._trees[converged_only] = (
@@ -581,6 +582,31 @@ class LiftDB:
         distances = np.sqrt(distances**2 + offset)
         indices = rows[found]
         return (indices[0], distances[0]) if single else (indices, distances)
+
+    def neighbours(self, task, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The ``k`` converged lifts nearest to each of ``tasks`` (a :class:`LiftTask` or a list
+        of m), where :meth:`nearest` looks: ``(indices (m, k), offsets (m, k, d), outside (m,))``
+        — database rows, their standardised task parameters minus the task's over the d
+        parameters that vary among the stored lifts, and the task's distance along the
+        parameters they share (0 where it shares them too)."""
+        tasks = [task] if isinstance(task, LiftTask) else list(task)
+        tree, rows, mean, scale, varying, constant = self._tree(True)
+        indices, _ = self.nearest(tasks, k=k)
+        indices = np.reshape(indices, (len(tasks), -1))
+        columns = {name: np.asarray([getattr(t, name) for t in tasks]) for name in TASK_FIELDS}
+        columns["human_sex"] = np.array([s.encode() for s in columns["human_sex"]])
+        query = (_feature_columns(columns)[1] - mean) / scale
+        found = np.searchsorted(rows, indices)
+        offsets = np.asarray(tree.data)[found] - _searched_columns(query, varying)[:, None, :]
+        outside = np.sqrt(np.sum((query[:, ~varying] - constant) ** 2, axis=1))
+        return indices, offsets, outside
+
+    def predict(self, task, **kwargs):
+        """A lift for ``task`` (one or a list) interpolated from its stored neighbours, with an
+        error estimate: :func:`jaxlift.prediction.predict` (its keyword arguments)."""
+        from jaxlift.prediction import predict
+
+        return predict(self, task, **kwargs)
 
 
 def read_lift(path: str | Path, index: int | None = None):

@@ -54,6 +54,10 @@ class LiftResult:
     database.
     certificate: the worst of each check between the time points (:func:`jaxlift.certify.certify`;
     None for a lift read from a file written before certificates).
+    start: where the solve started — ``"guess"`` (:meth:`LiftProblem.initial_guess`), ``"given"``
+    (a given x0, cold duals), ``"warm"`` (x0 and duals of a solved neighbour or a prediction:
+    :func:`warm_start`) or ``"guess after warm"`` (the warm start did not converge and the lift
+    was solved again from the guess: ``solve_tasks(fallback=True)``); not stored in databases.
     """
 
     task: LiftTask
@@ -89,6 +93,7 @@ class LiftResult:
     penalty: float = float("nan")
     state: Solution | None = dataclasses.field(default=None, repr=False, compare=False)
     certificate: Certificate | None = None
+    start: str = "guess"
 
     @property
     def converged(self) -> bool:
@@ -203,6 +208,21 @@ def _result(
     return result
 
 
+def evaluate_lifts(lifts) -> list[tuple[float, float]]:
+    """``(max violation, objective)`` (both scaled, as a :class:`LiftResult`'s) of each of
+    ``lifts``' x for its own task (anything with ``task``, ``config`` and ``x``: stored lifts,
+    :class:`~jaxlift.prediction.PredictedLift`), all of one configuration."""
+    ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
+    configs = {lift.config for lift in lifts}
+    if len(configs) != 1:
+        raise JaxliftError(f"evaluate_lifts takes lifts of one configuration, got {len(configs)}")
+    _, _, evaluate = _jitted(configs.pop())
+    batch = stack_params([make_params(lift.task) for lift in lifts])
+    ev = evaluate(np.stack([np.asarray(lift.x, np.float64) for lift in lifts]), batch)
+    violation = np.maximum(np.abs(ev.eq).max(axis=1), np.maximum(ev.ineq, 0.0).max(axis=1))
+    return [(float(v), float(f)) for v, f in zip(violation, ev.objective, strict=True)]
+
+
 WARM_BARRIER = 1e-6
 WARM_PENALTY_MAX = alm.Settings().penalty_init  # the cold start's ρ (10)
 
@@ -229,6 +249,26 @@ def warm_start(
             duals.z[i] = lift.ineq_multipliers
             duals.penalty[i] = min(lift.penalty, penalty_max)
             duals.barrier[i] = barrier
+    return x0, duals
+
+
+def starting_points(
+    tasks: list[LiftTask], config: ProblemConfig, lifts: list
+) -> tuple[np.ndarray, alm.Duals]:
+    """``(x0, duals)`` for :func:`solve_tasks`: each task warm from its entry of ``lifts``
+    (:func:`warm_start`: a solved lift or a :class:`~jaxlift.prediction.PredictedLift` of
+    ``config``), or from :meth:`LiftProblem.initial_guess` with cold duals where it is None."""
+    ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
+    if len(lifts) != len(tasks):
+        raise JaxliftError(f"{len(tasks)} tasks but {len(lifts)} starts")
+    problem, _, _, _, x0, _ = _inputs(tasks, config)
+    duals = alm.cold_duals(problem.n_eq, problem.n_ineq + 2 * problem.n_variables, (len(tasks),))
+    warm = [i for i, lift in enumerate(lifts) if lift is not None]
+    if warm:
+        x_warm, duals_warm = warm_start([lifts[i] for i in warm])
+        x0[warm] = x_warm
+        for mine, theirs in zip(duals, duals_warm, strict=True):
+            mine[warm] = theirs
     return x0, duals
 
 
@@ -297,6 +337,7 @@ def solve_tasks(
     x0: np.ndarray | None = None,
     duals: alm.Duals | None = None,
     restarts: int = 0,
+    fallback: bool = False,
     devices=None,
     ipopt_options: dict | None = None,
 ) -> list[LiftResult]:
@@ -311,6 +352,8 @@ def solve_tasks(
     objective (batched solver only; the same compiled program).  Each restart costs about one
     more solve and brings the objective nearer IPOPT's (the reset barrier lets the iterate leave
     the first solution's active set); ``iterations`` and ``solve_time_s`` count every round.
+    fallback: solve a warm-started task (its ``duals.barrier > 0``) whose solve did not converge
+        again from the initial guess, and keep that one if it converged (``start`` says which).
     ipopt_options: keyword arguments of :func:`jaxlift.solvers.ipopt.solve_ipopt` (``tol``,
     ``constr_viol_tol``, ``options``, ...) for ``solver="ipopt"``.
     The compile time is reported on the first result of a fresh shape (0 when cached).
@@ -320,6 +363,7 @@ def solve_tasks(
         raise JaxliftError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if int(restarts) != restarts or restarts < 0:
         raise JaxliftError(f"restarts must be a non-negative integer, got {restarts!r}")
+    given = x0
     problem, evaluate, params, batch, x0, bounds = _inputs(tasks, config, x0)
 
     def evaluations(x):
@@ -352,6 +396,7 @@ def solve_tasks(
                     state=r,
                 )
             )
+            results[-1].start = "guess" if given is None else "given"
         return results
 
     lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
@@ -369,6 +414,20 @@ def solve_tasks(
             again,
         )
         states = states._replace(iterations=iterations, state=states.state._replace(iterations=iterations))
+    warm = np.zeros(len(tasks), bool) if duals is None else np.asarray(duals.barrier) > 0
+    start = np.where(warm, "warm", "guess" if given is None else "given").astype(object)
+    failed = np.flatnonzero(warm & (states.status != Status.CONVERGED)) if fallback else []
+    if len(failed):
+        rows = jax.tree_util.tree_map(lambda a: a[failed], (batch, lo, hi))
+        guess = np.asarray(_jitted(config)[1](rows[0]))
+        again = jax.tree_util.tree_map(np.asarray, run(guess, *rows))
+        better = again.status == Status.CONVERGED
+        keep = failed[better]
+        again = jax.tree_util.tree_map(lambda a: a[better], again)
+        iterations = again.iterations + states.iterations[keep]  # the warm attempt counts
+        again = again._replace(iterations=iterations, state=again.state._replace(iterations=iterations))
+        states = jax.tree_util.tree_map(lambda old, new: _with_rows(old, keep, new), states, again)
+        start[keep] = "guess after warm"
     solve_s = time.perf_counter() - t0
     results = []
     for i, (task, ev) in enumerate(zip(tasks, evaluations(states.x), strict=True)):
@@ -389,7 +448,15 @@ def solve_tasks(
                 state=jax.tree_util.tree_map(lambda a, i=i: a[i], states),
             )
         )
+        results[-1].start = str(start[i])
     return results
+
+
+def _with_rows(old: np.ndarray, rows: np.ndarray, new: np.ndarray) -> np.ndarray:
+    """A copy of ``old`` with its ``rows`` (leading axis) replaced by ``new``."""
+    out = np.array(old, copy=True)
+    out[rows] = new
+    return out
 
 
 def solve_task(task: LiftTask, config: ProblemConfig = ProblemConfig(), **kwargs) -> LiftResult:

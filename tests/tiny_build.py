@@ -44,19 +44,21 @@ def stored_rows(path):
 
 
 def killed_and_resumed_build(root: Path):
-    """Start a build of TINY's 4 lifts in batches of 2, SIGKILL it once the first batch is stored,
-    then run the same command again: (grid file, database, the database before the resume,
-    (exit code, stdout, stderr) of the resume)."""
+    """Start a build of TINY's 4 lifts in batches of 2 — a continuation build: the first lift
+    from the initial guess (one seed: at most 2 on a stride of the 2 × 2 grid leaves 1), then the
+    other 3 from it — SIGKILL it once the seed is stored, then run the same command again: (grid
+    file, database, the database before the resume, (exit code, stdout, stderr) of the
+    resume)."""
     grid, out = root / "tiny.toml", root / "db" / "lifts.h5"
     grid.write_text(TINY)
     command = ("build-db", "--grid", str(grid), "--out", str(out), "--batch", "2", "--quiet")
     proc = jaxlift(*command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 900
-    while stored_rows(out) < 2 and proc.poll() is None and time.monotonic() < deadline:
+    while stored_rows(out) < 1 and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert stored_rows(out) == 2, "the build should have been killed after its first batch"
+    assert stored_rows(out) == 1, "the build should have been killed after its first wave"
     before = LiftDB(out)
     code, stdout, stderr = run(*command)
     return grid, out, before, (code, stdout, stderr)

@@ -40,6 +40,22 @@ def add_build_db(sub) -> None:
         metavar="S",
         help="seconds to wait for --scheduler to answer (default 10)",
     )
+    build.add_argument(
+        "--cold",
+        action="store_true",
+        help="solve every lift from the initial guess (default: in waves, each lift from a solved neighbour)",
+    )
+    build.add_argument(
+        "--seeds",
+        type=int,
+        metavar="N",
+        help="at most N grid points solved cold to start the waves from (default: --batch)",
+    )
+    build.add_argument(
+        "--polish",
+        action="store_true",
+        help="then re-solve every lift from each grid neighbour's solution, keeping the lowest (alm only)",
+    )
     build.add_argument("--quiet", action="store_true", help="no progress bar")
     build.set_defaults(func=cmd_build_db)
 
@@ -84,6 +100,12 @@ def cmd_build_db(args) -> int:
     grid = load_grid(args.grid)
     if args.batch < 1:
         raise JaxliftError(f"--batch must be a positive integer, got {args.batch}")
+    if args.polish and args.solver != "alm":
+        raise JaxliftError("--polish re-solves with the batched solver's multipliers: it needs --solver alm")
+    if args.seeds is not None and args.seeds < 1:
+        raise JaxliftError(f"--seeds must be a positive integer, got {args.seeds}")
+    if args.seeds is not None and args.cold:
+        raise JaxliftError("--seeds plans the waves of a continuation build; drop it or --cold")
     tasks, todo = plan_build(grid, args.out, solver=args.solver)
     source = args.grid or "the built-in default grid"
     axes = " x ".join(f"{n} {name}" for (name, _), n in zip(grid.axes, grid.shape, strict=True))
@@ -99,6 +121,16 @@ def cmd_build_db(args) -> int:
         f"in batches of {args.batch} on {where}",
         flush=True,
     )
+    continuation = {"continuation": not args.cold, "seeds": args.seeds}
+    if not args.cold:
+        from jaxlift.continuation import plan
+
+        waves = plan(grid.shape, args.batch if args.seeds is None else args.seeds)
+        print(
+            f"continuation: {int((waves.wave == 0).sum())} lift(s) from the initial guess, the rest in "
+            f"{int(waves.wave.max())} wave(s), each lift from a solved neighbour (--cold: all from it)",
+            flush=True,
+        )
     if on_cluster:
         report = cluster.build_database_on_cluster(
             grid,
@@ -110,9 +142,12 @@ def cmd_build_db(args) -> int:
             progress=not args.quiet,
             cache_dir=runtime.CACHE_DIR if args.workers is not None else None,
             connect_timeout_s=args.connect_timeout,
+            **continuation,
         )
     else:
-        report = build_database(grid, args.out, batch=args.batch, solver=args.solver, progress=not args.quiet)
+        report = build_database(
+            grid, args.out, batch=args.batch, solver=args.solver, progress=not args.quiet, **continuation
+        )
     failed = report.n_lifts - report.n_converged
     from jaxlift.database import LiftDB
 
@@ -124,6 +159,26 @@ def cmd_build_db(args) -> int:
         f"{report.n_stored_before} were stored already, {report.n_solved} solved in {report.elapsed_s:.1f} s"
         + (f" ({report.lifts_per_second:.3f} lifts/s incl. compile)" if report.n_solved else "")
     )
+    if report.n_solved:
+        print(
+            f"  {report.iterations} solver iterations; {report.n_warm} lift(s) from a solved neighbour"
+            + (f", {report.n_fallback} of them solved again from the guess" if report.n_fallback else "")
+        )
+    if args.polish and report.n_lifts:
+        import numpy as np
+
+        from jaxlift.build import polish_database
+
+        polished = polish_database(grid, report.path, batch=args.batch, progress=not args.quiet)
+        gains = polished.improvements[np.isfinite(polished.improvements)]
+        how = f" (objective {100 * np.median(gains):.2f} % lower, median, at most {100 * gains.max():.2f} %)"
+        print(
+            f"polish: {polished.n_improved} of {polished.n_lifts} lifts improved from a neighbour's solution"
+            + (how if gains.size else "")
+            + f"; {polished.n_solves} solves, {polished.iterations} iterations, {polished.elapsed_s:.1f} s"
+        )
+        db = LiftDB(report.path)
+        failed = len(db) - int(db.converged.sum())
     return 0 if failed == 0 else 1
 
 

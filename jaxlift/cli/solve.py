@@ -33,8 +33,9 @@ def add_solve(sub) -> None:
     solve.add_argument(
         "--warm-start",
         metavar="DB",
-        help="start from the nearest converged lift of a database (and solve in its configuration; "
-        "with --config, the two must agree)",
+        help="start from the nearest converged lift of a database and from a prediction interpolated "
+        "from its neighbours, and keep the better (solved in the database's configuration; with "
+        "--config, the two must agree)",
     )
     solve.add_argument(
         "--objective",
@@ -94,13 +95,13 @@ def cmd_solve(args) -> int:
         db = LiftDB(args.warm_start)
     config = solve_config(args, db)
     if db is not None:
-        from jaxlift.lift import warm_start
+        from jaxlift.prediction import solve_from_database
 
         index, distance = db.nearest(task, k=1)
-        warm = (int(index[0]), float(distance[0]), db.lift(int(index[0])))
-        x0, duals = warm_start([warm[2]])  # a batch of one, as solve_tasks takes it
-        duals = None if args.solver == "ipopt" else duals
-    result = solve_tasks([task], config, solver=args.solver, x0=x0, duals=duals, **restarts(args))[0]
+        warm = (int(index[0]), float(distance[0]), db.lift(int(index[0])), db.predict(task))
+        result = solve_from_database(db, task, solver=args.solver, **restarts(args))
+    else:
+        result = solve_tasks([task], config, solver=args.solver, x0=x0, duals=duals, **restarts(args))[0]
     problem = LiftProblem(config)
     counts = problem.counts()
     human = models.human_arm(task.human_height, task.human_mass, task.human_sex)
@@ -134,6 +135,10 @@ def cmd_solve(args) -> int:
             "lift": warm[0],
             "distance": warm[1],
             "stored_iterations": warm[2].iterations,
+            "predicted_from": warm[3].neighbours.tolist(),
+            "prediction_misfit": warm[3].misfit,
+            "prediction_inside": warm[3].inside,
+            "kept": result.start,
         }
     if args.json:
         print(json.dumps(summary))
@@ -144,8 +149,10 @@ def cmd_solve(args) -> int:
         print(f"lift of a {task.box_mass:g} kg box in {task.duration:g} s, {path}")
         if warm:
             print(
-                f"warm start: lift {warm[0]} of {args.warm_start} (distance {warm[1]:.3g}; "
-                f"it took {warm[2].iterations} iterations from the default guess)"
+                f"warm starts: the nearest lift {warm[0]} of {args.warm_start} (distance {warm[1]:.3g}; "
+                f"stored after {warm[2].iterations} iterations) and a prediction from "
+                f"lifts {warm[3].neighbours.tolist()} (misfit {warm[3].misfit:.2g}"
+                f"{'' if warm[3].inside else ', outside their span'}); kept the one from the {result.start}"
             )
         source = f"from {args.config}" if args.config else "the database's" if warm else "the default"
         print(f"configuration ({source}): {describe_config(config)}")

@@ -17,16 +17,19 @@ pytestmark = pytest.mark.slow  # solves lifts or compiles the solver: not in the
 def test_killed_build_resumes_to_the_full_set(built):
     grid, out, before, (code, stdout, stderr) = built
     assert code == 0, stderr
-    assert "2 were stored already, 2 solved" in stdout
+    assert "1 were stored already, 3 solved" in stdout
+    # the resumed build started the other three from the stored seed (grid point 0)
+    assert "3 lift(s) from a solved neighbour" in stdout
     db = LiftDB(out)
     assert len(db) == 4 and sorted(db.grid_index.tolist()) == [0, 1, 2, 3]
     assert db.converged.all()
+    assert db.grid_index[0] == 0 and db.statistics["iterations"][1:].max() < db.statistics["iterations"][0]
     tasks = load_grid(grid).tasks()
     for row, i in enumerate(db.grid_index):
         assert db.task(row) == tasks[i]
-    # the lifts stored before the kill were kept, not solved again
+    # the lift stored before the kill was kept, not solved again
     for name in ("solve_time_s", "objective", "iterations"):
-        assert np.array_equal(db.statistics[name][:2], before.statistics[name])
+        assert np.array_equal(db.statistics[name][:1], before.statistics[name])
     assert temporary_files(out) == [] and not out.with_name(out.name + ".lock").exists()
     # every stored lift is a real solution
     for row in range(len(db)):

@@ -1,0 +1,184 @@
+"""Predicted lifts: a new task's lift interpolated from the lifts a database stores around it.
+
+:func:`predict` fits, for each task, an affine function of the task parameters to its ``k``
+nearest converged stored lifts (weighted least squares in the database's standardised
+parameters, :meth:`~jaxlift.database.LiftDB.neighbours`; weights ``1 / (r² + 10⁻⁶)`` for a
+neighbour at standardised distance r, so a task that is stored returns that lift) — the
+variables x, the multipliers and the objective alike — and evaluates the fit at the task.  An
+affine fit through the neighbours of a task inside the grid's span is the first-order
+prediction ``x*(θ₀) + dx*/dθ (θ − θ₀)`` with the derivative taken from the neighbours instead of
+the KKT system: no solve, a few milliseconds.  Its error estimate is the fit's misfit at the
+neighbours (where x* is affine in θ between them, 0) and, when asked, the predicted x's
+constraint violation and objective for the task itself.
+
+The prediction is a starting point (:func:`jaxlift.lift.warm_start` takes it as it takes a
+stored lift): the solve from it is the lift.  Neighbours in different local optima (other
+active sets) make a poor fit, and the misfit says so.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from jaxlift.errors import JaxliftError
+from jaxlift.problem import ProblemConfig
+from jaxlift.task import LiftTask
+
+WEIGHT_FLOOR = 1e-6  # r² added to each neighbour's squared distance before 1 / r²
+
+
+@dataclasses.dataclass
+class PredictedLift:
+    """A lift interpolated from stored neighbours (:func:`predict`).
+
+    task, config: the new task and the database's problem configuration.  x (n,): the predicted
+    variables, clipped to the task's bounds (scaled, as a stored lift's ``x``).
+    eq_multipliers (m_eq,), ineq_multipliers (m_in + 2n,) (≥ 0), penalty: the multipliers and
+    the smallest penalty ρ of the neighbours (None / NaN where a neighbour has none: an IPOPT
+    build).  objective: the fit's scaled objective.  neighbours (k,): the database rows used;
+    distances (k,): their standardised distances to the task.  inside: the task lies within the
+    neighbours' range in every parameter that varies among them and shares the others.
+    misfit: the error estimate, max |x_fit − x| over the neighbours (scaled variables);
+    objective_misfit: the same of the objective.  max_violation, objective_at_x: the predicted
+    x's largest constraint violation (scaled) and objective for the task (``evaluate=True``;
+    NaN otherwise).  solver: ``"prediction"``.
+    """
+
+    task: LiftTask
+    config: ProblemConfig
+    x: np.ndarray
+    eq_multipliers: np.ndarray | None
+    ineq_multipliers: np.ndarray | None
+    penalty: float
+    objective: float
+    neighbours: np.ndarray
+    distances: np.ndarray
+    inside: bool
+    misfit: float
+    objective_misfit: float
+    max_violation: float = float("nan")
+    objective_at_x: float = float("nan")
+    solver: str = "prediction"
+
+
+def default_neighbours(dimensions: int) -> int:
+    """How many neighbours :func:`predict` fits by default to a database whose lifts vary in
+    ``dimensions`` parameters: 2d + 1 (an affine fit has d + 1 coefficients; the others make the
+    misfit an estimate)."""
+    return 2 * max(dimensions, 1) + 1
+
+
+def _fit(offsets: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(value at 0, misfit)``: the weighted affine least-squares fit of ``values`` (k, m) at
+    points ``offsets`` (k, d) from the task, evaluated at the task, and max |fit − value| per
+    column (m,)."""
+    design = np.concatenate([np.ones((len(offsets), 1)), offsets], axis=1)
+    weights = np.sqrt(1.0 / (np.sum(offsets**2, axis=1) + WEIGHT_FLOOR))
+    coefficients = np.linalg.lstsq(design * weights[:, None], values * weights[:, None], rcond=1e-10)[0]
+    return coefficients[0], np.max(np.abs(design @ coefficients - values), axis=0)
+
+
+def predict(db, tasks, *, k: int | None = None, evaluate: bool = False):
+    """:class:`PredictedLift` of ``tasks`` (a :class:`LiftTask` or a list) from the database
+    ``db`` (a :class:`~jaxlift.database.LiftDB`): each from its ``k`` nearest converged lifts
+    (default :func:`default_neighbours` of the parameters that vary in ``db``).  evaluate: also
+    the predicted x's violation and objective for the task (a jitted evaluation of the problem,
+    compiled once per configuration)."""
+    from jaxlift.problem import make_params, problem_for
+
+    single = isinstance(tasks, LiftTask)
+    tasks = [tasks] if single else list(tasks)
+    if not tasks:
+        return []
+    dimensions = np.shape(db.neighbours(tasks[:1], 1)[1])[-1]
+    k = default_neighbours(dimensions) if k is None else int(k)
+    if k < 1:
+        raise JaxliftError(f"k must be at least 1, got {k}")
+    indices, offsets, outside = db.neighbours(tasks, k)
+    problem = problem_for(db.config)
+    lifts = {int(i): db.lift(int(i)) for i in np.unique(indices)}
+    out = []
+    for task, rows, offset, away in zip(tasks, indices, offsets, outside, strict=True):
+        neighbours = [lifts[int(i)] for i in rows]
+        with_duals = all(n.eq_multipliers is not None for n in neighbours)
+        columns = [np.stack([n.x for n in neighbours]), np.array([[n.objective] for n in neighbours])]
+        if with_duals:
+            columns += [np.stack([n.eq_multipliers for n in neighbours])]
+            columns += [np.stack([n.ineq_multipliers for n in neighbours])]
+        widths = np.cumsum([c.shape[1] for c in columns])[:-1]
+        value, misfit = _fit(offset, np.concatenate(columns, axis=1))
+        parts, misfits = np.split(value, widths), np.split(misfit, widths)
+        lo, hi = problem.bounds(make_params(task))
+        span_lo, span_hi = offset.min(axis=0), offset.max(axis=0)
+        out.append(
+            PredictedLift(
+                task=task,
+                config=db.config,
+                x=np.clip(parts[0], lo, hi),
+                eq_multipliers=parts[2] if with_duals else None,
+                ineq_multipliers=np.maximum(parts[3], 0.0) if with_duals else None,
+                penalty=min(n.penalty for n in neighbours) if with_duals else float("nan"),
+                objective=float(parts[1][0]),
+                neighbours=np.asarray(rows),
+                distances=np.sqrt(np.sum(offset**2, axis=1) + away**2),
+                inside=bool(away == 0 and np.all(span_lo <= 1e-12) and np.all(span_hi >= -1e-12)),
+                misfit=float(misfits[0].max()),
+                objective_misfit=float(misfits[1][0]),
+            )
+        )
+    if evaluate:
+        _evaluate(out)
+    return out[0] if single else out
+
+
+def _evaluate(predictions: list[PredictedLift]) -> None:
+    """Fill in each prediction's ``max_violation`` and ``objective_at_x`` (one configuration)."""
+    from jaxlift.lift import evaluate_lifts
+
+    for p, (violation, objective) in zip(predictions, evaluate_lifts(predictions), strict=True):
+        p.max_violation, p.objective_at_x = violation, objective
+
+
+STARTS = ("prediction", "nearest")
+
+
+def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, **solve_options):
+    """Solve ``tasks`` (one or a list) in ``db``'s configuration, each warm-started from its
+    :func:`predict`\\ ion and/or its nearest converged stored lift (``starts``), all the starts of
+    all tasks in one batched call; a warm start that does not converge is solved again from the
+    initial guess.  Per task the lift kept is the converged one of lowest objective (else the
+    first); its ``start`` names where it came from (``"prediction"``, ``"nearest"``, or ``"guess
+    after warm"``) and its ``iterations`` count every start's.  solve_options:
+    :func:`jaxlift.lift.solve_tasks`'s (``solver``, ``settings``, ``devices``)."""
+    from jaxlift.lift import solve_tasks, starting_points
+
+    single = isinstance(tasks, LiftTask)
+    tasks = [tasks] if single else list(tasks)
+    unknown = set(starts) - set(STARTS)
+    if not starts or unknown:
+        raise JaxliftError(f"starts must be some of {STARTS}, got {tuple(starts)}")
+    begin = {}
+    if "prediction" in starts:
+        begin["prediction"] = predict(db, tasks)
+    if "nearest" in starts:
+        nearest = db.nearest(tasks, k=1)[0][:, 0]
+        begin["nearest"] = [db.lift(int(i)) for i in nearest]
+    names = [name for name in starts]
+    all_tasks = [task for _ in names for task in tasks]
+    x0, duals = starting_points(all_tasks, db.config, [lift for name in names for lift in begin[name]])
+    if solve_options.get("solver", "alm") != "alm":
+        duals = None
+    results = solve_tasks(all_tasks, db.config, x0=x0, duals=duals, fallback=True, **solve_options)
+    out = []
+    for i in range(len(tasks)):
+        tried = [results[k * len(tasks) + i] for k in range(len(names))]
+        for name, result in zip(names, tried, strict=True):
+            if result.start == "warm":
+                result.start = name
+        ok = [r for r in tried if r.solver_converged]
+        best = min(ok, key=lambda r: r.objective) if ok else tried[0]
+        best.iterations = sum(int(r.iterations) for r in tried)
+        out.append(best)
+    return out[0] if single else out

@@ -1,0 +1,76 @@
+"""Continuation builds: the wave plan (pure), and a continuation build against a cold one."""
+
+import numpy as np
+import pytest
+
+from jaxlift.continuation import COLD, plan, seed_stride
+
+
+@pytest.mark.parametrize("shape, seeds", [((5, 5), 8), ((3, 4), 8), ((12,), 3), ((2, 3, 4), 1), ((1,), 8)])
+def test_every_point_has_a_parent_one_wave_and_one_step_nearer_a_seed(shape, seeds):
+    p = plan(shape, seeds)
+    n_seeds = int((p.wave == 0).sum())
+    assert 1 <= n_seeds <= seeds and p.stride == seed_stride(shape, seeds)
+    assert p.stride == 1 or np.prod([-(-n // (p.stride - 1)) for n in shape]) > seeds  # the smallest
+    coords = np.stack(np.unravel_index(np.arange(len(p.wave)), shape), axis=1)
+    assert np.all((p.parent == COLD) == (p.wave == 0))
+    assert np.all(coords[p.wave == 0] % p.stride == 0)
+    child = np.flatnonzero(p.wave > 0)
+    assert np.array_equal(p.wave[p.parent[child]], p.wave[child] - 1)
+    steps = np.abs(coords[child] - coords[p.parent[child]])
+    assert steps.max(axis=1).tolist() == [1] * len(child)
+    assert sorted(np.concatenate(p.waves()).tolist()) == list(range(len(p.wave)))
+    todo = np.arange(len(p.wave))[1::2]
+    assert sorted(np.concatenate([[], *p.waves(todo)]).tolist()) == todo.tolist()
+
+
+def test_a_continuation_build_is_as_good_as_a_cold_one_in_fewer_iterations(tmp_path):
+    """Three masses 0.5 kg apart (the small configuration): a seed solved cold, the next from
+    it, the last from that — optima at least as low as solving each cold, each warm one in fewer
+    iterations, and the Python API's report counts them.  (Not the same optima: here the cold
+    solves of 10 and 10.5 kg settle 3.3 % and 2.7 % higher than the continuation — measured.)"""
+    from jaxlift.build import build_database
+    from jaxlift.database import LiftDB
+    from jaxlift.grid import grid_from_dict
+
+    grid = grid_from_dict({"problem": {"n_ctrl": 6, "n_time": 5}, "axes": {"box_mass": [9.5, 10.0, 10.5]}})
+    reports, dbs = {}, {}
+    for continuation in (True, False):
+        out = tmp_path / f"{continuation}.h5"
+        reports[continuation] = build_database(
+            grid, out, batch=3, seeds=1, continuation=continuation, progress=False
+        )
+        dbs[continuation] = LiftDB(out)
+    warm, cold = dbs[True], dbs[False]
+    assert warm.solver_converged.all() and cold.solver_converged.all()  # 6 / 5: not certified
+    assert reports[True].n_warm == 2 and reports[False].n_warm == 0 and reports[True].n_fallback == 0
+    order = np.argsort(warm.grid_index), np.argsort(cold.grid_index)
+    objective = warm.statistics["objective"][order[0]], cold.statistics["objective"][order[1]]
+    assert objective[0][0] == objective[1][0]
+    assert np.all(objective[0] <= objective[1] * (1 + 1e-6))
+    iterations = warm.statistics["iterations"][order[0]], cold.statistics["iterations"][order[1]]
+    assert iterations[0][0] == iterations[1][0]  # the seed: the same cold solve
+    assert np.all(iterations[0][1:] < iterations[1][1:])
+    assert reports[True].iterations == iterations[0].sum() < reports[False].iterations
+
+
+def test_polish_carries_the_lower_optima_to_the_cold_builds_lifts(tmp_path):
+    """The cold build of the same three masses, polished: each lift re-solved from its grid
+    neighbours' solutions — the two that the cold solves left in higher optima come down (to the
+    continuation's, within the tolerances), none goes up, and the file is rewritten whole."""
+    from jaxlift.build import build_database, polish_database
+    from jaxlift.database import LiftDB
+    from jaxlift.grid import grid_from_dict
+
+    grid = grid_from_dict({"problem": {"n_ctrl": 6, "n_time": 5}, "axes": {"box_mass": [9.5, 10.0, 10.5]}})
+    out = tmp_path / "cold.h5"
+    build_database(grid, out, batch=3, continuation=False, progress=False)
+    before = LiftDB(out)
+    report = polish_database(grid, out, batch=3, progress=False)
+    after = LiftDB(out)
+    assert report.n_lifts == 3 and report.n_solves == 4  # 0 ← 1, 1 ← 0 and 2, 2 ← 1
+    assert report.n_improved >= 1 and np.all(report.improvements > 0)
+    assert np.array_equal(after.grid_index, before.grid_index) and after.solver_converged.all()
+    old, new = before.statistics["objective"], after.statistics["objective"]
+    assert np.all(new <= old) and np.sum(new < old) == report.n_improved
+    np.testing.assert_allclose(np.sort((1 - new / old)[new < old]), np.sort(report.improvements), rtol=1e-9)
