@@ -68,6 +68,12 @@ def add_query(sub) -> None:
     query.add_argument("-k", type=int, default=1, help="how many lifts (default 1)")
     query.add_argument("--all", action="store_true", help="include lifts that did not converge")
     query.add_argument("--json", action="store_true", help="print one JSON object")
+    query.add_argument(
+        "--predict",
+        action="store_true",
+        help="also predict the task's lift from its stored neighbours (interpolated, no solve), with "
+        "an error estimate and the predicted lift's constraint violation",
+    )
     query.set_defaults(func=cmd_query)
 
 
@@ -215,8 +221,25 @@ def cmd_query(args) -> int:
                 "certificate": None if cert(i) is None else cert(i)._asdict(),
             }
         )
+    predicted = None
+    if args.predict:
+        p = db.predict(task, evaluate=True)
+        predicted = {
+            "neighbours": p.neighbours.tolist(),
+            "distances": p.distances.tolist(),
+            "inside": p.inside,
+            "objective": p.objective,
+            "objective_misfit": p.objective_misfit,
+            "misfit": p.misfit,
+            "objective_at_x": p.objective_at_x,
+            "max_violation": p.max_violation,
+        }
     if args.json:
-        print(json.dumps({"query": task.to_dict(), "nearest": rows}))
+        print(
+            json.dumps(
+                {"query": task.to_dict(), "nearest": rows} | ({"prediction": predicted} if predicted else {})
+            )
+        )
         return 0
     print(
         f"{db.path}: {len(db)} lifts; nearest to box {task.box_mass:g} kg, "
@@ -231,6 +254,15 @@ def cmd_query(args) -> int:
         )
         if r["certificate"] is not None:
             print(f"    {certify.summary_line(cert(r['lift']))}")
+    if predicted:
+        p = predicted
+        where = "" if p["inside"] else " (the task is outside their span)"
+        print(
+            f"prediction from lifts {p['neighbours']}{where}: "
+            f"objective {p['objective']:.5g} ± {p['objective_misfit']:.2g} (misfit of the fit), "
+            f"{p['objective_at_x']:.5g} at the predicted x; variables' misfit {p['misfit']:.2g}, "
+            f"max constraint violation {p['max_violation']:.2g} (scaled): a start for `solve --warm-start`"
+        )
     return 0
 
 

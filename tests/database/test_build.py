@@ -54,11 +54,18 @@ def test_query_and_info(built):
         "-k",
         "2",
         "--json",
+        "--predict",
     )
     assert code == 0, stderr
     answer = json.loads(stdout)
     assert answer["nearest"][0]["lift"] == 3 and answer["nearest"][0]["distance"] == pytest.approx(0.0)
     assert answer["nearest"][1]["distance"] > 0 and answer["nearest"][0]["status"] == "converged"
+    # at a stored task the prediction is that lift (its weight dominates the fit): its objective,
+    # and its x feasible for the task; all 4 lifts are its neighbours (2 parameters vary: 5 asked)
+    predicted = answer["prediction"]
+    assert predicted["neighbours"][0] == 3 and sorted(predicted["neighbours"]) == [0, 1, 2, 3]
+    assert predicted["inside"] and predicted["max_violation"] < 1e-5
+    assert predicted["objective_at_x"] == pytest.approx(db.statistics["objective"][3], rel=1e-5)
     code, stdout, _ = run("info", str(out), "--json")
     info = json.loads(stdout)
     assert code == 0 and info["n_lifts"] == 4 and info["grid_size"] == 4 and info["converged_fraction"] == 1.0
@@ -273,12 +280,10 @@ def test_paper_claims_are_decided_by_their_criteria(built):
 
 
 def test_solve_warm_started_from_the_database(built):
-    """`jaxlift solve --warm-start DB`: the nearest stored lift's variables and duals start a
-    nearby task, in the database's configuration; it converges in fewer iterations than the cold
-    solve of the same task and problem.  (Not on every nearby task: in this configuration the
-    task 0.5 kg lighter and 1 cm lower than lift 3 stops at the iteration limit warm-started, and
-    one between the grid points too, where their cold solves converge — measured; the warm start
-    is not robust there yet.)"""
+    """`jaxlift solve --warm-start DB`: the nearest stored lift and the prediction from the stored
+    lifts start a nearby task (both, the better kept), in the database's configuration; it
+    converges, in fewer iterations (both starts' together) than the cold solve of the same task
+    and problem, and at its objective or lower."""
     from jaxlift.lift import solve_task
 
     _, out, _, _ = built
@@ -300,11 +305,13 @@ def test_solve_warm_started_from_the_database(built):
     assert code == 0, stderr
     summary = json.loads(stdout)
     assert summary["warm_start"]["lift"] == 0 and summary["warm_start"]["distance"] > 0
+    assert summary["warm_start"]["kept"] in ("prediction", "nearest")
     assert summary["status"] == "converged" and summary["max_violation"] <= 1e-6
     assert summary["n_variables"] == len(db.lift(0).x)  # the database's configuration
     cold = solve_task(task, db.config)
     assert cold.converged
     assert summary["iterations"] < cold.iterations
+    assert summary["objective"] <= cold.objective * (1 + 1e-6)
 
 
 def test_a_chunk_of_the_wrong_size_is_a_jaxlift_error():

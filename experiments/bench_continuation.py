@@ -1,0 +1,192 @@
+"""Continuation builds against cold ones, polish, and warm starts of held-out tasks, side by side.
+
+    python experiments/bench_continuation.py --out experiments/results/continuation.json
+
+For each grid (the built-in default grid, 12 lifts, and ``--large``: 17 masses × 13 goal heights
+= 221 lifts, both in the default configuration) it builds the database four ways, one after
+another in this process, the solver compiled beforehand: the batched solver cold (``--cold``),
+in waves from solved neighbours (the default), that database polished (``--polish``), and IPOPT
+warm-started in the same waves (``--solver ipopt``; cold IPOPT too on the default grid, or on the
+large one with ``--ipopt-cold``).  Per build: lifts/s, iterations per lift, objectives against
+the cold build's (min / median / max of the ratio).  Then ``--held-out`` tasks drawn uniformly
+inside the large grid's span are solved cold, from the nearest stored lift, from the prediction,
+and from both (the lower kept: what ``jaxlift solve --warm-start`` does), against the polished
+continuation database: iterations and objective / cold.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+LARGE = {
+    "axes": {
+        "box_mass": np.linspace(6.0, 14.0, 17).tolist(),
+        "box_goal_z": np.linspace(0.62, 0.78, 13).tolist(),
+    }
+}
+
+
+def objectives(db) -> np.ndarray:
+    """The stored objectives in grid order."""
+    return db.statistics["objective"][np.argsort(db.grid_index)]
+
+
+def ratios(a, b) -> dict:
+    r = np.asarray(a) / np.asarray(b)
+    return {
+        "min": float(r.min()),
+        "median": float(np.median(r)),
+        "max": float(r.max()),
+        "above_1.001": int((r > 1.001).sum()),
+    }
+
+
+def build(grid, out, **kwargs) -> dict:
+    from jaxlift.build import build_database
+    from jaxlift.database import LiftDB
+
+    report = build_database(grid, out, progress=False, **kwargs)
+    db = LiftDB(out)
+    return {
+        "elapsed_s": report.elapsed_s,
+        "lifts_per_s": report.n_solved / report.elapsed_s,
+        "iterations_per_lift": report.iterations / report.n_solved,
+        "n_warm": report.n_warm,
+        "n_fallback": report.n_fallback,
+        "converged": int(db.converged.sum()),
+        "solver_converged": int(db.solver_converged.sum()),
+        "n": len(db),
+        "objectives": objectives(db).tolist(),
+    }
+
+
+def held_out(grid, count: int, seed: int):
+    rng = np.random.default_rng(seed)
+    (_, masses), (_, heights) = grid.axes
+    base = grid.tasks()[0]
+    return [
+        base.replace(
+            box_mass=float(rng.uniform(min(masses), max(masses))),
+            box_goal=(*base.box_goal[:2], float(rng.uniform(min(heights), max(heights)))),
+        )
+        for _ in range(count)
+    ]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--out", default="experiments/results/continuation.json")
+    parser.add_argument("--batch", type=int, default=8)
+    parser.add_argument("--held-out", type=int, default=16)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--no-large", action="store_true", help="the default grid only")
+    parser.add_argument("--ipopt-cold", action="store_true", help="also IPOPT cold on the large grid")
+    args = parser.parse_args()
+
+    import jax
+
+    from jaxlift.build import polish_database
+    from jaxlift.database import LiftDB
+    from jaxlift.grid import grid_from_dict, load_grid
+    from jaxlift.lift import compile_tasks, solve_tasks
+    from jaxlift.prediction import solve_from_database
+    from jaxlift.runtime import ensure
+
+    ensure()
+    record = {
+        "command": "python experiments/bench_continuation.py",
+        "date": time.strftime("%Y-%m-%d"),
+        "machine": f"{platform.machine()}, {jax.local_device_count()} CPU devices",
+        "batch": args.batch,
+        "grids": {},
+    }
+    grids = {"default": load_grid()}
+    if not args.no_large:
+        grids["large"] = grid_from_dict(LARGE, "large grid")
+    compile_tasks(grids["default"].tasks()[: args.batch], grids["default"].config)
+    work = Path(tempfile.mkdtemp(prefix="bench_continuation_"))
+    for name, grid in grids.items():
+        row = {"n_lifts": len(grid)}
+        row["alm_cold"] = build(grid, work / f"{name}_cold.h5", batch=args.batch, continuation=False)
+        row["alm_continuation"] = build(grid, work / f"{name}_cont.h5", batch=args.batch)
+        t0 = time.perf_counter()
+        polished = polish_database(grid, work / f"{name}_cont.h5", batch=args.batch, progress=False)
+        db = LiftDB(work / f"{name}_cont.h5")
+        row["alm_continuation_polished"] = {
+            "polish_s": time.perf_counter() - t0,
+            "lifts_per_s_with_build": len(grid) / (row["alm_continuation"]["elapsed_s"] + polished.elapsed_s),
+            "n_improved": polished.n_improved,
+            "improvements": polished.improvements.tolist(),
+            "polish_iterations": polished.iterations,
+            "objectives": objectives(db).tolist(),
+        }
+        row["ipopt_continuation"] = build(
+            grid, work / f"{name}_ipopt_cont.h5", batch=args.batch, solver="ipopt"
+        )
+        if name == "default" or args.ipopt_cold:
+            row["ipopt_cold"] = build(
+                grid, work / f"{name}_ipopt_cold.h5", batch=args.batch, solver="ipopt", continuation=False
+            )
+        cold = row["alm_cold"]["objectives"]
+        for key in ("alm_continuation", "alm_continuation_polished", "ipopt_continuation", "ipopt_cold"):
+            if key in row:
+                row[key]["objective_over_alm_cold"] = ratios(row[key]["objectives"], cold)
+        row["speedup_continuation_over_cold"] = (
+            row["alm_continuation"]["lifts_per_s"] / row["alm_cold"]["lifts_per_s"]
+        )
+        row["speedup_polished_over_cold"] = (
+            row["alm_continuation_polished"]["lifts_per_s_with_build"] / row["alm_cold"]["lifts_per_s"]
+        )
+        record["grids"][name] = row
+        print(
+            json.dumps({name: {k: v for k, v in row.items() if not isinstance(v, dict)}}, indent=1),
+            flush=True,
+        )
+        for key, value in row.items():
+            if isinstance(value, dict):
+                shown = {k: v for k, v in value.items() if k not in ("objectives", "improvements")}
+                print(f"  {key}: {shown}", flush=True)
+
+    name = "large" if "large" in grids else "default"
+    grid = grids[name]
+    db = LiftDB(work / f"{name}_cont.h5")
+    tasks = held_out(grid, args.held_out, args.seed)
+    t0 = time.perf_counter()
+    cold = solve_tasks(tasks, grid.config)
+    runs = {"cold": (cold, time.perf_counter() - t0)}
+    for label, starts in (
+        ("nearest", ("nearest",)),
+        ("prediction", ("prediction",)),
+        ("both", ("prediction", "nearest")),
+    ):
+        t0 = time.perf_counter()
+        runs[label] = (solve_from_database(db, tasks, starts=starts), time.perf_counter() - t0)
+    held = {}
+    for label, (results, seconds) in runs.items():
+        its = np.array([r.iterations for r in results])
+        held[label] = {
+            "seconds": seconds,
+            "converged": int(sum(r.solver_converged for r in results)),
+            "iterations_median": float(np.median(its)),
+            "iterations": its.tolist(),
+            "objective_over_cold": ratios([r.objective for r in results], [r.objective for r in cold]),
+            "starts_kept": [r.start for r in results],
+        }
+        shown = {k: v for k, v in held[label].items() if k not in ("iterations", "starts_kept")}
+        print(f"held-out {label}: {shown}", flush=True)
+    record["held_out"] = {"database": f"{name} grid, continuation, polished", "n": len(tasks), "runs": held}
+    Path(args.out).write_text(json.dumps(record, indent=1))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
