@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxlift.database import (
+    APPENDABLE_SCHEMAS,
     CHAIN_FIELDS,
     CHAINS,
     SCHEMA_VERSION,
@@ -111,7 +112,7 @@ def plan_build(
 ):
     """What a build of ``grid`` into ``out`` has left to do: ``(tasks, todo)``, all the grid's
     tasks and the grid indices not stored yet.  Raises :class:`JaxliftError` when ``out`` exists
-    and was built from anything else, or lacks lifts but has an older schema (rows of this
+    and was built from anything else, or lacks lifts but has a schema older than 4 (rows of this
     schema are not appended to it)."""
     out = Path(out)
     tasks = grid.tasks()
@@ -121,10 +122,10 @@ def plan_build(
         _check_compatible(db, grid, tasks, solver, _settings_dict(solver, settings))
         stored, schema = db.grid_index, db.schema_version
     todo = np.setdiff1d(np.arange(len(tasks)), stored)
-    if todo.size and schema != SCHEMA_VERSION:
+    if todo.size and schema not in APPENDABLE_SCHEMAS:
         raise JaxliftError(
-            f"{out} has schema version {schema}; this jaxlift appends to version "
-            f"{SCHEMA_VERSION} only: build a new database (another --out)"
+            f"{out} has schema version {schema}; this jaxlift appends to versions "
+            f"{' and '.join(map(str, APPENDABLE_SCHEMAS))} only: build a new database (another --out)"
         )
     return tasks, todo
 

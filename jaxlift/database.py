@@ -14,12 +14,14 @@ Reading: :class:`LiftDB` (task parameters as arrays, a stored lift as a
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime
 import json
 import os
 import shutil
 import tempfile
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -33,8 +35,15 @@ from jaxlift.errors import JaxliftError
 from jaxlift.problem import ProblemConfig, make_params, problem_for
 from jaxlift.task import LiftTask
 
-SCHEMA_VERSION = 4
-READABLE_SCHEMAS = (2, 3, 4)  # 2: no duals/*; 2, 3: no splines/*, certificate/*
+SCHEMA_VERSION = 5
+READABLE_SCHEMAS = (2, 3, 4, 5)  # 2: no duals/*; 2, 3: no splines/*, certificate/*; 5: segment files
+APPENDABLE_SCHEMAS = (4, 5)  # a schema 4 file has schema 5's datasets, in one file
+SEGMENT_ROWS = 65536  # the most rows of one segment file
+SEGMENTS_SUFFIX = ".segments"  # lifts.h5 → lifts.h5.segments/
+RETAIN_S = 60.0  # seconds the segment files of a replaced main file stay after its replacement
+COPY_ROWS = 4096  # rows per read when a segment file is rewritten
+COPY_CACHE_BYTES = 16 << 20
+_MAIN_ONLY = ("n_lifts", "segments", "retired", "segment_directory")
 TRAJECTORIES = (
     "time",
     "human_q",
@@ -192,8 +201,16 @@ def _metadata(
 
 
 # --------------------------------------------------------------------------------------------
-# Writing (always to a temporary file, then os.replace)
+# Writing: segment files and the main file, each written beside its place, flushed and moved
+# there (os.replace); the main file's replacement is an append's commit
 # --------------------------------------------------------------------------------------------
+
+
+def segment_directory(path: str | Path) -> Path:
+    """The directory that holds the segment files of the database ``path`` (``lifts.h5`` →
+    ``lifts.h5.segments``; a database stored as a single file has none)."""
+    path = Path(path)
+    return path.with_name(path.name + SEGMENTS_SUFFIX)
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -207,24 +224,66 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+def _fsync_file(path) -> None:
+    with open(path, "rb+") as f:
+        os.fsync(f.fileno())
+
+
+def _segment_table(attrs) -> list[tuple[str, int]] | None:
+    """The ``segments`` attribute of a main file, [(file name, rows), ...] in row order; None for a
+    database stored in one file."""
+    value = attrs.get("segments")
+    return None if value is None else [(str(name), int(rows)) for name, rows in json.loads(value)]
+
+
+def _retired(attrs) -> list[tuple[str, float]]:
+    """The ``retired`` attribute: [(file name, UNIX time it was replaced), ...]."""
+    return [(str(name), float(t)) for name, t in json.loads(attrs.get("retired", "[]"))]
+
+
+def _directory_of(path: Path, attrs) -> Path:
+    """The segment directory a main file's virtual datasets point into."""
+    name = attrs.get("segment_directory")
+    return segment_directory(path) if name is None else path.with_name(str(name))
+
+
 def temporary_files(path: str | Path) -> list[Path]:
-    """Temporary files a killed writer of ``path`` may have left beside it."""
+    """Files a killed writer of ``path`` may have left: temporary files beside it and in its
+    segment directory, and segment files that its main file does not refer to (written, then
+    killed before the commit; or replaced, then killed before they were deleted).  Only a
+    process that holds the database's lock may delete them (a live writer's next segment is
+    among them until it commits)."""
+    import h5py
+
     path = Path(path)
-    return sorted(path.parent.glob(f".{path.name}.*.tmp"))
+    found = list(path.parent.glob(f".{path.name}.*.tmp"))
+    directory = segment_directory(path)
+    referenced: set[str] | None = set()
+    if path.exists():
+        try:
+            with h5py.File(path, "r") as f:
+                attrs = dict(f.attrs)
+            directory = _directory_of(path, attrs)
+            referenced = {name for name, _ in _segment_table(attrs) or []}
+            referenced |= {name for name, _ in _retired(attrs)}
+        except (OSError, KeyError, ValueError, TypeError):
+            referenced = None  # unreadable: leave its segments alone
+    if directory.is_dir():
+        found += directory.glob(".*.tmp")
+        if referenced is not None:
+            found += [p for p in directory.glob("seg-*.h5") if p.name not in referenced]
+    return sorted(found)
 
 
-def _replace_atomically(path: Path, fill, *, copy_existing: bool) -> None:
-    """Write a new version of ``path``: ``fill(tmp)`` writes into a temporary file (a copy of
-    ``path`` when ``copy_existing``), which is flushed and moved into place."""
+def _replace_atomically(path: Path, fill) -> None:
+    """Write a new version of ``path``: ``fill(tmp)`` writes into a temporary file beside it,
+    which is flushed and moved into place."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        if copy_existing:
-            shutil.copyfile(path, tmp)
         fill(tmp)
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
+        _fsync_file(tmp)
         os.replace(tmp, path)
         _fsync_dir(path.parent)
     except BaseException:
@@ -232,33 +291,187 @@ def _replace_atomically(path: Path, fill, *, copy_existing: bool) -> None:
         raise
 
 
-def write_rows(path: str | Path, rows: dict[str, np.ndarray], attrs: dict[str, object]) -> Path:
-    """Create the database ``path`` holding ``rows`` (see :func:`lift_rows`) and ``attrs``,
-    replacing any file there only once the new one is complete."""
+def _layout(rows: dict[str, np.ndarray]) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
+    """Each dataset's dtype and row shape."""
+    return {key: (data.dtype, data.shape[1:]) for key, data in rows.items()}
+
+
+def _pieces(rows: dict[str, np.ndarray]) -> list[dict[str, np.ndarray]]:
+    """``rows`` cut into pieces of at most :data:`SEGMENT_ROWS` rows."""
+    starts = range(0, max(len(rows["grid_index"]), 1), SEGMENT_ROWS)
+    return [{k: v[first : first + SEGMENT_ROWS] for k, v in rows.items()} for first in starts]
+
+
+def _shapes(f) -> list[tuple[str, tuple[int, ...]]]:
+    """Every dataset of the open HDF5 file ``f``: (path, shape)."""
     import h5py
 
-    path = Path(path)
-    n = len(rows["grid_index"])
+    found = []
+    f.visititems(lambda name, obj: found.append((name, obj.shape)) if isinstance(obj, h5py.Dataset) else None)
+    return found
+
+
+def _create(f, key: str, data=None, *, shape=None, dtype=None, resizable: bool = False):
+    shape = data.shape if data is not None else shape
+    return f.create_dataset(
+        key,
+        data=data,
+        shape=None if data is not None else shape,
+        dtype=dtype,
+        maxshape=(None, *shape[1:]) if resizable else None,
+        chunks=(CHUNK_ROWS if resizable else min(CHUNK_ROWS, shape[0]), *shape[1:]),
+        compression="gzip",
+        compression_opts=4,
+        shuffle=True,
+    )
+
+
+def _next_segment_name(directory: Path) -> str:
+    """``seg-NNNNNNNN.h5``, one past the highest number there: a name no main file has used
+    (a file of a committed database is deleted only when newer ones exist)."""
+    numbers = [int(p.stem[4:]) for p in directory.glob("seg-*.h5") if p.stem[4:].isdigit()]
+    return f"seg-{max(numbers, default=-1) + 1:08d}.h5"
+
+
+def _write_segment(directory: Path, parts, layout) -> tuple[str, int]:
+    """Write one new segment file holding ``parts`` in order — each a dict of rows (in memory) or
+    (file, rows) of rows stored in another file — and return (its name, its rows)."""
+    import h5py
+
+    directory.mkdir(parents=True, exist_ok=True)
+    counts = [len(p["grid_index"]) if isinstance(p, dict) else p[1] for p in parts]
+    total = sum(counts)
+    name = _next_segment_name(directory)
+    fd, tmp = tempfile.mkstemp(prefix=".seg-", suffix=".tmp", dir=directory)
+    os.close(fd)
+    try:
+        with contextlib.ExitStack() as stack:
+            sources = [p if isinstance(p, dict) else stack.enter_context(h5py.File(p[0], "r")) for p in parts]
+            out = stack.enter_context(h5py.File(tmp, "w", rdcc_nbytes=COPY_CACHE_BYTES))
+            out.attrs["format"] = "jaxlift lift database segment"
+            out.attrs["n_lifts"] = total
+            for key, (dtype, shape) in layout.items():
+                dataset = _create(out, key, shape=(total, *shape), dtype=dtype)
+                start = 0
+                for source, count in zip(sources, counts, strict=True):
+                    for first in range(0, count, COPY_ROWS):
+                        last = min(count, first + COPY_ROWS)
+                        dataset[start + first : start + last] = source[key][first:last]
+                    start += count
+        _fsync_file(tmp)
+        os.replace(tmp, directory / name)
+        _fsync_dir(directory)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return name, total
+
+
+def _link_segment(path: Path, directory: Path) -> str:
+    """Make the single-file database ``path`` a segment file of its directory (a hard link; a copy
+    where the file system has none) and return its name: the first append to a database stored
+    in one file keeps its rows where they are."""
+    directory.mkdir(parents=True, exist_ok=True)
+    name = _next_segment_name(directory)
+    try:
+        os.link(path, directory / name)
+    except OSError:
+        fd, tmp = tempfile.mkstemp(prefix=".seg-", suffix=".tmp", dir=directory)
+        os.close(fd)
+        try:
+            shutil.copyfile(path, tmp)
+            _fsync_file(tmp)
+            os.replace(tmp, directory / name)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    _fsync_dir(directory)
+    return name
+
+
+def _virtual_dataset(f, key: str, dtype, shape, table, directory: str) -> None:
+    """``key`` in ``f`` as an HDF5 virtual dataset over the segments of ``table`` in order; the
+    source file names are relative (``lifts.h5.segments/seg-….h5``), which HDF5 resolves from the
+    main file's directory, wherever it is moved."""
+    import h5py
+
+    zeros = (0,) * len(shape)
+    space = h5py.h5s.create_simple((sum(rows for _, rows in table), *shape))
+    plist = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+    if np.dtype(dtype).kind == "f":
+        plist.set_fill_value(np.array(np.nan, dtype=dtype))  # what a missing segment reads as
+    start = 0
+    for name, rows in table:
+        space.select_hyperslab((start, *zeros), (rows, *shape))
+        source = h5py.h5s.create_simple((rows, *shape))
+        plist.set_virtual(space, f"{directory}/{name}".encode(), key.encode(), source)
+        start += rows
+    space.select_all()
+    group, _, leaf = key.rpartition("/")
+    parent = f.require_group(group) if group else f
+    h5py.h5d.create(parent.id, leaf.encode(), h5py.h5t.py_create(np.dtype(dtype)), space, dcpl=plist)
+
+
+def _commit(path: Path, attrs: dict, table, layout, directory: Path, retired=()) -> None:
+    """Replace the main file ``path`` by one of ``attrs`` and virtual datasets over ``table``'s
+    segments (in ``directory``): the commit point of a write."""
+    import h5py
 
     def fill(tmp):
         with h5py.File(tmp, "w") as f:
             for key, value in attrs.items():
                 f.attrs[key] = value
-            for key, data in rows.items():
-                if len(data) != n:
-                    raise JaxliftError(f"row count of {key} is {len(data)}, expected {n}")
-                f.create_dataset(
-                    key,
-                    data=data,
-                    maxshape=(None, *data.shape[1:]),
-                    chunks=(CHUNK_ROWS, *data.shape[1:]),
-                    compression="gzip",
-                    compression_opts=4,
-                    shuffle=True,
-                )
-            f.attrs["n_lifts"] = n
+            f.attrs["n_lifts"] = sum(rows for _, rows in table)
+            f.attrs["segment_directory"] = directory.name
+            f.attrs["segments"] = json.dumps([list(entry) for entry in table])
+            f.attrs["retired"] = json.dumps([list(entry) for entry in retired])
+            for key, (dtype, shape) in layout.items():
+                _virtual_dataset(f, key, dtype, shape, table, directory.name)
 
-    _replace_atomically(path, fill, copy_existing=False)
+    _replace_atomically(path, fill)
+
+
+def _remove_unreferenced(path: Path) -> None:
+    """Delete the segment files the (new) main file ``path`` does not refer to, and the directory
+    when it is left empty: after a write that replaced a whole database."""
+    directory = segment_directory(path)
+    if not directory.is_dir():
+        return
+    for stale in temporary_files(path):
+        if stale.parent == directory:
+            stale.unlink(missing_ok=True)
+    with contextlib.suppress(OSError):
+        directory.rmdir()
+
+
+def write_rows(path: str | Path, rows: dict[str, np.ndarray], attrs: dict[str, object]) -> Path:
+    """Create the database ``path`` holding ``rows`` (see :func:`lift_rows`) and ``attrs``,
+    replacing any database there only once the new one is complete: one file when the rows fit
+    in a segment (:data:`SEGMENT_ROWS`), else the main file and its segment directory."""
+    import h5py
+
+    path = Path(path)
+    n = len(rows["grid_index"])
+    for key, data in rows.items():
+        if len(data) != n:
+            raise JaxliftError(f"row count of {key} is {len(data)}, expected {n}")
+    attrs = {**attrs, "schema_version": SCHEMA_VERSION}
+    if n <= SEGMENT_ROWS:
+
+        def fill(tmp):
+            with h5py.File(tmp, "w") as f:
+                for key, value in attrs.items():
+                    f.attrs[key] = value
+                for key, data in rows.items():
+                    _create(f, key, data, resizable=True)
+                f.attrs["n_lifts"] = n
+
+        _replace_atomically(path, fill)
+    else:
+        directory = segment_directory(path)
+        table = [_write_segment(directory, [piece], _layout(rows)) for piece in _pieces(rows)]
+        _commit(path, attrs, table, _layout(rows), directory)
+    _remove_unreferenced(path)
     return path
 
 
@@ -283,42 +496,104 @@ def write_lifts(
 def append_lifts(path: str | Path, results, grid_index: Sequence[int]) -> int:
     """Add ``results`` with their ``grid_index`` to the database ``path``; returns the new row
     count.  Refuses lifts whose grid index is already stored."""
+    return append_rows(path, lift_rows(results, grid_index))
+
+
+def _fused(table: list[tuple[str | None, int]], n_new: int) -> int:
+    """How many of ``table``'s last segments an append of ``n_new`` rows rewrites together with
+    them: each one no larger than the rows gathered so far, up to :data:`SEGMENT_ROWS` in all —
+    a binary counter, so each row is rewritten at most log2(SEGMENT_ROWS / batch) times and a
+    database holds at most that many segments beyond its full ones."""
+    if n_new > SEGMENT_ROWS:
+        return 0
+    fused, run = 0, n_new
+    while fused < len(table):
+        rows = table[-1 - fused][1]
+        if rows > run or rows + run > SEGMENT_ROWS:
+            break
+        run += rows
+        fused += 1
+    return fused
+
+
+def append_rows(path: str | Path, rows: dict[str, np.ndarray]) -> int:
+    """Add ``rows`` (see :func:`lift_rows`) to the database ``path``: write one new segment file
+    (the new rows, with the last segments that :func:`_fused` picks), then the new main file
+    (its commit); delete the segment files that a main file replaced more than
+    :data:`RETAIN_S` s ago.  A database stored in one file (a small one, or of schema 4) becomes
+    its directory's first segment (a hard link).  Returns the new row count."""
     import h5py
 
     path = Path(path)
-    rows = lift_rows(results, grid_index)
-    db = LiftDB(path)
-    if db.schema_version != SCHEMA_VERSION:
+    if not path.exists():
+        raise JaxliftError(f"database {path} does not exist")
+    try:
+        with h5py.File(path, "r") as f:
+            attrs = dict(f.attrs)
+            version, n_old = int(attrs.get("schema_version", -1)), int(attrs["n_lifts"])
+            if version in APPENDABLE_SCHEMAS:
+                if "segments" in attrs:
+                    _check_segments(path, attrs, n_old)
+                stored = dict(_shapes(f))
+                duplicates = np.intersect1d(f["grid_index"][:n_old], rows["grid_index"])
+    except (OSError, KeyError, ValueError, TypeError) as err:
+        raise JaxliftError(f"{path} is not a readable jaxlift database: {err}") from None
+    if version not in APPENDABLE_SCHEMAS:
         raise JaxliftError(
-            f"{path} has schema version {db.schema_version}; this jaxlift appends to version "
-            f"{SCHEMA_VERSION} only: build a new database"
+            f"{path} has schema version {version}; this jaxlift appends to versions "
+            f"{' and '.join(map(str, APPENDABLE_SCHEMAS))} only: build a new database"
         )
-    stored = db.grid_index
-    duplicates = np.intersect1d(stored, rows["grid_index"])
     if duplicates.size:
         raise JaxliftError(f"{path}: grid points {duplicates.tolist()} are already stored")
-    total = {}
-
-    def fill(tmp):
-        with h5py.File(tmp, "a") as f:
-            n_old = int(f.attrs["n_lifts"])
-            for key, data in rows.items():
-                dataset = f[key]
-                if dataset.shape[1:] != data.shape[1:]:
-                    raise JaxliftError(
-                        f"{path}: {key} has rows of shape {dataset.shape[1:]}, not {data.shape[1:]}"
-                    )
-                dataset.resize(n_old + len(data), axis=0)
-                dataset[n_old:] = data
-            f.attrs["n_lifts"] = total["n"] = n_old + len(results)
-
-    _replace_atomically(path, fill, copy_existing=True)
-    return total["n"]
+    n_new = len(rows["grid_index"])
+    if set(stored) != set(rows):
+        differ = sorted(set(stored) ^ set(rows))
+        raise JaxliftError(f"{path}: its datasets are not this jaxlift's (differ: {', '.join(differ[:4])})")
+    for key, data in rows.items():
+        if len(data) != n_new:
+            raise JaxliftError(f"row count of {key} is {len(data)}, expected {n_new}")
+        if stored[key][1:] != data.shape[1:]:
+            raise JaxliftError(f"{path}: {key} has rows of shape {stored[key][1:]}, not {data.shape[1:]}")
+    directory = _directory_of(path, attrs)
+    table: list[tuple[str | None, int]] = _segment_table(attrs) or [(None, n_old)]
+    split = len(table) - _fused(table, n_new)
+    kept, fused = table[:split], table[split:]
+    new_table = [(name or _link_segment(path, directory), count) for name, count in kept]
+    pieces = _pieces(rows)
+    sources = [(path if name is None else directory / name, count) for name, count in fused]
+    new_table.append(_write_segment(directory, [*sources, pieces[0]], _layout(rows)))
+    new_table += [_write_segment(directory, [piece], _layout(rows)) for piece in pieces[1:]]
+    now = time.time()
+    old = _retired(attrs)
+    expired = [name for name, t in old if now - t >= RETAIN_S]
+    retired = [(name, t) for name, t in old if now - t < RETAIN_S] + [(n, now) for n, _ in fused if n]
+    kept_attrs = {k: v for k, v in attrs.items() if k not in _MAIN_ONLY}
+    kept_attrs["schema_version"] = SCHEMA_VERSION  # a schema 4 file's rows are schema 5's
+    _commit(path, kept_attrs, new_table, _layout(rows), directory, retired)
+    for name in expired:
+        (directory / name).unlink(missing_ok=True)
+    return sum(count for _, count in new_table)
 
 
 # --------------------------------------------------------------------------------------------
 # Reading
 # --------------------------------------------------------------------------------------------
+
+
+def _check_segments(path: Path, attrs, n: int) -> Path:
+    """The segment directory of the main file ``path``, once every segment file its virtual
+    datasets read is there (HDF5 would read a missing one as fill values)."""
+    directory = _directory_of(path, attrs)
+    copy = f"a database is {path.name} together with {directory.name}/: copy or move both"
+    if not directory.is_dir():
+        raise JaxliftError(f"{path}: its rows are in {directory}/, which is missing ({copy})")
+    table = _segment_table(attrs)
+    for name, _ in table:
+        if not (directory / name).is_file():
+            raise JaxliftError(f"{path}: segment file {directory / name} is missing ({copy})")
+    if sum(rows for _, rows in table) != n:
+        raise JaxliftError(f"{path}: its segments hold other than its {n} rows")
+    return directory
 
 
 def _feature_columns(task_columns: dict[str, np.ndarray]) -> tuple[list[str], np.ndarray]:
@@ -375,6 +650,10 @@ class LiftDB:
         self.schema_version = version
         self.attrs = attrs
         n = int(attrs["n_lifts"])
+        self.segments = _segment_table(attrs)
+        self.segment_directory = None
+        if self.segments is not None:
+            self.segment_directory = _check_segments(self.path, attrs, n)
         self.task_columns = {name: f[f"task/{name}"][:n] for name in TASK_FIELDS}
         self.grid_index = f["grid_index"][:n]
         self.status = np.array([s.decode() for s in f["status"][:n]])
@@ -392,6 +671,12 @@ class LiftDB:
         self.config = ProblemConfig(**{**before, **json.loads(attrs["problem_config"])})
         self.solver = str(attrs["solver"])
         self.chains = json.loads(attrs["chains"])
+
+    def files(self) -> list[Path]:
+        """The files that hold the database: the main file and its segment files."""
+        if self.segments is None:
+            return [self.path]
+        return [self.path, *(self.segment_directory / name for name, _ in self.segments)]
 
     def __len__(self) -> int:
         return len(self.grid_index)
@@ -480,7 +765,8 @@ class LiftDB:
         }
 
     def summary(self) -> dict:
-        """What ``jaxlift info`` shows, as JSON-ready values: path, size (bytes), lift and status
+        """What ``jaxlift info`` shows, as JSON-ready values: path, size (bytes, all its files), its
+        segment directory and segment files (None and 0 for a database in one file), lift and status
         counts, the grid and problem configuration it was built from, solver and its settings,
         chains, gravity (m/s²), schema and jaxlift versions, creation date and
         :meth:`worst_certificate`."""
@@ -490,7 +776,9 @@ class LiftDB:
         attrs = self.attrs
         return {
             "path": str(self.path),
-            "size_bytes": self.path.stat().st_size,
+            "size_bytes": sum(file.stat().st_size for file in self.files()),
+            "segment_directory": None if self.segments is None else str(self.segment_directory),
+            "segment_files": 0 if self.segments is None else len(self.segments),
             "n_lifts": len(self),
             "grid_size": int(attrs["grid_size"]) if "grid_size" in attrs else None,
             "converged": int(counts.get("converged", 0)),

@@ -3,6 +3,8 @@ lifts nearest to a task) and ``info`` (describe a database)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from jaxlift import runtime
 from jaxlift.cli.common import add_task_flags, check_solver, task_from_args
 from jaxlift.errors import JaxliftError
@@ -194,6 +196,11 @@ def cmd_info(args) -> int:
         print(json.dumps(info))
         return 0
     print(f"{info['path']}: {info['n_lifts']} lifts, {info['size_bytes'] / 1e6:.2f} MB")
+    if info["segment_directory"] is not None:
+        print(
+            f"  files: {Path(info['path']).name} and its {info['segment_files']} segment files in "
+            f"{info['segment_directory']}/ (copy or move both)"
+        )
     if info["grid_size"] is not None:
         print(f"  grid: {info['grid_size']} lifts planned, {info['n_lifts']} stored")
         for name, values in (grid or {}).get("axes", {}).items():

@@ -230,7 +230,7 @@ def test_stored_splines_reproduce_the_stored_trajectories(built):
 
     _, out, _, _ = built
     with h5py.File(out) as f:
-        assert f.attrs["schema_version"] == 4 and f.attrs["spline_degree"] == 3
+        assert f.attrs["schema_version"] == 5 and f.attrs["spline_degree"] == 3
         n, degree = int(f.attrs["n_lifts"]), int(f.attrs["spline_degree"])
         knots, time = f["splines/knots"][:], f["trajectories/time"][:]
         n_ctrl = LiftDB(out).config.n_ctrl

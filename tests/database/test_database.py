@@ -111,12 +111,20 @@ def test_write_append_read(tmp_path, tasks):
     assert model["box"]["mass"].sum() == pytest.approx(tasks[7].box_mass)
     assert model["human"]["mass"].shape == (13,) and model["robot"]["base"].shape == (4, 4)
     with h5py.File(path) as f:  # what MATLAB / h5dump users see
-        assert f.attrs["n_lifts"] == 5 and f.attrs["schema_version"] == 4
+        assert f.attrs["n_lifts"] == 5 and f.attrs["schema_version"] == 5
         assert f["splines/robot_control_points"].shape == (5, 10, CONFIG.n_ctrl)
         assert f["splines/knots"].shape == (5, CONFIG.n_ctrl + 4) and f.attrs["spline_degree"] == 3
         assert f["trajectories/human_tau"].shape == (5, CONFIG.n_time, 13)
         assert np.isnan(f["duals/penalty"][:]).all()  # made-up results carry no multipliers
-        assert f["trajectories/human_tau"].compression == "gzip"
+        assert f["trajectories/human_tau"].is_virtual  # over the segment files, which compress
+        # the 3 rows written, then the 2 appended (3 > 2: not rewritten together)
+        first, second = f["trajectories/human_tau"].virtual_sources()
+        assert first.file_name.startswith("db.h5.segments/")  # relative: the database moves
+    for source, rows in ((first, [0, 1, 2]), (second, [7, 5])):
+        with h5py.File(path.parent / source.file_name) as f:
+            assert f["trajectories/human_tau"].compression == "gzip"
+            assert f["grid_index"][:].tolist() == rows
+    with h5py.File(path) as f:
         assert f["model/human/inertia"].shape == (5, 13, 3, 3)
     with pytest.raises(JaxliftError, match="there is no lift 9"):
         db.lift(9)
@@ -153,7 +161,7 @@ def test_multipliers_round_trip_and_a_schema_2_file_reads_but_takes_no_rows(tmp_
         f.attrs["schema_version"] = 2
     old = LiftDB(path)
     assert len(old) == 2 and old.lift(0).eq_multipliers is None
-    with pytest.raises(JaxliftError, match="schema version 2; this jaxlift appends to version 4 only"):
+    with pytest.raises(JaxliftError, match="schema version 2; this jaxlift appends to versions 4 and 5 only"):
         append_lifts(path, [fake_result(tasks[2], seed=3)], [2])
     assert len(LiftDB(path)) == 2
 
@@ -200,7 +208,7 @@ def test_splines_are_the_lifts_control_points_and_a_schema_3_file_still_reads(tm
         assert computed.keys() == stored[row].keys()
         assert all(np.array_equal(computed[key], stored[row][key]) for key in computed)
     assert plan_build(grid, path)[1].size == 0
-    with pytest.raises(JaxliftError, match="schema version 3; this jaxlift appends to version 4 only"):
+    with pytest.raises(JaxliftError, match="schema version 3; this jaxlift appends to versions 4 and 5 only"):
         plan_build(grid, part)
 
 

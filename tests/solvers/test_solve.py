@@ -207,7 +207,7 @@ def test_one_row_database(tmp_path, solved):
     assert stored.penalty == results[1].penalty >= 10.0
     assert (stored.ineq_multipliers > 0).all()
     with h5py.File(path) as f:
-        assert f.attrs["n_lifts"] == 3 and f.attrs["schema_version"] == 4
+        assert f.attrs["n_lifts"] == 3 and f.attrs["schema_version"] == 5
         assert f["task/box_mass"][:] == pytest.approx([10.0, 5.0, 15.0])
         assert [s.decode() for s in f["status"][:]] == [r.status for r in results[:3]]
         drift = [r.certificate.hand_drift_m for r in results[:3]]
