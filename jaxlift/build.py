@@ -301,7 +301,8 @@ def run_build(
                     results = [chunk.results[k] for k in keep]
                     indices = np.asarray(chunk.indices, dtype=np.int64)[keep]
                     if out.exists():
-                        append_lifts(out, results, indices)
+                        # `written` holds every stored grid index: no need to read them again
+                        append_lifts(out, results, indices, check_duplicates=False)
                     else:
                         write_lifts(
                             out, results, grid=grid, grid_index=indices, solver_settings=settings_dict

@@ -81,7 +81,8 @@ CHAIN_FIELDS = (
     "base",
 )
 TASK_FIELDS = tuple(f.name for f in dataclasses.fields(LiftTask))
-CHUNK_ROWS = 64
+CHUNK_ROWS = 64  # the fewest rows of a chunk
+CHUNK_BYTES = 64 << 10  # a chunk's uncompressed size, about
 SPLINE_DEGREE = 3  # splines/*: clamped cubic B-splines (jaxlift.bspline)
 _STRING = {"status": "S32", "human_sex": "S16"}
 
@@ -311,6 +312,14 @@ def _shapes(f) -> list[tuple[str, tuple[int, ...]]]:
     return found
 
 
+def _chunk_rows(shape, dtype, resizable: bool) -> int:
+    """Rows per chunk: about :data:`CHUNK_BYTES` uncompressed, at least :data:`CHUNK_ROWS` (a
+    column of 10⁶ numbers is 123 chunks to read; one stored lift, a chunk of each dataset)."""
+    row_bytes = np.dtype(dtype).itemsize * int(np.prod(shape[1:], dtype=np.int64))
+    rows = max(CHUNK_ROWS, CHUNK_BYTES // max(row_bytes, 1))
+    return rows if resizable else max(1, min(rows, shape[0]))
+
+
 def _create(f, key: str, data=None, *, shape=None, dtype=None, resizable: bool = False):
     shape = data.shape if data is not None else shape
     return f.create_dataset(
@@ -319,7 +328,7 @@ def _create(f, key: str, data=None, *, shape=None, dtype=None, resizable: bool =
         shape=None if data is not None else shape,
         dtype=dtype,
         maxshape=(None, *shape[1:]) if resizable else None,
-        chunks=(CHUNK_ROWS if resizable else min(CHUNK_ROWS, shape[0]), *shape[1:]),
+        chunks=(_chunk_rows(shape, dtype if data is None else data.dtype, resizable), *shape[1:]),
         compression="gzip",
         compression_opts=4,
         shuffle=True,
@@ -351,6 +360,11 @@ def _write_segment(directory: Path, parts, layout) -> tuple[str, int]:
             out.attrs["format"] = "jaxlift lift database segment"
             out.attrs["n_lifts"] = total
             for key, (dtype, shape) in layout.items():
+                if total <= COPY_ROWS:  # in one go: an append's rows, with small segments
+                    data = [np.asarray(src[key][:count]) for src, count in zip(sources, counts, strict=True)]
+                    data = data[0] if len(data) == 1 else np.concatenate(data)
+                    _create(out, key, data.astype(dtype, copy=False))
+                    continue
                 dataset = _create(out, key, shape=(total, *shape), dtype=dtype)
                 start = 0
                 for source, count in zip(sources, counts, strict=True):
@@ -389,10 +403,11 @@ def _link_segment(path: Path, directory: Path) -> str:
     return name
 
 
-def _virtual_dataset(f, key: str, dtype, shape, table, directory: str) -> None:
-    """``key`` in ``f`` as an HDF5 virtual dataset over the segments of ``table`` in order; the
-    source file names are relative (``lifts.h5.segments/seg-….h5``), which HDF5 resolves from the
-    main file's directory, wherever it is moved."""
+def _virtual_dataset(parent, leaf: str, key: str, dtype, shape, table, directory: str) -> None:
+    """``leaf`` in the group ``parent``: dataset ``key`` as an HDF5 virtual dataset over the
+    segments of ``table`` in order; the source file names are relative
+    (``lifts.h5.segments/seg-….h5``), which HDF5 resolves from the main file's directory, wherever
+    it is moved."""
     import h5py
 
     zeros = (0,) * len(shape)
@@ -400,16 +415,14 @@ def _virtual_dataset(f, key: str, dtype, shape, table, directory: str) -> None:
     plist = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
     if np.dtype(dtype).kind == "f":
         plist.set_fill_value(np.array(np.nan, dtype=dtype))  # what a missing segment reads as
-    start = 0
+    start, source_key = 0, key.encode()
     for name, rows in table:
         space.select_hyperslab((start, *zeros), (rows, *shape))
         source = h5py.h5s.create_simple((rows, *shape))
-        plist.set_virtual(space, f"{directory}/{name}".encode(), key.encode(), source)
+        plist.set_virtual(space, f"{directory}/{name}".encode(), source_key, source)
         start += rows
     space.select_all()
-    group, _, leaf = key.rpartition("/")
-    parent = f.require_group(group) if group else f
-    h5py.h5d.create(parent.id, leaf.encode(), h5py.h5t.py_create(np.dtype(dtype)), space, dcpl=plist)
+    h5py.h5d.create(parent, leaf.encode(), h5py.h5t.py_create(np.dtype(dtype)), space, dcpl=plist)
 
 
 def _commit(path: Path, attrs: dict, table, layout, directory: Path, retired=()) -> None:
@@ -425,8 +438,12 @@ def _commit(path: Path, attrs: dict, table, layout, directory: Path, retired=())
             f.attrs["segment_directory"] = directory.name
             f.attrs["segments"] = json.dumps([list(entry) for entry in table])
             f.attrs["retired"] = json.dumps([list(entry) for entry in retired])
+            groups = {"": f.id}
             for key, (dtype, shape) in layout.items():
-                _virtual_dataset(f, key, dtype, shape, table, directory.name)
+                group, _, leaf = key.rpartition("/")
+                if group not in groups:
+                    groups[group] = f.require_group(group).id
+                _virtual_dataset(groups[group], leaf, key, dtype, shape, table, directory.name)
 
     _replace_atomically(path, fill)
 
@@ -493,10 +510,14 @@ def write_lifts(
     return write_rows(path, lift_rows(results, grid_index), attrs)
 
 
-def append_lifts(path: str | Path, results, grid_index: Sequence[int]) -> int:
+def append_lifts(
+    path: str | Path, results, grid_index: Sequence[int], *, check_duplicates: bool = True
+) -> int:
     """Add ``results`` with their ``grid_index`` to the database ``path``; returns the new row
-    count.  Refuses lifts whose grid index is already stored."""
-    return append_rows(path, lift_rows(results, grid_index))
+    count.  Refuses lifts whose grid index is already stored (check_duplicates=False: the caller
+    knows they are not, as a build does — the check reads every stored grid index, 8 bytes a
+    row, the one part of an append that grows with the file)."""
+    return append_rows(path, lift_rows(results, grid_index), check_duplicates=check_duplicates)
 
 
 def _fused(table: list[tuple[str | None, int]], n_new: int) -> int:
@@ -516,12 +537,13 @@ def _fused(table: list[tuple[str | None, int]], n_new: int) -> int:
     return fused
 
 
-def append_rows(path: str | Path, rows: dict[str, np.ndarray]) -> int:
+def append_rows(path: str | Path, rows: dict[str, np.ndarray], *, check_duplicates: bool = True) -> int:
     """Add ``rows`` (see :func:`lift_rows`) to the database ``path``: write one new segment file
     (the new rows, with the last segments that :func:`_fused` picks), then the new main file
     (its commit); delete the segment files that a main file replaced more than
     :data:`RETAIN_S` s ago.  A database stored in one file (a small one, or of schema 4) becomes
-    its directory's first segment (a hard link).  Returns the new row count."""
+    its directory's first segment (a hard link).  Returns the new row count.  check_duplicates:
+    as in :func:`append_lifts`."""
     import h5py
 
     path = Path(path)
@@ -535,7 +557,8 @@ def append_rows(path: str | Path, rows: dict[str, np.ndarray]) -> int:
                 if "segments" in attrs:
                     _check_segments(path, attrs, n_old)
                 stored = dict(_shapes(f))
-                duplicates = np.intersect1d(f["grid_index"][:n_old], rows["grid_index"])
+                new = np.asarray(rows["grid_index"])
+                duplicates = new[np.isin(new, f["grid_index"][:n_old])] if check_duplicates else new[:0]
     except (OSError, KeyError, ValueError, TypeError) as err:
         raise JaxliftError(f"{path} is not a readable jaxlift database: {err}") from None
     if version not in APPENDABLE_SCHEMAS:
@@ -656,7 +679,7 @@ class LiftDB:
             self.segment_directory = _check_segments(self.path, attrs, n)
         self.task_columns = {name: f[f"task/{name}"][:n] for name in TASK_FIELDS}
         self.grid_index = f["grid_index"][:n]
-        self.status = np.array([s.decode() for s in f["status"][:n]])
+        self.status = f["status"][:n].astype(str)
         self.statistics = {name: f[name][:n] for name in SCALARS}
         for key, column in [*self.task_columns.items(), ("status", self.status), *self.statistics.items()]:
             if len(column) != n:
@@ -835,7 +858,9 @@ class LiftDB:
             scale = np.where(varying, scale, 1.0)
             standard = (features[rows] - mean) / scale
             self._trees[converged_only] = (
-                KDTree(_searched_columns(standard, varying)),
+                # built unbalanced and without shrinking its nodes: 4x faster to build at
+                # 10⁶ rows (0.7 s against 2.7), about as fast to query
+                KDTree(_searched_columns(standard, varying), balanced_tree=False, compact_nodes=False),
                 rows,
                 mean,
                 scale,

@@ -49,3 +49,79 @@ def fake_result(task, seed: int, config: ProblemConfig = CONFIG) -> LiftResult:
 @functools.cache
 def _n_variables(config: ProblemConfig) -> int:
     return LiftProblem(config).n_variables
+
+
+# --------------------------------------------------------------------------------------------
+# Large synthetic databases (benchmarks, the storage's scale tests)
+# --------------------------------------------------------------------------------------------
+
+RANGES = {
+    "box_mass": (5.0, 15.0),
+    "duration": (0.8, 1.6),
+    "human_height": (1.55, 1.90),
+    "human_mass": (55.0, 95.0),
+}
+VECTOR_RANGES = {
+    "box_start": ((0.45, -0.3, 0.15), (0.55, -0.15, 0.3)),
+    "box_goal": ((0.4, -0.3, 0.55), (0.5, -0.15, 0.85)),
+}
+
+
+def random_task_columns(rng, n: int) -> dict[str, np.ndarray]:
+    """Task parameters of ``n`` made-up lifts, uniform over a box of masses, start and goal
+    positions, durations and human sizes (dataset path → (n, ...) array)."""
+    columns = {f"task/{k}": rng.uniform(*r, size=n) for k, r in RANGES.items()}
+    for k, (lo, hi) in VECTOR_RANGES.items():
+        columns[f"task/{k}"] = rng.uniform(lo, hi, size=(n, 3))
+    return columns
+
+
+def synthetic_rows(n: int, rng, first: int = 0):
+    """Rows of ``n`` made-up lifts with grid indices ``first``, ``first + 1``, ...: one lift's
+    arrays (in :data:`CONFIG`'s shapes) repeated, as read-only views, and random task parameters
+    (:func:`random_task_columns`); and the database attributes for them."""
+    from jaxlift.database import _metadata, lift_rows
+    from jaxlift.task import paper_task
+
+    result = fake_result(paper_task(), seed=1)
+    rows = {k: np.broadcast_to(v, (n, *v.shape[1:])) for k, v in lift_rows([result]).items()}
+    rows["grid_index"] = np.arange(first, first + n, dtype=np.int64)
+    rows |= random_task_columns(rng, n)
+    return rows, _metadata([result], config=result.config, solver="alm", settings={})
+
+
+def synthetic_database(path, n: int, seed: int = 0):
+    """Write a database of ``n`` made-up lifts (:func:`synthetic_rows`, grid indices 0 to n - 1)
+    at ``path``, as :func:`jaxlift.database.write_rows` lays it out, but fast: each full segment
+    after the first is a copy of the first with its own grid indices and task parameters."""
+    import os
+    import shutil
+    from pathlib import Path
+
+    import h5py
+
+    from jaxlift import database
+
+    rng = np.random.default_rng(seed)
+    path = Path(path)
+    if n <= database.SEGMENT_ROWS:
+        return database.write_rows(path, *synthetic_rows(n, rng))
+    directory = database.segment_directory(path)
+    table, template = [], None
+    for first in range(0, n, database.SEGMENT_ROWS):
+        count = min(database.SEGMENT_ROWS, n - first)
+        rows, attrs = synthetic_rows(count, rng, first)
+        if template is None or count < database.SEGMENT_ROWS:
+            table.append(database._write_segment(directory, [rows], database._layout(rows)))
+            template = directory / table[-1][0]
+            continue
+        name = database._next_segment_name(directory)
+        shutil.copyfile(template, directory / f".{name}.tmp")
+        with h5py.File(directory / f".{name}.tmp", "a") as f:
+            for key in ("grid_index", *(k for k in rows if k.startswith("task/") and k != "task/human_sex")):
+                f[key][...] = rows[key]
+        os.replace(directory / f".{name}.tmp", directory / name)
+        table.append((name, count))
+    attrs["schema_version"] = database.SCHEMA_VERSION
+    database._commit(path, attrs, table, database._layout(rows), directory)
+    return path
