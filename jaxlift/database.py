@@ -297,12 +297,6 @@ def _layout(rows: dict[str, np.ndarray]) -> dict[str, tuple[np.dtype, tuple[int,
     return {key: (data.dtype, data.shape[1:]) for key, data in rows.items()}
 
 
-def _pieces(rows: dict[str, np.ndarray]) -> list[dict[str, np.ndarray]]:
-    """``rows`` cut into pieces of at most :data:`SEGMENT_ROWS` rows."""
-    starts = range(0, max(len(rows["grid_index"]), 1), SEGMENT_ROWS)
-    return [{k: v[first : first + SEGMENT_ROWS] for k, v in rows.items()} for first in starts]
-
-
 def _shapes(f) -> list[tuple[str, tuple[int, ...]]]:
     """Every dataset of the open HDF5 file ``f``: (path, shape)."""
     import h5py
@@ -342,36 +336,55 @@ def _next_segment_name(directory: Path) -> str:
     return f"seg-{max(numbers, default=-1) + 1:08d}.h5"
 
 
-def _write_segment(directory: Path, parts, layout) -> tuple[str, int]:
-    """Write one new segment file holding ``parts`` in order — each a dict of rows (in memory) or
-    (file, rows) of rows stored in another file — and return (its name, its rows)."""
+def _write_segments(directory: Path, parts, layout) -> list[tuple[str, int]]:
+    """Write ``parts`` in order — each a dict of rows (in memory) or (file, rows) of the rows
+    stored in another file — as new segment files of :data:`SEGMENT_ROWS` rows, the last one
+    fewer, and return their (name, rows)."""
+    import h5py
+
+    counts = [len(p["grid_index"]) if isinstance(p, dict) else p[1] for p in parts]
+    ends = np.cumsum(counts)
+    written = []
+    with contextlib.ExitStack() as stack:
+        sources = [p if isinstance(p, dict) else stack.enter_context(h5py.File(p[0], "r")) for p in parts]
+        for first in range(0, int(ends[-1]), SEGMENT_ROWS):
+            last = min(int(ends[-1]), first + SEGMENT_ROWS)
+            pieces = []  # (source, its first row, its last row) of rows first to last
+            for source, count, end in zip(sources, counts, ends, strict=True):
+                lo, hi = max(first, end - count), min(last, end)
+                if lo < hi:
+                    pieces.append((source, int(lo - (end - count)), int(hi - (end - count))))
+            written.append(_write_segment(directory, pieces, layout))
+    return written
+
+
+def _write_segment(directory: Path, pieces, layout) -> tuple[str, int]:
+    """Write one new segment file of ``pieces`` (source, first row, last row) in order; return
+    (its name, its rows)."""
     import h5py
 
     directory.mkdir(parents=True, exist_ok=True)
-    counts = [len(p["grid_index"]) if isinstance(p, dict) else p[1] for p in parts]
-    total = sum(counts)
+    total = sum(hi - lo for _, lo, hi in pieces)
     name = _next_segment_name(directory)
     fd, tmp = tempfile.mkstemp(prefix=".seg-", suffix=".tmp", dir=directory)
     os.close(fd)
     try:
-        with contextlib.ExitStack() as stack:
-            sources = [p if isinstance(p, dict) else stack.enter_context(h5py.File(p[0], "r")) for p in parts]
-            out = stack.enter_context(h5py.File(tmp, "w", rdcc_nbytes=COPY_CACHE_BYTES))
+        with h5py.File(tmp, "w", rdcc_nbytes=COPY_CACHE_BYTES) as out:
             out.attrs["format"] = "jaxlift lift database segment"
             out.attrs["n_lifts"] = total
             for key, (dtype, shape) in layout.items():
                 if total <= COPY_ROWS:  # in one go: an append's rows, with small segments
-                    data = [np.asarray(src[key][:count]) for src, count in zip(sources, counts, strict=True)]
+                    data = [np.asarray(source[key][lo:hi]) for source, lo, hi in pieces]
                     data = data[0] if len(data) == 1 else np.concatenate(data)
                     _create(out, key, data.astype(dtype, copy=False))
                     continue
                 dataset = _create(out, key, shape=(total, *shape), dtype=dtype)
                 start = 0
-                for source, count in zip(sources, counts, strict=True):
-                    for first in range(0, count, COPY_ROWS):
-                        last = min(count, first + COPY_ROWS)
-                        dataset[start + first : start + last] = source[key][first:last]
-                    start += count
+                for source, lo, hi in pieces:
+                    for first in range(lo, hi, COPY_ROWS):
+                        last = min(hi, first + COPY_ROWS)
+                        dataset[start + first - lo : start + last - lo] = source[key][first:last]
+                    start += hi - lo
         _fsync_file(tmp)
         os.replace(tmp, directory / name)
         _fsync_dir(directory)
@@ -486,7 +499,7 @@ def write_rows(path: str | Path, rows: dict[str, np.ndarray], attrs: dict[str, o
         _replace_atomically(path, fill)
     else:
         directory = segment_directory(path)
-        table = [_write_segment(directory, [piece], _layout(rows)) for piece in _pieces(rows)]
+        table = _write_segments(directory, [rows], _layout(rows))
         _commit(path, attrs, table, _layout(rows), directory)
     _remove_unreferenced(path)
     return path
@@ -522,15 +535,14 @@ def append_lifts(
 
 def _fused(table: list[tuple[str | None, int]], n_new: int) -> int:
     """How many of ``table``'s last segments an append of ``n_new`` rows rewrites together with
-    them: each one no larger than the rows gathered so far, up to :data:`SEGMENT_ROWS` in all —
-    a binary counter, so each row is rewritten at most log2(SEGMENT_ROWS / batch) times and a
-    database holds at most that many segments beyond its full ones."""
-    if n_new > SEGMENT_ROWS:
-        return 0
+    them: each one that is not full and holds no more rows than those gathered so far.  A binary
+    counter: every segment but the last log2(SEGMENT_ROWS / batch) + 1 or so is full, a row is
+    rewritten about that many times before its segment is, and an append rewrites fewer than
+    2 SEGMENT_ROWS rows."""
     fused, run = 0, n_new
     while fused < len(table):
         rows = table[-1 - fused][1]
-        if rows > run or rows + run > SEGMENT_ROWS:
+        if rows >= SEGMENT_ROWS or rows > run:
             break
         run += rows
         fused += 1
@@ -538,8 +550,9 @@ def _fused(table: list[tuple[str | None, int]], n_new: int) -> int:
 
 
 def append_rows(path: str | Path, rows: dict[str, np.ndarray], *, check_duplicates: bool = True) -> int:
-    """Add ``rows`` (see :func:`lift_rows`) to the database ``path``: write one new segment file
-    (the new rows, with the last segments that :func:`_fused` picks), then the new main file
+    """Add ``rows`` (see :func:`lift_rows`) to the database ``path``: write the new rows, with
+    the last segments that :func:`_fused` picks, as one new segment file (two or more when they
+    fill one: full ones, then the rest), then the new main file
     (its commit); delete the segment files that a main file replaced more than
     :data:`RETAIN_S` s ago.  A database stored in one file (a small one, or of schema 4) becomes
     its directory's first segment (a hard link).  Returns the new row count.  check_duplicates:
@@ -582,10 +595,8 @@ def append_rows(path: str | Path, rows: dict[str, np.ndarray], *, check_duplicat
     split = len(table) - _fused(table, n_new)
     kept, fused = table[:split], table[split:]
     new_table = [(name or _link_segment(path, directory), count) for name, count in kept]
-    pieces = _pieces(rows)
     sources = [(path if name is None else directory / name, count) for name, count in fused]
-    new_table.append(_write_segment(directory, [*sources, pieces[0]], _layout(rows)))
-    new_table += [_write_segment(directory, [piece], _layout(rows)) for piece in pieces[1:]]
+    new_table += _write_segments(directory, [*sources, rows], _layout(rows))
     now = time.time()
     old = _retired(attrs)
     expired = [name for name, t in old if now - t >= RETAIN_S]

@@ -80,14 +80,22 @@ def synthetic_rows(n: int, rng, first: int = 0):
     """Rows of ``n`` made-up lifts with grid indices ``first``, ``first + 1``, ...: one lift's
     arrays (in :data:`CONFIG`'s shapes) repeated, as read-only views, and random task parameters
     (:func:`random_task_columns`); and the database attributes for them."""
+    one, attrs = _one_lift()
+    rows = {k: np.broadcast_to(v, (n, *v.shape[1:])) for k, v in one.items()}
+    rows["grid_index"] = np.arange(first, first + n, dtype=np.int64)
+    rows |= random_task_columns(rng, n)
+    return rows, dict(attrs)
+
+
+@functools.cache
+def _one_lift():
+    """The rows of one made-up lift and the database attributes for it (made once: its model
+    rows take JAX a few seconds the first time)."""
     from jaxlift.database import _metadata, lift_rows
     from jaxlift.task import paper_task
 
     result = fake_result(paper_task(), seed=1)
-    rows = {k: np.broadcast_to(v, (n, *v.shape[1:])) for k, v in lift_rows([result]).items()}
-    rows["grid_index"] = np.arange(first, first + n, dtype=np.int64)
-    rows |= random_task_columns(rng, n)
-    return rows, _metadata([result], config=result.config, solver="alm", settings={})
+    return lift_rows([result]), _metadata([result], config=result.config, solver="alm", settings={})
 
 
 def synthetic_database(path, n: int, seed: int = 0):
@@ -112,7 +120,7 @@ def synthetic_database(path, n: int, seed: int = 0):
         count = min(database.SEGMENT_ROWS, n - first)
         rows, attrs = synthetic_rows(count, rng, first)
         if template is None or count < database.SEGMENT_ROWS:
-            table.append(database._write_segment(directory, [rows], database._layout(rows)))
+            table += database._write_segments(directory, [rows], database._layout(rows))
             template = directory / table[-1][0]
             continue
         name = database._next_segment_name(directory)
