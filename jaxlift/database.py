@@ -1,12 +1,21 @@
 """HDF5 databases of solved lifts: one row per lift (the layout is public:
 the README's table, docs/design.md "Lift databases").
 
-Writing: :func:`write_lifts` creates a file, :func:`append_lifts` adds rows.  Both write a new
-file beside the target (a copy of it, for an append) and move it into place with ``os.replace``
-once it is complete and flushed to disk, so a process killed at any moment (SIGKILL included)
-leaves either the old file or the new one, never a half-written one — and a reader that has the
-file open keeps a consistent snapshot while a build replaces it.  The cost is one copy of the
-file per append, which grows with the file (0.73 s at 100 000 rows, 35 MB).
+Storage (schema 5).  A database is its main file ``lifts.h5`` — the attributes and, at every
+documented dataset path, an HDF5 virtual dataset — and the segment files it joins, in the
+directory ``lifts.h5.segments/``: ordinary HDF5 files of at most :data:`SEGMENT_ROWS` rows each,
+never changed once written.  A database written at once with no more rows than that is one file
+holding its datasets itself (as schema 4 was); its first append makes that file its first segment.
+
+Writing: :func:`write_lifts` creates a database, :func:`append_lifts` adds rows.  Every file is
+written beside its place, flushed to disk and moved there (``os.replace``); an append writes one
+new segment file (its rows, with the last segments that are not full and no larger — a binary
+counter, so fewer than ``2 * SEGMENT_ROWS`` rows and amortised O(log) rewrites of a row) and then
+the main file, whose replacement is the commit.  A process killed at any moment (SIGKILL
+included) leaves the previous main file and the segments it names, plus files that
+:func:`temporary_files` lists; a reader that opened the main file reads that version: segment
+files that a newer main file no longer names stay :data:`RETAIN_S` seconds.  An append's cost
+does not grow with the rows stored (the main file grows with the segments: 16 at 10⁶ rows).
 
 Reading: :class:`LiftDB` (task parameters as arrays, a stored lift as a
 :class:`~jaxlift.lift.LiftResult`, nearest stored lifts to a task).
