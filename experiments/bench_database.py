@@ -35,32 +35,40 @@ from fake_lifts import random_task_columns, synthetic_database, synthetic_rows  
 
 from jaxlift import database  # noqa: E402
 from jaxlift.database import LiftDB, append_rows  # noqa: E402
+
+
+def build_append(path, rows):
+    """An append as a build does it: it knows the stored grid indices (no duplicate check)."""
+    return append_rows(path, rows, check_duplicates=False)
 from jaxlift.task import paper_task  # noqa: E402
 
 # ---- the old layout: one file, each append a copy of it (jaxlift before schema 5) -----------
 
 
 def old_write(path: Path, rows: dict, attrs: dict) -> None:
-    """One file of resizable datasets chunked by 64 rows, as schema 4 wrote it."""
+    """One file of resizable datasets chunked by 64 rows, as schema 4 wrote it.  A dataset whose
+    rows are all one row (a broadcast view: every synthetic array but the grid indices and
+    tasks) is written chunk by chunk as the same compressed bytes, which takes seconds at 10⁶
+    rows instead of minutes of gzip."""
     n = len(rows["grid_index"])
-    with h5py.File(path, "w") as f:
+    with h5py.File(path, "w") as f, h5py.File(path.with_name("scratch.h5"), "w") as scratch:
         for key, value in attrs.items():
             f.attrs[key] = value
         for key, data in rows.items():
-            dataset = f.create_dataset(
-                key,
-                shape=data.shape,
-                dtype=data.dtype,
-                maxshape=(None, *data.shape[1:]),
-                chunks=(64, *data.shape[1:]),
-                compression="gzip",
-                compression_opts=4,
-                shuffle=True,
-            )
+            options = {"chunks": (64, *data.shape[1:]), "compression": "gzip", "compression_opts": 4}
+            options |= {"shuffle": True, "dtype": data.dtype}
+            dataset = f.create_dataset(key, shape=data.shape, maxshape=(None, *data.shape[1:]), **options)
+            if data.strides[0] == 0 and n >= 64:  # one row repeated
+                one = scratch.create_dataset(key, data=np.ascontiguousarray(data[:64]), **options)
+                _, raw = one.id.read_direct_chunk((0,) * data.ndim)
+                for first in range(0, n, 64):
+                    dataset.id.write_direct_chunk((first, *(0,) * (data.ndim - 1)), raw)
+                continue
             for first in range(0, n, 4096):
                 dataset[first : first + 4096] = data[first : first + 4096]
         f.attrs["n_lifts"] = n
         f.attrs["schema_version"] = 4
+    path.with_name("scratch.h5").unlink()
 
 
 def old_append(path: Path, rows: dict) -> None:
@@ -96,13 +104,12 @@ def appends(path: Path, n: int, batch: int, count: int, rng, append) -> dict:
     for k in range(count):
         rows, _ = synthetic_rows(batch, rng, n + k * batch)
         rows = {key: np.ascontiguousarray(value) for key, value in rows.items()}
-        before = files_bytes(path)
-        inodes = {p: os.stat(path.parent / p).st_ino for p in before}
+        inodes = {os.stat(path.parent / p).st_ino for p in files_bytes(path)}
         t0 = time.perf_counter()
         append(path, rows)
         times.append(time.perf_counter() - t0)
         after = files_bytes(path)
-        new = [p for p in after if p not in before or os.stat(path.parent / p).st_ino != inodes[p]]
+        new = [p for p in after if os.stat(path.parent / p).st_ino not in inodes]  # not a hard link
         written_bytes.append(sum(after[p] for p in new))
         segments = [p for p in new if p.endswith(".h5") and "/" in p]
         written_rows.append(sum(int(h5py.File(path.parent / p).attrs["n_lifts"]) for p in segments))
@@ -152,7 +159,7 @@ def queries(path: Path, rng, count: int) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--rows", default="10000,100000,1000000", help="database sizes")
-    parser.add_argument("--old-rows", default="10000,100000", help="sizes to time the old layout at")
+    parser.add_argument("--old-rows", default="10000,100000,1000000", help="sizes to time the old layout at")
     parser.add_argument("--queries", type=int, default=1000)
     parser.add_argument("--appends", type=int, default=16, help="appends of 8 lifts per size")
     parser.add_argument("--batch", type=int, default=64, help="the larger append's lifts")
@@ -175,9 +182,11 @@ def main() -> None:
             entry = {"rows": n, "write_s": time.perf_counter() - t0}
             entry["mb"] = sum(files_bytes(path).values()) / 1e6
             entry |= queries(path, rng, args.queries)
-            entry["append_8"] = appends(path, n, 8, args.appends, rng, append_rows)
+            entry["append_8"] = appends(path, n, 8, args.appends, rng, build_append)
             start = n + 8 * args.appends
-            entry[f"append_{args.batch}"] = appends(path, start, args.batch, 4, rng, append_rows)
+            entry[f"append_{args.batch}"] = appends(path, start, args.batch, 4, rng, build_append)
+            start += 4 * args.batch
+            entry["append_8_checked"] = appends(path, start, 8, 4, rng, append_rows)  # reads grid_index
             record["new"][n] = entry
             print(json.dumps({n: entry}), flush=True)
     for n in [int(v) for v in args.old_rows.split(",") if v]:

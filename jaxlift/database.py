@@ -52,7 +52,7 @@ SEGMENTS_SUFFIX = ".segments"  # lifts.h5 → lifts.h5.segments/
 RETAIN_S = 60.0  # seconds the segment files of a replaced main file stay after its replacement
 COPY_ROWS = 4096  # rows per read when a segment file is rewritten
 COPY_CACHE_BYTES = 16 << 20
-_MAIN_ONLY = ("n_lifts", "segments", "retired", "segment_directory")
+_MAIN_ONLY = ("n_lifts", "segments", "retired", "segment_directory", "index")
 TRAJECTORIES = (
     "time",
     "human_q",
@@ -251,6 +251,12 @@ def _retired(attrs) -> list[tuple[str, float]]:
     return [(str(name), float(t)) for name, t in json.loads(attrs.get("retired", "[]"))]
 
 
+def _index(attrs) -> tuple[str | None, int]:
+    """The ``index`` attribute: (the index file joining the first k segments, k); (None, 0)."""
+    name, k = json.loads(attrs.get("index", "[null, 0]"))
+    return name, int(k)
+
+
 def _directory_of(path: Path, attrs) -> Path:
     """The segment directory a main file's virtual datasets point into."""
     name = attrs.get("segment_directory")
@@ -274,14 +280,15 @@ def temporary_files(path: str | Path) -> list[Path]:
             with h5py.File(path, "r") as f:
                 attrs = dict(f.attrs)
             directory = _directory_of(path, attrs)
-            referenced = {name for name, _ in _segment_table(attrs) or []}
-            referenced |= {name for name, _ in _retired(attrs)}
+            referenced = {name for name, _ in _retired(attrs)}
+            if "segments" in attrs:
+                referenced |= set(_file_names(attrs))
         except (OSError, KeyError, ValueError, TypeError):
             referenced = None  # unreadable: leave its segments alone
     if directory.is_dir():
         found += directory.glob(".*.tmp")
         if referenced is not None:
-            found += [p for p in directory.glob("seg-*.h5") if p.name not in referenced]
+            found += [p for p in directory.glob("[si][ed][gx]-*.h5") if p.name not in referenced]
     return sorted(found)
 
 
@@ -338,11 +345,11 @@ def _create(f, key: str, data=None, *, shape=None, dtype=None, resizable: bool =
     )
 
 
-def _next_segment_name(directory: Path) -> str:
-    """``seg-NNNNNNNN.h5``, one past the highest number there: a name no main file has used
-    (a file of a committed database is deleted only when newer ones exist)."""
-    numbers = [int(p.stem[4:]) for p in directory.glob("seg-*.h5") if p.stem[4:].isdigit()]
-    return f"seg-{max(numbers, default=-1) + 1:08d}.h5"
+def _next_segment_name(directory: Path, prefix: str = "seg") -> str:
+    """``seg-NNNNNNNN.h5`` (or ``idx-…``), one past the highest number there: a name no main file
+    has used (a file of a committed database is deleted only when newer ones exist)."""
+    numbers = [int(p.stem[4:]) for p in directory.glob(f"{prefix}-*.h5") if p.stem[4:].isdigit()]
+    return f"{prefix}-{max(numbers, default=-1) + 1:08d}.h5"
 
 
 def _write_segments(directory: Path, parts, layout) -> list[tuple[str, int]]:
@@ -367,6 +374,22 @@ def _write_segments(directory: Path, parts, layout) -> list[tuple[str, int]]:
     return written
 
 
+def _read_rows(source, key: str, lo: int, hi: int, dtype, shape) -> np.ndarray:
+    """Rows ``lo`` to ``hi`` of ``key`` in ``source`` (rows in memory, or an open HDF5 file: read
+    through h5py's low-level calls, a tenth of a millisecond less per dataset, which adds up over
+    96 datasets and a few segments per append)."""
+    import h5py
+
+    if isinstance(source, dict):
+        return np.asarray(source[key][lo:hi])
+    dataset = h5py.h5d.open(source.id, key.encode())
+    out = np.empty((hi - lo, *shape), dtype=dtype)
+    space = dataset.get_space()
+    space.select_hyperslab((lo, *(0,) * len(shape)), out.shape)
+    dataset.read(h5py.h5s.create_simple(out.shape), space, out)
+    return out
+
+
 def _write_segment(directory: Path, pieces, layout) -> tuple[str, int]:
     """Write one new segment file of ``pieces`` (source, first row, last row) in order; return
     (its name, its rows)."""
@@ -383,7 +406,7 @@ def _write_segment(directory: Path, pieces, layout) -> tuple[str, int]:
             out.attrs["n_lifts"] = total
             for key, (dtype, shape) in layout.items():
                 if total <= COPY_ROWS:  # in one go: an append's rows, with small segments
-                    data = [np.asarray(source[key][lo:hi]) for source, lo, hi in pieces]
+                    data = [_read_rows(source, key, lo, hi, dtype, shape) for source, lo, hi in pieces]
                     data = data[0] if len(data) == 1 else np.concatenate(data)
                     _create(out, key, data.astype(dtype, copy=False))
                     continue
@@ -392,7 +415,8 @@ def _write_segment(directory: Path, pieces, layout) -> tuple[str, int]:
                 for source, lo, hi in pieces:
                     for first in range(lo, hi, COPY_ROWS):
                         last = min(hi, first + COPY_ROWS)
-                        dataset[start + first - lo : start + last - lo] = source[key][first:last]
+                        data = _read_rows(source, key, first, last, dtype, shape)
+                        dataset[start + first - lo : start + last - lo] = data
                     start += hi - lo
         _fsync_file(tmp)
         os.replace(tmp, directory / name)
@@ -425,32 +449,78 @@ def _link_segment(path: Path, directory: Path) -> str:
     return name
 
 
-def _virtual_dataset(parent, leaf: str, key: str, dtype, shape, table, directory: str) -> None:
-    """``leaf`` in the group ``parent``: dataset ``key`` as an HDF5 virtual dataset over the
-    segments of ``table`` in order; the source file names are relative
-    (``lifts.h5.segments/seg-….h5``), which HDF5 resolves from the main file's directory, wherever
-    it is moved."""
+def _virtual_dataset(parent, leaf: str, key: str, dtype, shape, sources) -> None:
+    """``leaf`` in the group ``parent``: dataset ``key`` as an HDF5 virtual dataset over
+    ``sources`` in order, (file name, rows) each; the file names are relative
+    (``lifts.h5.segments/seg-….h5``), which HDF5 resolves from the directory of the file that
+    holds the virtual dataset, wherever it is moved."""
     import h5py
 
     zeros = (0,) * len(shape)
-    space = h5py.h5s.create_simple((sum(rows for _, rows in table), *shape))
+    space = h5py.h5s.create_simple((sum(rows for _, rows in sources), *shape))
     plist = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
     if np.dtype(dtype).kind == "f":
         plist.set_fill_value(np.array(np.nan, dtype=dtype))  # what a missing segment reads as
     start, source_key = 0, key.encode()
-    for name, rows in table:
+    for name, rows in sources:
         space.select_hyperslab((start, *zeros), (rows, *shape))
         source = h5py.h5s.create_simple((rows, *shape))
-        plist.set_virtual(space, f"{directory}/{name}".encode(), source_key, source)
+        plist.set_virtual(space, name.encode(), source_key, source)
         start += rows
     space.select_all()
     h5py.h5d.create(parent, leaf.encode(), h5py.h5t.py_create(np.dtype(dtype)), space, dcpl=plist)
 
 
-def _commit(path: Path, attrs: dict, table, layout, directory: Path, retired=()) -> None:
-    """Replace the main file ``path`` by one of ``attrs`` and virtual datasets over ``table``'s
-    segments (in ``directory``): the commit point of a write."""
+def _virtual_datasets(f, layout, sources) -> None:
+    """Every dataset of ``layout`` in the open file ``f``, virtual over ``sources``."""
+    groups = {"": f.id}
+    for key, (dtype, shape) in layout.items():
+        group, _, leaf = key.rpartition("/")
+        if group not in groups:
+            groups[group] = f.require_group(group).id
+        _virtual_dataset(groups[group], leaf, key, dtype, shape, sources)
+
+
+def _write_index(directory: Path, table, layout) -> str:
+    """Write a new index file joining the segments of ``table`` (virtual datasets over them) and
+    return its name: the main file maps the full segments through it, so a commit's mappings do
+    not grow with the database."""
     import h5py
+
+    name = _next_segment_name(directory, "idx")
+    fd, tmp = tempfile.mkstemp(prefix=".idx-", suffix=".tmp", dir=directory)
+    os.close(fd)
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format"] = "jaxlift lift database segment index"
+            f.attrs["n_lifts"] = sum(rows for _, rows in table)
+            _virtual_datasets(f, layout, table)
+        _fsync_file(tmp)
+        os.replace(tmp, directory / name)
+        _fsync_dir(directory)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return name
+
+
+def _commit(path: Path, attrs: dict, table, layout, directory: Path, retired=(), index=(None, 0)) -> list:
+    """Replace the main file ``path`` by one of ``attrs`` and virtual datasets over ``table``'s
+    segments (in ``directory``): the commit point of a write.  Its first full segments (two or
+    more) are mapped through an index file (``index``, the last one, or a new one when more
+    segments are full); returns ``retired`` with the index file it replaced."""
+    import h5py
+
+    retired = list(retired)
+    full = next((k for k, (_, rows) in enumerate(table) if rows < SEGMENT_ROWS), len(table))
+    if full < 2:
+        index = (None, 0)
+    elif index[1] != full:
+        if index[0] is not None:
+            retired.append((index[0], time.time()))
+        index = (_write_index(directory, table[:full], layout), full)
+    first = [(index[0], full * SEGMENT_ROWS)] if index[0] else []
+    sources = [(f"{directory.name}/{name}", rows) for name, rows in first + table[index[1] :]]
 
     def fill(tmp):
         with h5py.File(tmp, "w") as f:
@@ -460,14 +530,11 @@ def _commit(path: Path, attrs: dict, table, layout, directory: Path, retired=())
             f.attrs["segment_directory"] = directory.name
             f.attrs["segments"] = json.dumps([list(entry) for entry in table])
             f.attrs["retired"] = json.dumps([list(entry) for entry in retired])
-            groups = {"": f.id}
-            for key, (dtype, shape) in layout.items():
-                group, _, leaf = key.rpartition("/")
-                if group not in groups:
-                    groups[group] = f.require_group(group).id
-                _virtual_dataset(groups[group], leaf, key, dtype, shape, table, directory.name)
+            f.attrs["index"] = json.dumps(list(index))
+            _virtual_datasets(f, layout, sources)
 
     _replace_atomically(path, fill)
+    return retired
 
 
 def _remove_unreferenced(path: Path) -> None:
@@ -612,7 +679,7 @@ def append_rows(path: str | Path, rows: dict[str, np.ndarray], *, check_duplicat
     retired = [(name, t) for name, t in old if now - t < RETAIN_S] + [(n, now) for n, _ in fused if n]
     kept_attrs = {k: v for k, v in attrs.items() if k not in _MAIN_ONLY}
     kept_attrs["schema_version"] = SCHEMA_VERSION  # a schema 4 file's rows are schema 5's
-    _commit(path, kept_attrs, new_table, _layout(rows), directory, retired)
+    _commit(path, kept_attrs, new_table, _layout(rows), directory, retired, _index(attrs))
     for name in expired:
         (directory / name).unlink(missing_ok=True)
     return sum(count for _, count in new_table)
@@ -623,6 +690,12 @@ def append_rows(path: str | Path, rows: dict[str, np.ndarray], *, check_duplicat
 # --------------------------------------------------------------------------------------------
 
 
+def _file_names(attrs) -> list[str]:
+    """The files in its segment directory that a main file reads: its segments, its index."""
+    index, _ = _index(attrs)
+    return [name for name, _ in _segment_table(attrs)] + ([index] if index else [])
+
+
 def _check_segments(path: Path, attrs, n: int) -> Path:
     """The segment directory of the main file ``path``, once every segment file its virtual
     datasets read is there (HDF5 would read a missing one as fill values)."""
@@ -631,7 +704,7 @@ def _check_segments(path: Path, attrs, n: int) -> Path:
     if not directory.is_dir():
         raise JaxliftError(f"{path}: its rows are in {directory}/, which is missing ({copy})")
     table = _segment_table(attrs)
-    for name, _ in table:
+    for name in _file_names(attrs):
         if not (directory / name).is_file():
             raise JaxliftError(f"{path}: segment file {directory / name} is missing ({copy})")
     if sum(rows for _, rows in table) != n:
@@ -716,10 +789,10 @@ class LiftDB:
         self.chains = json.loads(attrs["chains"])
 
     def files(self) -> list[Path]:
-        """The files that hold the database: the main file and its segment files."""
+        """The files that hold the database: the main file, its segment files and their index."""
         if self.segments is None:
             return [self.path]
-        return [self.path, *(self.segment_directory / name for name, _ in self.segments)]
+        return [self.path, *(self.segment_directory / name for name in _file_names(self.attrs))]
 
     def __len__(self) -> int:
         return len(self.grid_index)

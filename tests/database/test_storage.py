@@ -67,7 +67,8 @@ def test_an_append_writes_one_segment_and_the_main_file_whatever_the_size(tmp_pa
     the main file and one new segment file — two when its rows fill one, a full one and the
     rest — of fewer than 2 x 64 rows, never rewriting a full one; in all a row is written at most
     log2(64 / 8) + 2 = 5 times; the database holds its full segments and at most 4 others; the
-    main file's size is of the segments' count, not of the rows."""
+    main file maps the full ones through one index file (rewritten when one more is full), so its
+    size does not grow with the rows."""
     monkeypatch.setattr(database, "SEGMENT_ROWS", 64)
     monkeypatch.setattr(database, "RETAIN_S", 0.0)  # replaced segments go at the next commit
     path = tmp_path / "lifts.h5"
@@ -79,16 +80,21 @@ def test_an_append_writes_one_segment_and_the_main_file_whatever_the_size(tmp_pa
         n = append_rows(path, rows_of(8, 200 + 8 * k, seed=k))
         after = files(path)
         new = sorted(name for name, inode in after.items() if before.get(name) != inode)
-        assert new[0] == path.name and 2 <= len(new) <= 3, k  # the main file, segment file(s)
+        segments = [name for name in new if name.startswith("seg-")]
+        assert path.name in new and 1 <= len(segments) <= 2, k  # the main file, segment file(s)
         table = LiftDB(path).segments
-        assert [name for name, _ in table[-len(new) + 1 :]] == new[1:]  # the newest, at the end
-        rows = [count for _, count in table[-len(new) + 1 :]]
+        assert [name for name, _ in table[-len(segments) :]] == segments  # the newest, at the end
+        rows = [count for _, count in table[-len(segments) :]]
         assert sum(rows) < 2 * 64 and (len(rows) == 1 or rows[0] == 64)
-        assert full_before <= {name for name, _ in table}  # full segments stay as they are
+        full = {name for name, count in table if count == 64}
+        assert full_before <= full  # full segments stay as they are
+        indexes = [name for name in new if name.startswith("idx-")]
+        assert new == sorted([path.name, *segments, *indexes])  # nothing else
+        assert len(indexes) == (full != full_before)  # a new index file when more are full
         written += sum(rows)
-        full = [count for _, count in table if count == 64]
         assert len(table) - len(full) <= 4 and n == 200 + 8 * (k + 1)
-        assert path.stat().st_size <= 60_000 + 12_000 * len(table)  # its 96 datasets, their mappings
+        # its 96 datasets' mappings: the index file, the segments that are not full
+        assert path.stat().st_size <= 60_000 + 12_000 * (len(table) - len(full) + 1)
     assert written <= 20 * 8 * 5
     assert check_consistent(path) == 360
 
@@ -115,9 +121,13 @@ def test_a_reader_keeps_its_snapshot_and_replaced_segments_go_later(tmp_path, mo
 
 
 def test_a_copied_database_reads_and_the_main_file_alone_is_a_one_line_error(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(database, "SEGMENT_ROWS", 16)  # two full segments, joined by an index file
     path = tmp_path / "db" / "lifts.h5"
     synthetic_database(path, 24)
     append_rows(path, rows_of(8, 24, seed=1))
+    assert [count for _, count in LiftDB(path).segments] == [16, 16]
+    with h5py.File(path) as f:
+        assert json.loads(f.attrs["index"])[1] == 2
     copy = tmp_path / "elsewhere" / "lifts.h5"
     shutil.copytree(path.parent, copy.parent)
     original = LiftDB(copy).task_columns["box_mass"]
