@@ -14,8 +14,10 @@ counter, so fewer than ``2 * SEGMENT_ROWS`` rows and amortised O(log) rewrites o
 the main file, whose replacement is the commit.  A process killed at any moment (SIGKILL
 included) leaves the previous main file and the segments it names, plus files that
 :func:`temporary_files` lists; a reader that opened the main file reads that version: segment
-files that a newer main file no longer names stay :data:`RETAIN_S` seconds.  An append's cost
-does not grow with the rows stored (the main file grows with the segments: 16 at 10⁶ rows).
+files that a newer main file no longer names stay :data:`RETAIN_S` seconds.  The full segments
+are joined by an index file (``idx-….h5``, virtual datasets over them, written anew when one more
+is full), so the main file maps the index and the segments that are not full: an append's cost
+does not grow with the rows stored.
 
 Reading: :class:`LiftDB` (task parameters as arrays, a stored lift as a
 :class:`~jaxlift.lift.LiftResult`, nearest stored lifts to a task).
