@@ -6,8 +6,8 @@ For each grid (the built-in default grid, 12 lifts, and ``--large``: 17 masses Ã
 = 221 lifts, both in the default configuration) it builds the database four ways, one after
 another in this process, the solver compiled beforehand: the batched solver cold (``--cold``),
 in waves from solved neighbours (the default), that database polished (``--polish``), and IPOPT
-warm-started in the same waves (``--solver ipopt``; cold IPOPT too on the default grid, or on the
-large one with ``--ipopt-cold``).  Per build: lifts/s, iterations per lift, objectives against
+cold and warm-started in the same waves (``--solver ipopt``; on the large grid only with
+``--ipopt-large``).  Per build: lifts/s, iterations per lift, objectives against
 the cold build's (min / median / max of the ratio).  Then ``--held-out`` tasks drawn uniformly
 inside the large grid's span are solved cold, from the nearest stored lift, from the prediction,
 and from both (the lower kept: what ``jaxlift solve --warm-start`` does), against the polished
@@ -89,7 +89,11 @@ def main() -> None:
     parser.add_argument("--held-out", type=int, default=16)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--no-large", action="store_true", help="the default grid only")
-    parser.add_argument("--ipopt-cold", action="store_true", help="also IPOPT cold on the large grid")
+    parser.add_argument(
+        "--ipopt-large",
+        action="store_true",
+        help="IPOPT on the large grid too (warm and cold: ~1 h on 2 cores)",
+    )
     args = parser.parse_args()
 
     import jax
@@ -129,10 +133,10 @@ def main() -> None:
             "polish_iterations": polished.iterations,
             "objectives": objectives(db).tolist(),
         }
-        row["ipopt_continuation"] = build(
-            grid, work / f"{name}_ipopt_cont.h5", batch=args.batch, solver="ipopt"
-        )
-        if name == "default" or args.ipopt_cold:
+        if name == "default" or args.ipopt_large:
+            row["ipopt_continuation"] = build(
+                grid, work / f"{name}_ipopt_cont.h5", batch=args.batch, solver="ipopt"
+            )
             row["ipopt_cold"] = build(
                 grid, work / f"{name}_ipopt_cold.h5", batch=args.batch, solver="ipopt", continuation=False
             )
@@ -146,7 +150,13 @@ def main() -> None:
         row["speedup_polished_over_cold"] = (
             row["alm_continuation_polished"]["lifts_per_s_with_build"] / row["alm_cold"]["lifts_per_s"]
         )
+        if "ipopt_cold" in row:
+            row["alm_continuation_polished"]["objective_over_ipopt_cold"] = ratios(
+                row["alm_continuation_polished"]["objectives"], row["ipopt_cold"]["objectives"]
+            )
+            row["alm_cold"]["objective_over_ipopt_cold"] = ratios(cold, row["ipopt_cold"]["objectives"])
         record["grids"][name] = row
+        Path(args.out).write_text(json.dumps(record, indent=1))
         print(
             json.dumps({name: {k: v for k, v in row.items() if not isinstance(v, dict)}}, indent=1),
             flush=True,
