@@ -294,11 +294,13 @@ def temporary_files(path: str | Path) -> list[Path]:
     return sorted(found)
 
 
-def _replace_atomically(path: Path, fill) -> None:
-    """Write a new version of ``path``: ``fill(tmp)`` writes into a temporary file beside it,
-    which is flushed and moved into place."""
+def _replace_atomically(path: Path, fill, prefix: str | None = None) -> None:
+    """Write a new version of ``path``: ``fill(tmp)`` writes into a temporary file beside it
+    (named ``PREFIX*.tmp``, default ``.NAME.*.tmp``: what :func:`temporary_files` finds), which
+    is flushed and moved into place."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    prefix = f".{path.name}." if prefix is None else prefix
+    fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
         fill(tmp)
@@ -400,9 +402,8 @@ def _write_segment(directory: Path, pieces, layout) -> tuple[str, int]:
     directory.mkdir(parents=True, exist_ok=True)
     total = sum(hi - lo for _, lo, hi in pieces)
     name = _next_segment_name(directory)
-    fd, tmp = tempfile.mkstemp(prefix=".seg-", suffix=".tmp", dir=directory)
-    os.close(fd)
-    try:
+
+    def fill(tmp):
         with h5py.File(tmp, "w", rdcc_nbytes=COPY_CACHE_BYTES) as out:
             out.attrs["format"] = "jaxlift lift database segment"
             out.attrs["n_lifts"] = total
@@ -420,12 +421,8 @@ def _write_segment(directory: Path, pieces, layout) -> tuple[str, int]:
                         data = _read_rows(source, key, first, last, dtype, shape)
                         dataset[start + first - lo : start + last - lo] = data
                     start += hi - lo
-        _fsync_file(tmp)
-        os.replace(tmp, directory / name)
-        _fsync_dir(directory)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+
+    _replace_atomically(directory / name, fill, prefix=".seg-")
     return name, total
 
 
@@ -438,15 +435,7 @@ def _link_segment(path: Path, directory: Path) -> str:
     try:
         os.link(path, directory / name)
     except OSError:
-        fd, tmp = tempfile.mkstemp(prefix=".seg-", suffix=".tmp", dir=directory)
-        os.close(fd)
-        try:
-            shutil.copyfile(path, tmp)
-            _fsync_file(tmp)
-            os.replace(tmp, directory / name)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        _replace_atomically(directory / name, lambda tmp: shutil.copyfile(path, tmp), prefix=".seg-")
     _fsync_dir(directory)
     return name
 
@@ -490,19 +479,14 @@ def _write_index(directory: Path, table, layout) -> str:
     import h5py
 
     name = _next_segment_name(directory, "idx")
-    fd, tmp = tempfile.mkstemp(prefix=".idx-", suffix=".tmp", dir=directory)
-    os.close(fd)
-    try:
+
+    def fill(tmp):
         with h5py.File(tmp, "w") as f:
             f.attrs["format"] = "jaxlift lift database segment index"
             f.attrs["n_lifts"] = sum(rows for _, rows in table)
             _virtual_datasets(f, layout, table)
-        _fsync_file(tmp)
-        os.replace(tmp, directory / name)
-        _fsync_dir(directory)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+
+    _replace_atomically(directory / name, fill, prefix=".idx-")
     return name
 
 
