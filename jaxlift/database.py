@@ -96,6 +96,7 @@ CHUNK_ROWS = 64  # the fewest rows of a chunk
 CHUNK_BYTES = 64 << 10  # a chunk's uncompressed size, about
 SPLINE_DEGREE = 3  # splines/*: clamped cubic B-splines (jaxlift.bspline)
 _STRING = {"status": "S32", "human_sex": "S16"}
+_DUALS = {"eq_multipliers": "eq", "ineq_multipliers": "ineq", "penalty": "penalty"}  # duals/*
 
 
 # --------------------------------------------------------------------------------------------
@@ -842,6 +843,49 @@ class LiftDB:
             **arrays,
             certificate=self.certificate(i),
         )
+
+    SOLUTION_CACHE_ROWS = 4096
+    """Rows whose :meth:`solutions` a :class:`LiftDB` keeps in memory (rows never change)."""
+
+    def solutions(self, rows) -> dict[str, np.ndarray]:
+        """What a warm start needs of ``rows`` (k,), without the trajectories: ``x`` (k, n),
+        ``eq_multipliers`` (k, m_eq), ``ineq_multipliers`` (k, m_in + 2n) and ``penalty`` (k,)
+        (NaN rows and penalty where a lift has no multipliers: IPOPT's, or an older schema).
+        Up to :attr:`SOLUTION_CACHE_ROWS` rows read are kept (a database that small is read
+        whole on first use): predictions read the file once."""
+        import h5py
+
+        rows = np.asarray(rows, dtype=np.int64)
+        if rows.size and not np.all((-len(self) <= rows) & (rows < len(self))):
+            raise JaxliftError(f"{self.path} has {len(self)} lifts; there are no lifts {rows.tolist()}")
+        rows = rows % max(len(self), 1)
+        cache = self.__dict__.setdefault("_solutions", {})
+        missing = np.unique([r for r in rows.tolist() if r not in cache])
+        if missing.size and len(self) <= self.SOLUTION_CACHE_ROWS:
+            missing = np.arange(len(self))  # a small database at once: contiguous reads
+        if missing.size:
+            with h5py.File(self.path, "r") as f:
+                read = {"x": f["x"][missing]}
+                if "duals" in f:
+                    read |= {key: f[f"duals/{name}"][missing] for key, name in _DUALS.items()}
+            penalty = read.get("penalty", np.full(len(missing), np.nan))
+            if len(cache) + len(missing) > self.SOLUTION_CACHE_ROWS:
+                cache.clear()
+            for k, r in enumerate(missing.tolist()):
+                has = np.isfinite(penalty[k]) and "eq_multipliers" in read
+                cache[r] = (
+                    read["x"][k],
+                    read["eq_multipliers"][k] if has else None,
+                    read["ineq_multipliers"][k] if has else None,
+                    float(penalty[k]),
+                )
+        entries = [cache[r] for r in rows.tolist()]
+        out = {"x": np.stack([e[0] for e in entries]), "penalty": np.array([e[3] for e in entries])}
+        for j, key in ((1, "eq_multipliers"), (2, "ineq_multipliers")):
+            sizes = [len(e[j]) for e in entries if e[j] is not None]
+            if sizes:
+                out[key] = np.stack([np.full(sizes[0], np.nan) if e[j] is None else e[j] for e in entries])
+        return out
 
     def certificate(self, i: int) -> Certificate | None:
         """Row ``i``'s :class:`~jaxlift.certify.Certificate` (None in a file of an older schema,

@@ -19,6 +19,7 @@ active sets) make a poor fit, and the misfit says so.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -70,6 +71,39 @@ def default_neighbours(dimensions: int) -> int:
     return 2 * max(dimensions, 1) + 1
 
 
+@functools.lru_cache(maxsize=64)
+def _bounds(config: ProblemConfig, chains: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """The variable bounds of tasks whose chains are made of ``chains`` (the task fields the
+    models are built from: joint limits do not depend on the box)."""
+    from jaxlift.problem import make_params, problem_for
+
+    return problem_for(config).bounds(make_params(LiftTask(**dict(chains))))
+
+
+CHAIN_FIELDS = (
+    "human_height",
+    "human_mass",
+    "human_sex",
+    "human_position",
+    "robot_position",
+    "robot_base_height",
+)
+
+
+def _chains(task: LiftTask) -> tuple:
+    """``task`` with the box fields at the paper's values: a key for :func:`_bounds`."""
+    from jaxlift.task import paper_task
+
+    base = paper_task().to_dict()
+    values = task.to_dict()
+    return tuple(
+        sorted(
+            (k, tuple(v) if isinstance(v, list) else v)
+            for k, v in (base | {f: values[f] for f in CHAIN_FIELDS}).items()
+        )
+    )
+
+
 def _fit(offsets: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(value at 0, misfit)``: the weighted affine least-squares fit of ``values`` (k, m) at
     points ``offsets`` (k, d) from the task, evaluated at the task, and max |fit − value| per
@@ -86,8 +120,6 @@ def predict(db, tasks, *, k: int | None = None, evaluate: bool = False):
     (default :func:`default_neighbours` of the parameters that vary in ``db``).  evaluate: also
     the predicted x's violation and objective for the task (a jitted evaluation of the problem,
     compiled once per configuration)."""
-    from jaxlift.problem import make_params, problem_for
-
     single = isinstance(tasks, LiftTask)
     tasks = [tasks] if single else list(tasks)
     if not tasks:
@@ -97,20 +129,20 @@ def predict(db, tasks, *, k: int | None = None, evaluate: bool = False):
     if k < 1:
         raise JaxliftError(f"k must be at least 1, got {k}")
     indices, offsets, outside = db.neighbours(tasks, k)
-    problem = problem_for(db.config)
-    lifts = {int(i): db.lift(int(i)) for i in np.unique(indices)}
+    stored = db.solutions(indices.ravel())
+    stored = {key: value.reshape(*indices.shape, *value.shape[1:]) for key, value in stored.items()}
+    objectives = db.statistics["objective"][indices]
     out = []
-    for task, rows, offset, away in zip(tasks, indices, offsets, outside, strict=True):
-        neighbours = [lifts[int(i)] for i in rows]
-        with_duals = all(n.eq_multipliers is not None for n in neighbours)
-        columns = [np.stack([n.x for n in neighbours]), np.array([[n.objective] for n in neighbours])]
+    for j, (task, rows, offset, away) in enumerate(zip(tasks, indices, offsets, outside, strict=True)):
+        penalty = stored["penalty"][j]
+        with_duals = "eq_multipliers" in stored and bool(np.all(np.isfinite(penalty)))
+        columns = [stored["x"][j], objectives[j][:, None]]
         if with_duals:
-            columns += [np.stack([n.eq_multipliers for n in neighbours])]
-            columns += [np.stack([n.ineq_multipliers for n in neighbours])]
+            columns += [stored["eq_multipliers"][j], stored["ineq_multipliers"][j]]
         widths = np.cumsum([c.shape[1] for c in columns])[:-1]
         value, misfit = _fit(offset, np.concatenate(columns, axis=1))
         parts, misfits = np.split(value, widths), np.split(misfit, widths)
-        lo, hi = problem.bounds(make_params(task))
+        lo, hi = _bounds(db.config, _chains(task))
         span_lo, span_hi = offset.min(axis=0), offset.max(axis=0)
         out.append(
             PredictedLift(
@@ -119,7 +151,7 @@ def predict(db, tasks, *, k: int | None = None, evaluate: bool = False):
                 x=np.clip(parts[0], lo, hi),
                 eq_multipliers=parts[2] if with_duals else None,
                 ineq_multipliers=np.maximum(parts[3], 0.0) if with_duals else None,
-                penalty=min(n.penalty for n in neighbours) if with_duals else float("nan"),
+                penalty=float(penalty.min()) if with_duals else float("nan"),
                 objective=float(parts[1][0]),
                 neighbours=np.asarray(rows),
                 distances=np.sqrt(np.sum(offset**2, axis=1) + away**2),

@@ -80,3 +80,20 @@ def test_nonlinear_neighbours_show_in_the_misfit(db, tmp_path):
     write_lifts(path, lifts, grid=grid, grid_index=list(range(len(lifts))))
     p = LiftDB(path).predict(lifts[4].task.replace(box_mass=10.4))
     assert 0.1 * 0.01 < p.misfit < 2 * 0.01  # of the order of the bump (the fit spreads it)
+
+
+def test_the_cached_bounds_are_the_tasks_own():
+    from jaxlift.prediction import _bounds, _chains
+    from jaxlift.task import paper_task
+
+    problem = LiftProblem(CONFIG)
+    for task in (
+        paper_task().replace(
+            box_mass=13.0, box_size=(0.5, 0.3, 0.25), box_goal=(0.45, -0.2, 0.8), duration=1.6
+        ),
+        paper_task().replace(human_height=1.62, human_mass=58.0, human_sex="female"),
+    ):
+        for mine, theirs in zip(
+            _bounds(CONFIG, _chains(task)), problem.bounds(make_params(task)), strict=True
+        ):
+            assert np.array_equal(mine, theirs)
