@@ -62,8 +62,9 @@ def test_cluster_build_equals_the_in_process_build(built, client, tmp_path):
     )  # unpinned; its workers have pools of one thread, as the reference build (tiny_build)
     assert (report.n_grid, report.n_stored_before, report.n_solved, report.n_lifts) == (4, 0, 4, 4)
     assert report.n_duplicates_dropped == 0 and report.n_converged == 4
-    # the two chunks were solved by the two worker processes, not here
-    assert len(report.chunks) == 2
+    # a continuation build: the seed's chunk, then the other three lifts in two chunks, solved by
+    # the two worker processes, not here — from the seed, as in process
+    assert len(report.chunks) == 3 and report.n_warm == 3
     assert {c.worker for c in report.chunks} == set(client.scheduler_info()["workers"])
     assert all(0 < c.solve_s <= c.latency_s for c in report.chunks)
     assert_same_lifts(LiftDB(out), LiftDB(reference))
