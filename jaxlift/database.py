@@ -716,6 +716,13 @@ def _feature_columns(task_columns: dict[str, np.ndarray]) -> tuple[list[str], np
     return names, np.hstack(columns)
 
 
+def _task_features(tasks) -> np.ndarray:
+    """:func:`_feature_columns` of a list of :class:`LiftTask` (m, features)."""
+    columns = {name: np.asarray([getattr(t, name) for t in tasks]) for name in TASK_FIELDS}
+    columns["human_sex"] = np.array([s.encode() for s in columns["human_sex"]])
+    return _feature_columns(columns)[1]
+
+
 class LiftDB:
     """A lift database opened for reading: ``len(db)``, task parameters as arrays, stored lifts,
     nearest stored lifts to a task.
@@ -1008,10 +1015,7 @@ class LiftDB:
         k = min(int(k), len(rows))
         if k < 1:
             raise JaxliftError("k must be at least 1")
-        columns = {name: np.asarray([getattr(t, name) for t in tasks]) for name in TASK_FIELDS}
-        columns["human_sex"] = np.array([s.encode() for s in columns["human_sex"]])
-        _, features = _feature_columns(columns)
-        query = (features - mean) / scale
+        query = (_task_features(tasks) - mean) / scale
         distances, found = tree.query(_searched_columns(query, varying), k=k)
         distances, found = np.reshape(distances, (len(tasks), k)), np.reshape(found, (len(tasks), k))
         offset = np.sum((query[:, ~varying] - constant) ** 2, axis=1, keepdims=True)
@@ -1029,9 +1033,7 @@ class LiftDB:
         tree, rows, mean, scale, varying, constant = self._tree(True)
         indices, _ = self.nearest(tasks, k=k)
         indices = np.reshape(indices, (len(tasks), -1))
-        columns = {name: np.asarray([getattr(t, name) for t in tasks]) for name in TASK_FIELDS}
-        columns["human_sex"] = np.array([s.encode() for s in columns["human_sex"]])
-        query = (_feature_columns(columns)[1] - mean) / scale
+        query = (_task_features(tasks) - mean) / scale
         found = np.searchsorted(rows, indices)
         offsets = np.asarray(tree.data)[found] - _searched_columns(query, varying)[:, None, :]
         outside = np.sqrt(np.sum((query[:, ~varying] - constant) ** 2, axis=1))

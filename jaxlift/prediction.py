@@ -72,12 +72,12 @@ def default_neighbours(dimensions: int) -> int:
 
 
 @functools.lru_cache(maxsize=64)
-def _bounds(config: ProblemConfig, chains: tuple) -> tuple[np.ndarray, np.ndarray]:
-    """The variable bounds of tasks whose chains are made of ``chains`` (the task fields the
-    models are built from: joint limits do not depend on the box)."""
+def _bounds(config: ProblemConfig, chains: LiftTask) -> tuple[np.ndarray, np.ndarray]:
+    """The variable bounds of tasks whose chains are ``chains``' (:func:`_chains`: joint limits do
+    not depend on the box)."""
     from jaxlift.problem import make_params, problem_for
 
-    return problem_for(config).bounds(make_params(LiftTask(**dict(chains))))
+    return problem_for(config).bounds(make_params(chains))
 
 
 CHAIN_FIELDS = (
@@ -90,18 +90,11 @@ CHAIN_FIELDS = (
 )
 
 
-def _chains(task: LiftTask) -> tuple:
-    """``task`` with the box fields at the paper's values: a key for :func:`_bounds`."""
+def _chains(task: LiftTask) -> LiftTask:
+    """The paper's task with ``task``'s chain fields: a key for :func:`_bounds`."""
     from jaxlift.task import paper_task
 
-    base = paper_task().to_dict()
-    values = task.to_dict()
-    return tuple(
-        sorted(
-            (k, tuple(v) if isinstance(v, list) else v)
-            for k, v in (base | {f: values[f] for f in CHAIN_FIELDS}).items()
-        )
-    )
+    return paper_task().replace(**{f: getattr(task, f) for f in CHAIN_FIELDS})
 
 
 def _fit(offsets: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
