@@ -20,19 +20,26 @@ assert ensure(cache_dir=CACHE, min_compile_time_s=0.2), "JAX or SciPy's LAPACK s
 
 
 # The costliest files first, in an order that gives `make test`'s two workers (--dist loadfile
-# --no-loadscope-reorder: each worker starts with two files, then takes the next as it starts its
-# last) about equal shares: one takes test_sensitivity.py (~8 min from a clean clone) and
-# test_problem.py, the other test_build.py and test_cluster.py (they share the `built` fixture,
-# a session fixture: built once only on one worker) and then the rest.  Other files keep the order
-# they were collected in, after these.
+# --no-loadscope-reorder: the first four files go to the workers in turn, then each takes the
+# next as it starts its last) about equal shares.  In the quick run (`-m "not slow"`)
+# test_continuation.py compiles the small configuration's solver (~150 s from a clean clone) on
+# one worker while the other runs the dynamics and kinematics checks; test_config_file.py, which
+# solves in the same configuration, comes last, when that program is in the shared compile cache
+# (from a clean clone both compiled it at once: ~280 s each).  In `make test-all` one worker takes
+# test_sensitivity.py and the other test_build.py and test_cluster.py (they share the `built`
+# fixture, a session fixture: built once only on one worker).  Other files keep the order they
+# were collected in, between these.
 COSTLIEST_FIRST = [
-    "test_sensitivity.py", "test_build.py", "test_problem.py", "test_cluster.py", "test_solve.py"
+    "test_continuation.py", "test_dynamics.py", "test_sensitivity.py", "test_build.py",
+    "test_kinematics.py", "test_problem.py", "test_cluster.py", "test_solve.py",
 ]
+LAST = ["test_config_file.py"]
 
 
 def pytest_collection_modifyitems(config, items):
     rank = {name: k for k, name in enumerate(COSTLIEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+    rank |= {name: 1000 + k for k, name in enumerate(LAST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(COSTLIEST_FIRST)))
 
 
 @pytest.fixture(scope="session")
