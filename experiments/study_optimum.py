@@ -9,7 +9,9 @@ string (and ``--restarts``) side by side in one run; per variant the objective r
 ``--tasks variants``: the paper's task and its 7 variants (``jaxlift.task.paper_variants``);
 ``--tasks bench64``: the 64 lifts of ``grids/bench64.toml`` (``--first N`` of them); both at the
 default configuration unless ``--config FILE.toml`` names another.  A variant string is keyword
-arguments of ``jaxlift.solvers.alm.Settings`` ("" the defaults), optionally with ``restarts=N``.
+arguments of ``jaxlift.solvers.alm.Settings`` ("" the defaults), optionally with ``restarts=N``;
+``--ipopt-variants`` are IPOPT option strings (``"mu_strategy='monotone'"``), each run as a variant
+against the reference IPOPT (jaxlift's options: the adaptive barrier).
 """
 
 from __future__ import annotations
@@ -38,7 +40,15 @@ def main() -> None:
     parser.add_argument("--tasks", choices=["variants", "bench64"], default="variants")
     parser.add_argument("--first", type=int, default=None, help="only the first N tasks")
     parser.add_argument("--config", type=Path, default=None, help="a TOML [problem] (default: the default)")
-    parser.add_argument("--variants", nargs="+", default=[""], help='e.g. "" "restarts=1" "barrier_init=1.0"')
+    parser.add_argument("--variants", nargs="*", default=[""], help='e.g. "" "restarts=1" "barrier_init=1.0"')
+    parser.add_argument(
+        "--ipopt-variants", nargs="*", default=[],
+        help='IPOPT option strings run beside the reference IPOPT, e.g. "mu_strategy=\'monotone\'"',
+    )
+    parser.add_argument(
+        "--reference", type=Path, default=None,
+        help="take the reference IPOPT row from an earlier --out of the same tasks (not solved again)",
+    )
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
 
@@ -54,31 +64,39 @@ def main() -> None:
     else:
         tasks = load_grid(Path(__file__).parent / "grids" / "bench64.toml").tasks()
     tasks = tasks[: args.first]
-    t0 = time.perf_counter()
-    ipopt = solve_tasks(tasks, config, solver="ipopt")
-    ipopt_wall = time.perf_counter() - t0
-    reference = np.array([r.objective for r in ipopt])
-    ok_ipopt = np.array([r.status == "converged" or r.status == "uncertified" for r in ipopt])
-    rows = [
-        {
-            "variant": "ipopt",
-            "statuses": [r.status for r in ipopt],
-            "iterations": [int(r.iterations) for r in ipopt],
-            "objectives": reference.tolist(),
-            "solve_s": [r.solve_time_s for r in ipopt],
-            "wall_s": ipopt_wall,
-        }
-    ]
+    if args.reference:
+        rows = [json.loads(args.reference.read_text())["rows"][0]]
+        assert rows[0]["variant"] == "ipopt" and len(rows[0]["objectives"]) == len(tasks), args.reference
+    else:
+        t0 = time.perf_counter()
+        ipopt = solve_tasks(tasks, config, solver="ipopt")
+        rows = [
+            {
+                "variant": "ipopt",
+                "statuses": [r.status for r in ipopt],
+                "iterations": [int(r.iterations) for r in ipopt],
+                "objectives": [float(r.objective) for r in ipopt],
+                "solve_s": [r.solve_time_s for r in ipopt],
+                "wall_s": time.perf_counter() - t0,
+            }
+        ]
+    reference = np.array(rows[0]["objectives"])
+    ok_ipopt = np.isin(rows[0]["statuses"], ["converged", "uncertified"])
     print(
         f"ipopt: {ok_ipopt.sum()} of {len(tasks)} converged, "
         f"median {statistics.median(rows[0]['iterations'])} it, "
         f"{sum(rows[0]['solve_s']):.1f} s solving",
         flush=True,
     )
-    for text in args.variants:
+    runs = [("alm", text) for text in args.variants] + [("ipopt", text) for text in args.ipopt_variants]
+    for solver, text in runs:
         kwargs, restarts = parse_variant(text)
         t0 = time.perf_counter()
-        results = solve_tasks(tasks, config, settings=Settings(**kwargs), restarts=restarts)
+        if solver == "ipopt":
+            results = solve_tasks(tasks, config, solver="ipopt", ipopt_options={"options": kwargs})
+            text = f"ipopt {text}"
+        else:
+            results = solve_tasks(tasks, config, settings=Settings(**kwargs), restarts=restarts)
         wall = time.perf_counter() - t0
         objective = np.array([r.objective for r in results])
         ok = np.array([r.status in ("converged", "uncertified") for r in results]) & ok_ipopt
@@ -94,18 +112,28 @@ def main() -> None:
             "wall_s": wall,
         }
         rows.append(row)
+        spread = (
+            f"objective / IPOPT min {ratio.min():.4f} median {np.median(ratio):.4f} max {ratio.max():.4f}; "
+            f"{(ratio > 1.01).sum()} above 1.01"
+            if ok.any()
+            else "no objective to compare"
+        )
         print(
-            f"{row['variant']!r}: {ok.sum()} of {len(tasks)} converged with IPOPT; objective / IPOPT "
-            f"min {ratio.min():.4f} median {np.median(ratio):.4f} max {ratio.max():.4f}; "
-            f"{(ratio > 1.01).sum()} above 1.01; median {statistics.median(row['iterations'])} it; "
+            f"{row['variant']!r}: {ok.sum()} of {len(tasks)} converged with IPOPT; {spread}; "
+            f"median {statistics.median(row['iterations'])} it; "
             f"{row['solve_s']:.1f} s solving (+ {row['compile_s']:.1f} s compile)",
             flush=True,
         )
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        meta = {"date": date.today().isoformat(), "machine": platform.machine(), "tasks": args.tasks,
+        write(args.out, config, args.tasks, rows)
+
+
+def write(out: Path | None, config, tasks: str, rows: list[dict]) -> None:
+    """The rows so far to ``out`` (after every variant: a long run's finished variants are kept)."""
+    if out:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        meta = {"date": date.today().isoformat(), "machine": platform.machine(), "tasks": tasks,
                 "config": str(config)}
-        args.out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+        out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
 
 
 if __name__ == "__main__":

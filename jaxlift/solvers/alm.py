@@ -125,6 +125,9 @@ _CONVERGED, _ITERATION_LIMIT, _INFEASIBLE = (
 _NON_FINITE, _RUNNING = int(Status.NON_FINITE), int(Status.RUNNING)
 
 
+BARRIER_RULES = ("monotone", "loqo")
+
+
 class Settings(NamedTuple):
     """Knobs of the solver, with their defaults (tolerances are on the scaled problem).
 
@@ -175,6 +178,13 @@ class Settings(NamedTuple):
     second_order_correction: in the Newton phase, where the whole step is rejected and raises
         θ, try once the step corrected for the equalities' curvature (IPOPT's second-order
         correction) before halving.
+    barrier_rule: how μ falls (:data:`BARRIER_RULES`). ``"monotone"`` (default): by the
+        Fiacco-McCormick rule (``barrier_factor``, ``barrier_power``) once each barrier problem is
+        solved; ``"loqo"``: before the first Newton phase, at every iteration by LOQO's centrality
+        rule (:func:`_update_barrier`), the monotone rule after.  Which local optimum a solve of
+        the lifting NLP ends in follows its barrier rule, IPOPT's too (docs/design.md, "Which
+        optimum"); LOQO converged on 8 of 8 of the paper's variants under ``human_robot`` where
+        the monotone rule stopped one at the iteration limit, at as high objectives.
     warm_newton: a warm start (:class:`Duals`) begins in the Newton phase, its multipliers those
         of the solved neighbour (module docstring, "Warm starts"); False: in the augmented
         Lagrangian, as a cold start.
@@ -211,6 +221,7 @@ class Settings(NamedTuple):
     newton_start_regularization: float = 1.0
     second_order_correction: bool = True
     warm_newton: bool = True
+    barrier_rule: str = "monotone"
 
 
 class State(NamedTuple):
@@ -320,6 +331,8 @@ def solve(
 
     Under ``vmap`` (leading axes: instances) the instances are solved one after another, each as
     it would be alone (module docstring)."""
+    if settings.barrier_rule not in BARRIER_RULES:
+        raise ValueError(f"barrier_rule must be one of {BARRIER_RULES}, got {settings.barrier_rule!r}")
     x0 = jnp.asarray(x0)
     lo = jnp.asarray(lo, x0.dtype)
     hi = jnp.asarray(hi, x0.dtype)
@@ -807,14 +820,25 @@ def _kkt_at(inst: _Instance, state: State, L_eq, newton, lam_step, raw_new, firs
     return error_mu, error_0, kkt_multipliers, _violation(raw_new[2], G_n)
 
 
-def _update_barrier(settings: Settings, mu, error_mu):
-    """``(done, μ)``: whether the barrier problem is solved for μ, and μ decreased if so (the
-    Fiacco-McCormick rule)."""
+def _update_barrier(settings: Settings, mu, error_mu, s, z, real, free):
+    """``(done, μ)``: whether the barrier problem is solved for μ, and the next μ: decreased by the
+    Fiacco-McCormick rule where it is solved; or, where ``free`` and ``Settings.barrier_rule`` is
+    ``"loqo"``, LOQO's centrality rule at the new point ``s``, ``z`` (m_G,) (``real``: the rows
+    that are constraints, not missing bounds): μ = σ · mean(s z), σ = 0.1 · min(0.05 (1 − ξ) / ξ,
+    2)³, ξ = min(s z) / mean(s z), within [barrier_min, barrier_init]."""
     done = error_mu <= settings.barrier_kappa * mu
     mu_next = jnp.maximum(
         settings.barrier_min, jnp.minimum(settings.barrier_factor * mu, mu**settings.barrier_power)
     )
-    return done, jnp.where(done, mu_next, mu)
+    mu_next = jnp.where(done, mu_next, mu)
+    if settings.barrier_rule == "loqo":
+        any_real = jnp.any(real)  # none: no inequality, no bound; μ plays no part
+        mean = jnp.sum(jnp.where(real, s * z, 0.0)) / jnp.maximum(jnp.sum(real), 1)
+        xi = jnp.min(jnp.where(real, s * z, jnp.inf)) / jnp.where(any_real, mean, 1.0)
+        sigma = 0.1 * jnp.minimum(0.05 * (1.0 - xi) / xi, 2.0) ** 3
+        loqo = jnp.clip(sigma * mean, settings.barrier_min, settings.barrier_init)
+        mu_next = jnp.where(free & any_real, loqo, mu_next)
+    return done, mu_next
 
 
 def _update_multipliers(settings: Settings, state: State, newton, barrier_done, error_mu, lam_step, c_n):
@@ -903,7 +927,11 @@ def _step(inst: _Instance, carry: _Carry) -> _Carry:
     error_mu, error_0, kkt_multipliers, violation = _kkt_at(
         inst, state, L_eq, newton, lam_step, raw_new, first_new, z_new, s_new
     )
-    barrier_done, mu = _update_barrier(inst.settings, state.barrier, error_mu)
+    m_in = first_new[5].Jg.shape[0]
+    real = jnp.concatenate([jnp.ones(m_in, bool), first_new[5].sign != 0])
+    barrier_done, mu = _update_barrier(
+        inst.settings, state.barrier, error_mu, s_new, z_new, real, state.phase == 0
+    )
     lam, rho, eq_last, outer, updated = _update_multipliers(
         inst.settings, state, newton, barrier_done, error_mu, lam_step, first_new[2]
     )

@@ -483,3 +483,26 @@ def test_forward_substitution_solves_lower_triangular_systems(n, m):
     ours = np.asarray(jax.jit(alm._forward_substitution)(jnp.asarray(L), jnp.asarray(B)))
     reference = scipy.linalg.solve_triangular(L, B, lower=True)
     assert np.allclose(ours, reference, rtol=0, atol=1e-13 * np.abs(reference).max())
+
+
+def test_loqo_barrier_follows_centrality_and_the_monotone_rule_otherwise():
+    """``barrier_rule="loqo"``: before the first Newton phase μ = σ · mean(s z) over the real
+    rows, σ = 0.1 · min(0.05 (1 − ξ) / ξ, 2)³, ξ = min / mean; a perfectly centred point (ξ = 1)
+    drops μ to its floor, a badly centred one keeps σ = 0.8, capped at ``barrier_init``; rows of
+    missing bounds do not count; elsewhere, and with the default rule, μ falls by Fiacco-McCormick
+    only once the barrier problem is solved."""
+    loqo = alm.Settings(barrier_rule="loqo")
+    real = jnp.array([True, True, True, False])
+    s, z = jnp.array([1e-2, 2e-2, 4e-2, 1.0]), jnp.array([1e-3, 5e-4, 2.5e-4, 7.0])  # s z = 1e-5 each
+    done, mu = alm._update_barrier(loqo, 0.1, 5.0, s, z, real, jnp.asarray(True))
+    assert not done and mu == loqo.barrier_min
+    z = jnp.array([1e-3, 5e-4, 2.5e-6, 7.0])  # s z = 1e-5, 1e-5, 1e-7: ξ ≈ 0.015
+    _, mu = alm._update_barrier(loqo, 0.1, 5.0, s, z, real, jnp.asarray(True))
+    mean = (2e-5 + 1e-7) / 3
+    np.testing.assert_allclose(mu, 0.8 * mean, rtol=1e-12)
+    _, mu = alm._update_barrier(loqo, 0.1, 5.0, 1e6 * s, z, real, jnp.asarray(True))
+    assert mu == loqo.barrier_init
+    for settings, free in [(loqo, False), (alm.Settings(), True)]:
+        assert alm._update_barrier(settings, 0.1, 5.0, s, z, real, jnp.asarray(free))[1] == 0.1
+        done, mu = alm._update_barrier(settings, 0.1, 0.5, s, z, real, jnp.asarray(free))
+        assert done and np.isclose(mu, min(0.2 * 0.1, 0.1**1.5))

@@ -109,8 +109,8 @@ CASES = {
 }
 
 
-def _alm(nlp, x0, lo, hi) -> Solution:
-    settings = alm.Settings(max_iterations=300)
+def _alm(nlp, x0, lo, hi, barrier_rule="monotone") -> Solution:
+    settings = alm.Settings(max_iterations=300, barrier_rule=barrier_rule)
     return jax.jit(lambda x0: alm.solve(nlp, x0, None, lo, hi, settings))(jnp.asarray(x0))
 
 
@@ -121,8 +121,13 @@ def _ipopt(nlp, x0, lo, hi) -> Solution:
     return solve_ipopt(nlp, None, x0, lo, hi, max_iter=300)
 
 
-SOLVERS = {"alm": _alm, "ipopt": _ipopt, "slsqp": lambda nlp, x0, lo, hi: solve_slsqp(nlp, x0, None, lo, hi)}
-DETECT_INFEASIBILITY = {"alm", "ipopt"}  # SLSQP runs to its iteration limit
+SOLVERS = {
+    "alm": _alm,
+    "alm-loqo": lambda nlp, x0, lo, hi: _alm(nlp, x0, lo, hi, "loqo"),  # the adaptive barrier
+    "ipopt": _ipopt,
+    "slsqp": lambda nlp, x0, lo, hi: solve_slsqp(nlp, x0, None, lo, hi),
+}
+DETECT_INFEASIBILITY = {"alm", "alm-loqo", "ipopt"}  # SLSQP runs to its iteration limit
 
 
 @pytest.mark.parametrize("case", CASES)
