@@ -9,7 +9,8 @@ string (and ``--restarts``) side by side in one run; per variant the objective r
 ``--tasks variants``: the paper's task and its 7 variants (``jaxlift.task.paper_variants``);
 ``--tasks bench64``: the 64 lifts of ``grids/bench64.toml`` (``--first N`` of them); both at the
 default configuration unless ``--config FILE.toml`` names another.  A variant string is keyword
-arguments of ``jaxlift.solvers.alm.Settings`` ("" the defaults), optionally with ``restarts=N``;
+arguments of ``jaxlift.solvers.alm.Settings`` ("" the defaults), optionally with ``restarts=N`` or
+``barrier_rules=('loqo',)`` (options of ``jaxlift.lift.solve_tasks``: a multi-start);
 ``--ipopt-variants`` are IPOPT option strings (``"mu_strategy='monotone'"``), each run as a variant
 against the reference IPOPT (jaxlift's options: the adaptive barrier).
 """
@@ -28,10 +29,28 @@ from pathlib import Path
 import numpy as np
 
 
-def parse_variant(text: str) -> tuple[dict, int]:
-    pairs = (item.split("=") for item in text.split(",") if item.strip())
+def parse_variant(text: str) -> tuple[dict, dict]:
+    """``(settings, solve_tasks options)`` of a variant string: ``restarts`` and ``barrier_rules``
+    (a multi-start, e.g. ``barrier_rules=('loqo',)``) go to solve_tasks, the rest to Settings."""
+    pairs = (item.split("=", 1) for item in _top_level_items(text))
     kwargs = {k.strip(): ast.literal_eval(v.strip()) for k, v in pairs}
-    return kwargs, int(kwargs.pop("restarts", 0))
+    options = {name: kwargs.pop(name) for name in ("restarts", "barrier_rules") if name in kwargs}
+    return kwargs, options
+
+
+def _top_level_items(text: str) -> list[str]:
+    """``text`` split at the commas outside brackets."""
+    items, depth, start = [], 0, 0
+    for i, char in enumerate(text):
+        if char in "([":
+            depth += 1
+        elif char in ")]":
+            depth -= 1
+        elif char == "," and depth == 0:
+            items.append(text[start:i])
+            start = i + 1
+    items.append(text[start:])
+    return [item for item in items if item.strip()]
 
 
 def main() -> None:
@@ -90,13 +109,13 @@ def main() -> None:
     )
     runs = [("alm", text) for text in args.variants] + [("ipopt", text) for text in args.ipopt_variants]
     for solver, text in runs:
-        kwargs, restarts = parse_variant(text)
+        kwargs, options = parse_variant(text)
         t0 = time.perf_counter()
         if solver == "ipopt":
             results = solve_tasks(tasks, config, solver="ipopt", ipopt_options={"options": kwargs})
             text = f"ipopt {text}"
         else:
-            results = solve_tasks(tasks, config, settings=Settings(**kwargs), restarts=restarts)
+            results = solve_tasks(tasks, config, settings=Settings(**kwargs), **options)
         wall = time.perf_counter() - t0
         objective = np.array([r.objective for r in results])
         ok = np.array([r.status in ("converged", "uncertified") for r in results]) & ok_ipopt
@@ -119,7 +138,8 @@ def main() -> None:
             else "no objective to compare"
         )
         print(
-            f"{row['variant']!r}: {ok.sum()} of {len(tasks)} converged with IPOPT; {spread}; "
+            f"{row['variant']!r}: {ok.sum()} of {len(tasks)} converged with IPOPT "
+            f"({row['statuses'].count('converged')} certified); {spread}; "
             f"median {statistics.median(row['iterations'])} it; "
             f"{row['solve_s']:.1f} s solving (+ {row['compile_s']:.1f} s compile)",
             flush=True,

@@ -473,11 +473,6 @@ def grid_neighbours(shape: tuple[int, ...], index: int) -> list[int]:
     return out
 
 
-def _rank(lift) -> int:
-    """2: converged and certified, 1: converged, uncertified, 0: not converged."""
-    return 2 if lift.converged else 1 if lift.solver_converged else 0
-
-
 def polish_database(
     grid: TaskGrid,
     out: str | Path,
@@ -495,7 +490,7 @@ def polish_database(
     The file is rewritten once, atomically (:func:`jaxlift.database.write_lifts`), under the
     build's lock.  Returns a
     :class:`PolishReport`."""
-    from jaxlift.lift import solve_tasks, starting_points
+    from jaxlift.lift import better, solve_tasks, starting_points
 
     ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
     out = Path(out)
@@ -527,9 +522,7 @@ def polish_database(
                 for (row, _), result in zip(chunk, results, strict=True):
                     iterations += int(result.iterations)
                     held = best[row]
-                    if _rank(result) > _rank(held) or (
-                        _rank(result) == _rank(held) > 0 and result.objective < held.objective
-                    ):
+                    if better(result, held):
                         best[row] = result
                 bar.update(len(chunk))
         finally:

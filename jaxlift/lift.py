@@ -337,6 +337,7 @@ def solve_tasks(
     x0: np.ndarray | None = None,
     duals: alm.Duals | None = None,
     restarts: int = 0,
+    barrier_rules: tuple[str, ...] = (),
     fallback: bool = False,
     devices=None,
     ipopt_options: dict | None = None,
@@ -352,6 +353,14 @@ def solve_tasks(
     objective (batched solver only; the same compiled program).  Each restart costs about one
     more solve and brings the objective nearer IPOPT's (the reset barrier lets the iterate leave
     the first solution's active set); ``iterations`` and ``solve_time_s`` count every round.
+    barrier_rules: a multi-start: after the solve (and its restarts), solve each task again from
+        the same start with ``settings`` under each of these barrier rules
+        (:data:`jaxlift.solvers.alm.BARRIER_RULES`; a program compiled per rule) and keep the
+        :func:`better` lift (certified over uncertified over failed, then the lower objective);
+        ``iterations``, ``solve_time_s`` and ``compile_time_s`` count every solve.  Which
+        local optimum a solve ends in follows its barrier rule (docs/design.md, "Which optimum"):
+        ``("loqo",)`` beside the default monotone rule keeps the paper's task and its variants
+        within 1 % of IPOPT's objective under the paper's objective, at ~4× the iterations.
     fallback: solve a warm-started task (its ``duals.barrier > 0``) whose solve did not converge
         again from the initial guess, and keep that one if it converged (``start`` says which).
     ipopt_options: keyword arguments of :func:`jaxlift.solvers.ipopt.solve_ipopt` (``tol``,
@@ -363,6 +372,14 @@ def solve_tasks(
         raise JaxliftError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if int(restarts) != restarts or restarts < 0:
         raise JaxliftError(f"restarts must be a non-negative integer, got {restarts!r}")
+    unknown = [rule for rule in barrier_rules if rule not in alm.BARRIER_RULES]
+    if unknown:
+        raise JaxliftError(f"barrier rules must be among {alm.BARRIER_RULES}, got {unknown[0]!r}")
+    if barrier_rules and solver != "alm":
+        raise JaxliftError("barrier_rules (a multi-start) is for the batched solver (alm)")
+    if barrier_rules and duals is not None and np.any(np.asarray(duals.barrier) > 0):
+        raise JaxliftError("barrier_rules (a multi-start) is for cold starts: a warm start begins in the "
+                           "Newton phase, where the barrier rules agree")
     given = x0
     problem, evaluate, params, batch, x0, bounds = _inputs(tasks, config, x0)
 
@@ -404,16 +421,7 @@ def solve_tasks(
     t0 = time.perf_counter()
     states = jax.tree_util.tree_map(np.asarray, run(x0, batch, lo, hi, duals))
     for _ in range(restarts):
-        again = jax.tree_util.tree_map(np.asarray, run(states.x, batch, lo, hi))
-        done, redone = states.status == Status.CONVERGED, again.status == Status.CONVERGED
-        better = redone & (~done | (again.objective < states.objective))
-        iterations = states.iterations + again.iterations
-        states = jax.tree_util.tree_map(
-            lambda old, new, keep=better: np.where(keep.reshape(-1, *[1] * (old.ndim - 1)), new, old),
-            states,
-            again,
-        )
-        states = states._replace(iterations=iterations, state=states.state._replace(iterations=iterations))
+        states = _lower_of(states, jax.tree_util.tree_map(np.asarray, run(states.x, batch, lo, hi)))
     warm = np.zeros(len(tasks), bool) if duals is None else np.asarray(duals.barrier) > 0
     start = np.where(warm, "warm", "guess" if given is None else "given").astype(object)
     failed = np.flatnonzero(warm & (states.status != Status.CONVERGED)) if fallback else []
@@ -429,27 +437,76 @@ def solve_tasks(
         states = jax.tree_util.tree_map(lambda old, new: _with_rows(old, keep, new), states, again)
         start[keep] = "guess after warm"
     solve_s = time.perf_counter() - t0
-    results = []
-    for i, (task, ev) in enumerate(zip(tasks, evaluations(states.x), strict=True)):
-        results.append(
-            _result(
-                problem,
-                ev,
-                task,
-                states.x[i],
-                solver=solver,
-                status=Status(int(states.status[i])).label,
-                objective=states.objective[i],
-                violation=states.violation[i],
-                iterations=states.iterations[i],
-                solve_s=solve_s / len(tasks),
-                compile_s=compile_s if i == 0 else 0.0,
-                duals=alm.Duals(states.lam[i], states.z[i], states.penalty[i], states.barrier[i]),
-                state=jax.tree_util.tree_map(lambda a, i=i: a[i], states),
+
+    def lifts_of(states, solve_s, compile_s):
+        results = []
+        for i, (task, ev) in enumerate(zip(tasks, evaluations(states.x), strict=True)):
+            results.append(
+                _result(
+                    problem,
+                    ev,
+                    task,
+                    states.x[i],
+                    solver=solver,
+                    status=Status(int(states.status[i])).label,
+                    objective=states.objective[i],
+                    violation=states.violation[i],
+                    iterations=states.iterations[i],
+                    solve_s=solve_s / len(tasks),
+                    compile_s=compile_s if i == 0 else 0.0,
+                    duals=alm.Duals(states.lam[i], states.z[i], states.penalty[i], states.barrier[i]),
+                    state=jax.tree_util.tree_map(lambda a, i=i: a[i], states),
+                )
             )
+            results[-1].start = str(start[i])
+        return results
+
+    results = lifts_of(states, solve_s, compile_s)
+    for rule in barrier_rules:
+        other, compile_s = _batched_solve(
+            config, settings._replace(barrier_rule=rule), problem, x0, batch, lo, hi, devices
         )
-        results[-1].start = str(start[i])
+        t0 = time.perf_counter()
+        states = jax.tree_util.tree_map(np.asarray, other(x0, batch, lo, hi, duals))
+        others = lifts_of(states, time.perf_counter() - t0, compile_s)
+        results = [_better_of(held, new) for held, new in zip(results, others, strict=True)]
     return results
+
+
+def rank(lift: LiftResult) -> int:
+    """How much a lift promises: 2 converged and certified, 1 converged but uncertified, 0 not
+    converged (the order in which a multi-start or a database polish prefers lifts, before the
+    lower objective)."""
+    return 2 if lift.converged else 1 if lift.solver_converged else 0
+
+
+def better(candidate: LiftResult, held: LiftResult) -> bool:
+    """Whether ``candidate`` is a better lift of the same task than ``held``: of higher
+    :func:`rank`, or of the same (converged) rank and a lower objective."""
+    higher = rank(candidate) > rank(held)
+    return higher or (rank(candidate) == rank(held) > 0 and candidate.objective < held.objective)
+
+
+def _better_of(held: LiftResult, new: LiftResult) -> LiftResult:
+    """The :func:`better` of two solves of one task, with both solves' iterations and times."""
+    kept = new if better(new, held) else held
+    kept.iterations = held.iterations + new.iterations
+    kept.solve_time_s = held.solve_time_s + new.solve_time_s
+    kept.compile_time_s = held.compile_time_s + new.compile_time_s
+    return kept
+
+
+def _lower_of(states, again):
+    """The batched solver's final states (NumPy leaves, leading axis: tasks) of ``states`` where it
+    converged at an objective no higher than ``again``'s (or ``again`` did not converge), else
+    ``again``'s; the iterations of both counted."""
+    done, redone = states.status == Status.CONVERGED, again.status == Status.CONVERGED
+    better = redone & (~done | (again.objective < states.objective))
+    iterations = states.iterations + again.iterations
+    states = jax.tree_util.tree_map(
+        lambda old, new: np.where(better.reshape(-1, *[1] * (old.ndim - 1)), new, old), states, again
+    )
+    return states._replace(iterations=iterations, state=states.state._replace(iterations=iterations))
 
 
 def _with_rows(old: np.ndarray, rows: np.ndarray, new: np.ndarray) -> np.ndarray:

@@ -173,11 +173,12 @@ def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, **solve_
     """Solve ``tasks`` (one or a list) in ``db``'s configuration, each warm-started from its
     :func:`predict`\\ ion and/or its nearest converged stored lift (``starts``), all the starts of
     all tasks in one batched call; a warm start that does not converge is solved again from the
-    initial guess.  Per task the lift kept is the converged one of lowest objective (else the
-    first); its ``start`` names where it came from (``"prediction"``, ``"nearest"``, or ``"guess
-    after warm"``) and its ``iterations`` count every start's.  solve_options:
+    initial guess.  Per task the lift kept is the :func:`jaxlift.lift.better` one (certified over
+    uncertified over failed, then the lower objective; the first of equals); its ``start`` names
+    where it came from (``"prediction"``, ``"nearest"``, or ``"guess after warm"``) and its
+    ``iterations`` count every start's.  solve_options:
     :func:`jaxlift.lift.solve_tasks`'s (``solver``, ``settings``, ``devices``)."""
-    from jaxlift.lift import solve_tasks, starting_points
+    from jaxlift.lift import better, solve_tasks, starting_points
 
     single = isinstance(tasks, LiftTask)
     tasks = [tasks] if single else list(tasks)
@@ -202,8 +203,9 @@ def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, **solve_
         for name, result in zip(names, tried, strict=True):
             if result.start == "warm":
                 result.start = name
-        ok = [r for r in tried if r.solver_converged]
-        best = min(ok, key=lambda r: r.objective) if ok else tried[0]
+        best = tried[0]
+        for result in tried[1:]:
+            best = result if better(result, best) else best
         best.iterations = sum(int(r.iterations) for r in tried)
         out.append(best)
     return out[0] if single else out

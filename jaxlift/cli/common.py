@@ -69,7 +69,8 @@ def task_from_args(args):
 
 
 def add_restarts_flag(parser) -> None:
-    """``--restarts N`` (the batched solver's restarts, :func:`jaxlift.lift.solve_tasks`)."""
+    """``--restarts N`` and ``--multi-start`` (the batched solver's restarts and multi-start,
+    :func:`jaxlift.lift.solve_tasks`)."""
     parser.add_argument(
         "--restarts",
         type=int,
@@ -78,15 +79,27 @@ def add_restarts_flag(parser) -> None:
         help="solve again this many times from the best point so far, keeping the lowest objective "
         "(batched solver; each about one more solve; default 0)",
     )
+    parser.add_argument(
+        "--multi-start",
+        action="store_true",
+        help="also solve from the same start under LOQO's barrier rule and keep the lower converged "
+        "objective (batched solver; another local optimum, often lower; ~4x the iterations and a "
+        "second compiled program)",
+    )
 
 
 def restarts(args) -> dict:
-    """``restarts=`` for solve_task from ``--restarts`` (batched solver only)."""
+    """``restarts=`` and ``barrier_rules=`` for solve_task from ``--restarts`` and
+    ``--multi-start`` (batched solver only)."""
     if args.restarts < 0:
         raise JaxliftError(f"--restarts must be a non-negative integer, got {args.restarts}")
     if args.restarts and args.solver != "alm":
         raise JaxliftError("--restarts is for --solver alm (IPOPT runs once)")
-    return {"restarts": args.restarts} if args.solver == "alm" else {}
+    if args.multi_start and args.solver != "alm":
+        raise JaxliftError("--multi-start is for --solver alm (IPOPT runs once)")
+    if args.solver != "alm":
+        return {}
+    return {"restarts": args.restarts, "barrier_rules": ("loqo",) if args.multi_start else ()}
 
 
 def check_solver(solver: str) -> None:

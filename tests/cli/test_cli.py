@@ -2,15 +2,20 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 import jaxlift
 from jaxlift.cli import main
 from jaxlift.errors import JaxliftError
+from jaxlift.lift import solve_tasks
 from jaxlift.runtime import XLA_CPU_FLAGS, start_cpu_backend
+from jaxlift.solvers import alm
+from jaxlift.task import paper_task
 
 
 def run(*args):
@@ -57,6 +62,27 @@ def test_solver_ipopt_without_cyipopt_is_one_line_and_exit_2(tmp_path, monkeypat
         err = capsys.readouterr().err
         assert err.strip().count("\n") == 0 and "needs cyipopt" in err, err
     assert not out_db.exists() and not (tmp_path / "paper").exists()
+
+
+def test_multi_start_is_for_the_batched_solvers_cold_starts(capsys):
+    """``--multi-start`` / ``barrier_rules``: one line and exit 2 with IPOPT; from Python an unknown
+    rule, IPOPT or a warm start is a JaxliftError — all before anything is compiled or solved."""
+    pytest.importorskip("cyipopt")
+    assert main(["solve", "--paper", "--solver", "ipopt", "--multi-start"]) == 2
+    err = capsys.readouterr().err
+    assert err.strip().count("\n") == 0 and "--multi-start is for --solver alm" in err, err
+    assert main(["solve", "--paper", "--multi-start", "--warm-start", "no_such.h5"]) == 2
+    err = capsys.readouterr().err
+    assert err.strip().count("\n") == 0 and "--multi-start is for cold solves" in err, err
+    task = paper_task()
+    warm = alm.Duals(np.zeros((1, 1)), np.zeros((1, 1)), np.ones(1), np.full(1, 1e-6))
+    for kwargs, says in (
+        ({"barrier_rules": ("newton",)}, "barrier rules must be among ('monotone', 'loqo'), got 'newton'"),
+        ({"barrier_rules": ("loqo",), "solver": "ipopt"}, "is for the batched solver"),
+        ({"barrier_rules": ("loqo",), "duals": warm}, "is for cold starts"),
+    ):
+        with pytest.raises(JaxliftError, match=re.escape(says)):
+            solve_tasks([task], **kwargs)
 
 
 @pytest.mark.slow

@@ -228,3 +228,21 @@ def test_cli_rejects_bad_input_with_one_line():
         text=True,
     )
     assert run.returncode == 2 and "--paper" in run.stderr
+
+
+def test_multi_start_keeps_the_lower_of_the_barrier_rules(solved):
+    """``barrier_rules=("loqo",)``: each task solved under the default rule and under LOQO's from
+    the same start; the lift kept is the better of the two solved apart (certified over
+    uncertified over failed, then the lower objective), its iterations both solves'."""
+    from jaxlift.lift import rank
+    from jaxlift.solvers.alm import Settings
+
+    tasks, monotone = solved
+    tasks, monotone = tasks[:3], monotone[:3]
+    loqo = solve_tasks(tasks, SMALL, settings=Settings(barrier_rule="loqo"))
+    both = solve_tasks(tasks, SMALL, barrier_rules=("loqo",))
+    for m, q, b in zip(monotone, loqo, both, strict=True):
+        best = max(rank(m), rank(q))
+        assert best > 0 and rank(b) == best
+        assert b.objective == min(r.objective for r in (m, q) if rank(r) == best)
+        assert b.iterations == m.iterations + q.iterations
