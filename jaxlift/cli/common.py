@@ -82,8 +82,8 @@ def add_restarts_flag(parser) -> None:
     parser.add_argument(
         "--multi-start",
         action="store_true",
-        help="also solve from the same start under LOQO's barrier rule and keep the lower converged "
-        "objective (batched solver; another local optimum, often lower; ~4x the iterations and a "
+        help="also solve from the same start under LOQO's barrier rule and keep the better lift "
+        "(certified first, then the lower objective; batched solver; ~3-4.5x the iterations and a "
         "second compiled program)",
     )
 
