@@ -478,7 +478,8 @@ class _Instance(NamedTuple):
     (``Settings.equality_scaling`` set; L = I where ``scaling_on`` is False).  newton_possible:
     whether a Newton phase can happen (``Settings.newton_barrier`` set and m_eq > 0).
     scaling_on: () whether this instance's equalities are preconditioned (decided at x0; None when
-    not ``preconditioned``).
+    not ``preconditioned``).  constraint_rows: (m_in + 2n,) which rows of G are constraints (False:
+    a missing bound's row).
     """
 
     nlp: NLP
@@ -490,6 +491,7 @@ class _Instance(NamedTuple):
     preconditioned: bool
     newton_possible: bool
     scaling_on: jax.Array | None
+    constraint_rows: jax.Array
 
 
 class _Carry(NamedTuple):
@@ -927,10 +929,8 @@ def _step(inst: _Instance, carry: _Carry) -> _Carry:
     error_mu, error_0, kkt_multipliers, violation = _kkt_at(
         inst, state, L_eq, newton, lam_step, raw_new, first_new, z_new, s_new
     )
-    m_in = first_new[5].Jg.shape[0]
-    real = jnp.concatenate([jnp.ones(m_in, bool), first_new[5].sign != 0])
     barrier_done, mu = _update_barrier(
-        inst.settings, state.barrier, error_mu, s_new, z_new, real, state.phase == 0
+        inst.settings, state.barrier, error_mu, s_new, z_new, inst.constraint_rows, state.phase == 0
     )
     lam, rho, eq_last, outer, updated = _update_multipliers(
         inst.settings, state, newton, barrier_done, error_mu, lam_step, first_new[2]
@@ -994,6 +994,7 @@ def _instance(nlp: NLP, x0, params, lo, hi, settings: Settings, warm=False):
         preconditioned,
         newton_possible,
         scaling_on,
+        jnp.concatenate([jnp.ones(raw0[5].Jg.shape[0], bool), raw0[5].sign != 0]),
     )
     return inst, raw0, L0
 
