@@ -377,7 +377,8 @@ def solve_tasks(
         raise JaxliftError(f"barrier rules must be among {alm.BARRIER_RULES}, got {unknown[0]!r}")
     if barrier_rules and solver != "alm":
         raise JaxliftError("barrier_rules (a multi-start) is for the batched solver (alm)")
-    if barrier_rules and duals is not None and np.any(np.asarray(duals.barrier) > 0):
+    warm = np.zeros(len(tasks), bool) if duals is None else np.asarray(duals.barrier) > 0
+    if barrier_rules and np.any(warm):
         raise JaxliftError("barrier_rules (a multi-start) is for cold starts: a warm start begins in the "
                            "Newton phase, where the barrier rules agree")
     given = x0
@@ -422,7 +423,6 @@ def solve_tasks(
     states = jax.tree_util.tree_map(np.asarray, run(x0, batch, lo, hi, duals))
     for _ in range(restarts):
         states = _lower_of(states, jax.tree_util.tree_map(np.asarray, run(states.x, batch, lo, hi)))
-    warm = np.zeros(len(tasks), bool) if duals is None else np.asarray(duals.barrier) > 0
     start = np.where(warm, "warm", "guess" if given is None else "given").astype(object)
     failed = np.flatnonzero(warm & (states.status != Status.CONVERGED)) if fallback else []
     if len(failed):
@@ -501,10 +501,10 @@ def _lower_of(states, again):
     converged at an objective no higher than ``again``'s (or ``again`` did not converge), else
     ``again``'s; the iterations of both counted."""
     done, redone = states.status == Status.CONVERGED, again.status == Status.CONVERGED
-    better = redone & (~done | (again.objective < states.objective))
+    keep = redone & (~done | (again.objective < states.objective))
     iterations = states.iterations + again.iterations
     states = jax.tree_util.tree_map(
-        lambda old, new: np.where(better.reshape(-1, *[1] * (old.ndim - 1)), new, old), states, again
+        lambda old, new: np.where(keep.reshape(-1, *[1] * (old.ndim - 1)), new, old), states, again
     )
     return states._replace(iterations=iterations, state=states.state._replace(iterations=iterations))
 
