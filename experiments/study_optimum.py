@@ -30,27 +30,13 @@ import numpy as np
 
 
 def parse_variant(text: str) -> tuple[dict, dict]:
-    """``(settings, solve_tasks options)`` of a variant string: ``restarts`` and ``barrier_rules``
-    (a multi-start, e.g. ``barrier_rules=('loqo',)``) go to solve_tasks, the rest to Settings."""
-    pairs = (item.split("=", 1) for item in _top_level_items(text))
-    kwargs = {k.strip(): ast.literal_eval(v.strip()) for k, v in pairs}
+    """``(settings, solve_tasks options)`` of a variant string (keyword arguments, as in a call):
+    ``restarts`` and ``barrier_rules`` (a multi-start, e.g. ``barrier_rules=('loqo',)``) go to
+    solve_tasks, the rest to Settings."""
+    call = ast.parse(f"variant({text})", mode="eval").body
+    kwargs = {keyword.arg: ast.literal_eval(keyword.value) for keyword in call.keywords}
     options = {name: kwargs.pop(name) for name in ("restarts", "barrier_rules") if name in kwargs}
     return kwargs, options
-
-
-def _top_level_items(text: str) -> list[str]:
-    """``text`` split at the commas outside brackets."""
-    items, depth, start = [], 0, 0
-    for i, char in enumerate(text):
-        if char in "([":
-            depth += 1
-        elif char in ")]":
-            depth -= 1
-        elif char == "," and depth == 0:
-            items.append(text[start:i])
-            start = i + 1
-    items.append(text[start:])
-    return [item for item in items if item.strip()]
 
 
 def main() -> None:
