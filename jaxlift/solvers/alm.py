@@ -125,7 +125,7 @@ _CONVERGED, _ITERATION_LIMIT, _INFEASIBLE = (
 _NON_FINITE, _RUNNING = int(Status.NON_FINITE), int(Status.RUNNING)
 
 
-BARRIER_RULES = ("monotone", "loqo")
+BARRIER_RULES = ("monotone", "loqo", "quality")
 
 
 class Settings(NamedTuple):
@@ -181,8 +181,12 @@ class Settings(NamedTuple):
     barrier_rule: how μ falls (:data:`BARRIER_RULES`). ``"monotone"`` (default): by the
         Fiacco-McCormick rule (``barrier_factor``, ``barrier_power``) once each barrier problem is
         solved; ``"loqo"``: before the first Newton phase, at every iteration by LOQO's centrality
-        rule (:func:`_update_barrier`), the monotone rule after.  Which local optimum a solve of
-        the lifting NLP ends in follows its barrier rule, IPOPT's too (docs/design.md, "Which
+        rule (:func:`_update_barrier`), the monotone rule after; ``"quality"``: before the first
+        Newton phase, IPOPT's adaptive rule (``mu_strategy=adaptive``: μ chosen at every
+        iteration by its quality-function oracle, :func:`_quality_barrier`, with its "kkt-error"
+        safeguard falling back to the monotone rule while progress stalls), the monotone rule
+        after; a warm start follows the monotone rule throughout.  Which local optimum a solve
+        of the lifting NLP ends in follows its barrier rule, IPOPT's too (docs/design.md, "Which
         optimum"); LOQO converged on 8 of 8 of the paper's variants under ``human_robot`` where
         the monotone rule stopped one at the iteration limit, at as high objectives.
     warm_newton: a warm start (:class:`Duals`) begins in the Newton phase, its multipliers those
@@ -236,7 +240,10 @@ class State(NamedTuple):
     acceptable level (``Settings.tol_acceptable``).  halvings: how often the line search halved
     the last step.  phase: even: augmented Lagrangian, odd: Newton steps on the equalities
     (0 before the first Newton phase, 2 after its fallback, 3 in the second, ...:
-    ``Settings.newton_tries``).
+    ``Settings.newton_tries``).  barrier_free: () under ``Settings.barrier_rule = "quality"``,
+    whether μ is chosen by the quality function at the next iteration (IPOPT's free mode) or
+    follows the monotone rule (its fixed mode).  progress_refs: (4,) the progress measures of the
+    last free-mode iterations (∞ where fewer; :func:`_update_barrier`).
     """
 
     x: jax.Array
@@ -257,6 +264,8 @@ class State(NamedTuple):
     acceptable_count: jax.Array
     halvings: jax.Array
     phase: jax.Array | int = 0
+    barrier_free: jax.Array | bool = False
+    progress_refs: jax.Array | None = None
 
 
 class Duals(NamedTuple):
@@ -514,7 +523,8 @@ class _Direction(NamedTuple):
     ``W + ρ J̃ᵀJ̃ + δI``.  L_S: (m_eq, m_eq) that of the Schur complement (the identity outside
     the Newton phase; None where there is no Newton phase).  dx_free: (n,) the inner problem's
     step H⁻¹ rhs.  dx (n,), dlam (m_eq,), ds, dz (m_G,): the step.  tau: () the fraction to the
-    boundary.  alpha_p, alpha_d: () the largest steps of s and of z it allows.
+    boundary.  alpha_p, alpha_d: () the largest steps of s and of z it allows.  mu: () the barrier
+    μ the step is for (the state's, or the quality function's: :func:`_quality_barrier`).
     """
 
     rho: jax.Array
@@ -533,6 +543,7 @@ class _Direction(NamedTuple):
     tau: jax.Array
     alpha_p: jax.Array
     alpha_d: jax.Array
+    mu: jax.Array
 
 
 class _Merit(NamedTuple):
@@ -645,7 +656,10 @@ def _max_step(tau, v, dv):
 def _newton_direction(inst: _Instance, state: State, first, L_eq, newton) -> _Direction:
     """The Newton step of the barrier problem at ``state`` (``first`` its :func:`_with_bounds`'
     tuple in L's terms): of the inner problem in the augmented-Lagrangian phase, with the
-    equalities' multipliers in the Newton phase (``newton``; module docstring)."""
+    equalities' multipliers in the Newton phase (``newton``; module docstring).  Under
+    ``Settings.barrier_rule = "quality"`` in free mode the step's μ is chosen here
+    (:func:`_quality_barrier`): the step is affine in μ, the step of μ = 0 plus μ times that of a
+    unit barrier, both from the one factorisation."""
     settings = inst.settings
     f, grad, c, G, Jc, JG, parts = first
     x, s, z, lam = state.x, state.s, state.z, state.lam
@@ -659,35 +673,147 @@ def _newton_direction(inst: _Instance, state: State, first, L_eq, newton) -> _Di
     W = _newton_matrix(inst.nlp, x, hessian_multipliers, z[:m_g], sigma, JG, inst.params, parts)
     W = W + rho * Jc.T @ Jc
     r_g = G + s
-    r_s = s * z - mu
+    quality = settings.barrier_rule == "quality"
     # the same right-hand side in both phases: in the Newton phase ρ J̃ᵀ (J̃ dx + c̃) = 0,
     # added to the first block row, augments the matrix by ρ J̃ᵀJ̃ without changing the step
-    rhs = -(grad + Jc.T @ lam_shift + JG.transpose_times(z)) - JG.transpose_times((z * r_g - r_s) / s)
+    dual_residual = grad + Jc.T @ lam_shift + JG.transpose_times(z)
+    r_s = s * z - (0.0 if quality else mu)
+    rhs = -dual_residual - JG.transpose_times((z * r_g - r_s) / s)
 
     # in the Newton phase IPOPT's rule throughout (δ = 0 first): its cut steps come from the
     # curvature of c, not from a poor quadratic model
     delta, L = _regularized_cholesky(
         W, state.regularization, (state.halvings == 0) | newton, settings.regularization_growth
     )
-    dx = jax.scipy.linalg.cho_solve((L, True), rhs)
-    dx_free = dx  # the step of the inner problem (the AL's), H⁻¹ rhs
+    # the inner problem's steps H⁻¹ rhs (the AL's), then with the equalities in the Newton phase
+    frees = [jax.scipy.linalg.cho_solve((L, True), rhs)]
+    targets = [c]
+    if quality:  # the step per unit μ: rhs gains −μ J_Gᵀ s⁻¹, the equalities' target none
+        frees.append(jax.scipy.linalg.cho_solve((L, True), -JG.transpose_times(1.0 / s)))
+        targets.append(jnp.zeros_like(c))
 
     def newton_branch():
         L_S = _schur_factor(L, Jc)
-        return (L_S, *_constrained(L, L_S, Jc, dx_free, c))
+        pairs = zip(frees, targets, strict=True)
+        return L_S, [_constrained(L, L_S, Jc, free, target) for free, target in pairs]
 
     if inst.newton_possible:
-        al_branch = (jnp.eye(c.shape[0], dtype=x.dtype), dx, jnp.zeros_like(c))
-        L_S, dx, dlam = jax.lax.cond(newton, newton_branch, lambda: al_branch)
+        al_branch = (jnp.eye(c.shape[0], dtype=x.dtype), [(free, jnp.zeros_like(c)) for free in frees])
+        L_S, steps = jax.lax.cond(newton, newton_branch, lambda: al_branch)
     else:
-        L_S, dlam = None, jnp.zeros_like(c)
+        L_S, steps = None, [(free, jnp.zeros_like(c)) for free in frees]
+    dx, dlam = steps[0]
+    dx_free = frees[0]
     ds, dz = _dual_step(JG, sigma, z, s, r_g, r_s, dx)
     tau = jnp.maximum(settings.boundary_fraction, 1.0 - mu)
+    if quality:
+        dx_unit, dlam_unit = steps[1]
+        ds_unit = -JG.times(dx_unit)
+        dz_unit = sigma * JG.times(dx_unit) + 1.0 / s
+        free_mode = state.barrier_free & (state.phase == 0)
+        tau = jnp.where(free_mode, jnp.maximum(settings.boundary_fraction, 1.0 - state.kkt_error), tau)
+        dual = dual_residual - jnp.where(newton, rho, 0.0) * (Jc.T @ c)
+        real = inst.constraint_rows
+        primal_sq = jnp.sum(jnp.where(real, r_g, 0.0) ** 2) + jnp.where(newton, c @ c, 0.0)
+        n_primal = jnp.sum(real) + jnp.where(newton, c.shape[0], 0)
+        steps_of_mu = (ds, dz, ds_unit, dz_unit)
+        dual_sq = dual @ dual / x.shape[0]
+        mu_quality = _quality_barrier(settings, s, z, real, steps_of_mu, dual_sq, primal_sq, n_primal, tau)
+        mu = jnp.where(free_mode, mu_quality, mu)
+        dx, dlam, ds, dz = dx + mu * dx_unit, dlam + mu * dlam_unit, ds + mu * ds_unit, dz + mu * dz_unit
+        dx_free = dx_free + mu * frees[1]
+        r_s = s * z - mu
+        tau = jnp.where(free_mode, tau, jnp.maximum(settings.boundary_fraction, 1.0 - mu))
     alpha_p = _max_step(tau, s, ds)
     alpha_d = _max_step(tau, z, dz)
     return _Direction(
-        rho, lam_shift, sigma, r_g, r_s, delta, L, L_S, dx_free, dx, dlam, ds, dz, tau, alpha_p, alpha_d
+        rho, lam_shift, sigma, r_g, r_s, delta, L, L_S, dx_free, dx, dlam, ds, dz, tau, alpha_p, alpha_d, mu
     )
+
+
+# IPOPT's quality-function oracle (its defaults): σ in [1e-6, 100], golden sections to a width of
+# 1 % of the upper end, 8 at most; μ at most 1000 × the first mean complementarity
+_SIGMA_MIN, _SIGMA_MAX = 1e-6, 100.0
+_SECTION_TOL, _SECTION_STEPS = 1e-2, 8
+_BARRIER_MAX_FACTOR = 1e3
+_GOLDEN = (3.0 - 5.0**0.5) / 2.0
+# IPOPT's "kkt-error" globalisation: the free mode holds while the progress measure falls below
+# 0.9999 × one of the last 4; the fixed mode starts from 0.8 × the mean complementarity
+_PROGRESS_FACTOR, _PROGRESS_REFS, _FIXED_FACTOR = 0.9999, 4, 0.8
+
+
+def _mean_complementarity(s, z, real):
+    """mean(s z) over the rows of G that are constraints (``real``; 1 where there are none)."""
+    return jnp.where(jnp.any(real), jnp.sum(jnp.where(real, s * z, 0.0)) / jnp.maximum(jnp.sum(real), 1), 1.0)
+
+
+def _golden_section(quality: Callable, lo, up):
+    """The σ in [``lo``, ``up``] of the lowest ``quality(σ)`` that IPOPT's golden-section search
+    finds: at most ``_SECTION_STEPS`` sections while the bracket is wider than ``_SECTION_TOL`` ×
+    its upper end, then the better inner point, or an end the search never moved if lower."""
+    g = _GOLDEN
+
+    def wide(carry):
+        lo, up, _, _, _, _, k = carry
+        return (up - lo >= _SECTION_TOL * up) & (k < _SECTION_STEPS)
+
+    def section(carry):
+        lo, up, m1, m2, q1, q2, k = carry
+        right = q1 > q2  # the minimum lies right of m1
+        lo, up = jnp.where(right, m1, lo), jnp.where(right, up, m2)
+        new = jnp.where(right, lo + (1.0 - g) * (up - lo), lo + g * (up - lo))
+        q_new = quality(new)
+        m1, m2, q1, q2 = (
+            jnp.where(right, m2, new),
+            jnp.where(right, new, m1),
+            jnp.where(right, q2, q_new),
+            jnp.where(right, q_new, q1),
+        )
+        return lo, up, m1, m2, q1, q2, k + 1
+
+    m1, m2 = lo + g * (up - lo), lo + (1.0 - g) * (up - lo)
+    lo_end, up_end, m1, m2, q1, q2, _ = jax.lax.while_loop(
+        wide, section, (lo, up, m1, m2, quality(m1), quality(m2), jnp.asarray(0))
+    )
+    best, q_best = jnp.where(q1 < q2, m1, m2), jnp.minimum(q1, q2)
+    end = jnp.where(up_end == up, up, lo)
+    unmoved = (up_end == up) | (lo_end == lo)
+    return jnp.where(unmoved & (quality(end) < q_best), end, best)
+
+
+def _quality_barrier(settings: Settings, s, z, real, steps, dual_sq, primal_sq, n_primal, tau):
+    """IPOPT's quality-function oracle: μ = σ · mean(s z) with σ minimising the linearised KKT
+    error after the step of that μ, ``q(σ) = (1 − α_d)² ‖∇L‖² / n + (1 − α_p)² ‖primal‖² /
+    n_primal + ‖(s + α_p ds)(z + α_d dz)‖² / m`` (α_p, α_d the fractions to the boundary of the
+    step, m the rows of G that are constraints, ``real``), searched above 1 where q falls there,
+    else below (:func:`_golden_section`), μ within [``barrier_min``, 1000 × ``barrier_init``] (the
+    mean complementarity of a cold start, s z = μ₀).  steps: (ds, dz) of μ = 0 and per unit μ
+    (m_G,); dual_sq: ‖∇L‖² / n; primal_sq: ‖G + s‖² (+ ‖c̃‖² in the Newton phase)."""
+    ds0, dz0, ds1, dz1 = steps
+    n_real = jnp.maximum(jnp.sum(real), 1)
+    average = _mean_complementarity(s, z, real)
+    mu_max = _BARRIER_MAX_FACTOR * settings.barrier_init
+
+    def quality(sigma):
+        mu = sigma * average
+        ds = jnp.where(real, ds0 + mu * ds1, 0.0)
+        dz = jnp.where(real, dz0 + mu * dz1, 0.0)
+        alpha_p, alpha_d = _max_step(tau, s, ds), _max_step(tau, z, dz)
+        complementarity = jnp.where(real, (s + alpha_p * ds) * (z + alpha_d * dz), 0.0)
+        return (
+            (1.0 - alpha_d) ** 2 * dual_sq
+            + (1.0 - alpha_p) ** 2 * primal_sq / jnp.maximum(n_primal, 1)
+            + complementarity @ complementarity / n_real
+        )
+
+    below = 1.0 - max(1e-4, _SECTION_TOL)
+    upward = quality(below) > quality(1.0)
+    lo_down = jnp.maximum(_SIGMA_MIN, settings.barrier_min / average)
+    lo = jnp.where(upward, 1.0, lo_down)
+    up_down = jnp.minimum(jnp.maximum(lo_down, below), mu_max / average)
+    up = jnp.where(upward, jnp.minimum(_SIGMA_MAX, mu_max / average), up_down)
+    sigma = jnp.where(lo >= up, jnp.where(upward, up, lo), _golden_section(quality, lo, up))
+    return jnp.clip(sigma * average, settings.barrier_min, mu_max)
 
 
 def _barrier_function(merit: _Merit, f, c, s):
@@ -822,25 +948,47 @@ def _kkt_at(inst: _Instance, state: State, L_eq, newton, lam_step, raw_new, firs
     return error_mu, error_0, kkt_multipliers, _violation(raw_new[2], G_n)
 
 
-def _update_barrier(settings: Settings, mu, error_mu, s, z, real, free):
-    """``(done, μ)``: whether the barrier problem is solved for μ, and the next μ: decreased by the
-    Fiacco-McCormick rule where it is solved; or, where ``free`` and ``Settings.barrier_rule`` is
-    ``"loqo"``, LOQO's centrality rule at the new point ``s``, ``z`` (m_G,) (``real``: the rows
-    that are constraints, not missing bounds): μ = σ · mean(s z), σ = 0.1 · min(0.05 (1 − ξ) / ξ,
-    2)³, ξ = min(s z) / mean(s z), within [barrier_min, barrier_init]."""
+def _update_barrier(settings: Settings, state: State, error_mu, progress, s, z, real):
+    """``(done, μ, barrier_free, progress_refs)``: whether the barrier problem is solved for μ
+    (``state.barrier``, the step's), and the next μ: decreased by the Fiacco-McCormick rule where
+    it is solved; or, before the first Newton phase, by ``Settings.barrier_rule``:
+
+    * ``"loqo"``: LOQO's centrality rule at the new point ``s``, ``z`` (m_G,) (``real``: the rows
+      that are constraints, not missing bounds): μ = σ · mean(s z), σ = 0.1 · min(0.05 (1 − ξ) / ξ,
+      2)³, ξ = min(s z) / mean(s z), within [barrier_min, barrier_init];
+    * ``"quality"``: IPOPT's adaptive rule with its "kkt-error" globalisation.  In free mode
+      :func:`_quality_barrier` chooses the next step's μ; the mode holds while ``progress`` (the
+      new point's max(KKT error, violation)) is ≤ 0.9999 × one of the last 4 free-mode values
+      (``progress_refs``), else the fixed mode starts from μ = 0.8 · mean(s z) and follows the
+      monotone rule until the progress test passes again."""
+    mu = state.barrier
     done = error_mu <= settings.barrier_kappa * mu
     mu_next = jnp.maximum(
         settings.barrier_min, jnp.minimum(settings.barrier_factor * mu, mu**settings.barrier_power)
     )
     mu_next = jnp.where(done, mu_next, mu)
+    before_newton = state.phase == 0
+    barrier_free, refs = state.barrier_free, state.progress_refs
     if settings.barrier_rule == "loqo":
         any_real = jnp.any(real)  # none: no inequality, no bound; μ plays no part
-        mean = jnp.sum(jnp.where(real, s * z, 0.0)) / jnp.maximum(jnp.sum(real), 1)
-        xi = jnp.min(jnp.where(real, s * z, jnp.inf)) / jnp.where(any_real, mean, 1.0)
+        mean = _mean_complementarity(s, z, real)
+        xi = jnp.min(jnp.where(real, s * z, jnp.inf)) / mean
         sigma = 0.1 * jnp.minimum(0.05 * (1.0 - xi) / xi, 2.0) ** 3
         loqo = jnp.clip(sigma * mean, settings.barrier_min, settings.barrier_init)
-        mu_next = jnp.where(free & any_real, loqo, mu_next)
-    return done, mu_next
+        mu_next = jnp.where(before_newton & any_real, loqo, mu_next)
+    if settings.barrier_rule == "quality":
+        sufficient = progress <= _PROGRESS_FACTOR * jnp.max(refs)
+        next_free = sufficient & before_newton & jnp.any(real)
+        fixed = jnp.clip(
+            _FIXED_FACTOR * _mean_complementarity(s, z, real),
+            settings.barrier_min,
+            _BARRIER_MAX_FACTOR * settings.barrier_init,
+        )
+        leaving = barrier_free & ~next_free & before_newton
+        mu_next = jnp.where(next_free, mu, jnp.where(leaving, fixed, mu_next))
+        refs = jnp.where(next_free, jnp.append(refs[1:], progress), refs)
+        barrier_free = next_free
+    return done, mu_next, barrier_free, refs
 
 
 def _update_multipliers(settings: Settings, state: State, newton, barrier_done, error_mu, lam_step, c_n):
@@ -924,13 +1072,14 @@ def _step(inst: _Instance, carry: _Carry) -> _Carry:
     state, first, _, L_eq = carry
     newton = state.phase % 2 == 1
     d = _newton_direction(inst, state, first, L_eq, newton)
+    state = state._replace(barrier=d.mu)
     step = _line_search(inst, state, first, L_eq, newton, d)
     x_new, s_new, z_new, lam_step, raw_new, first_new = _take_step(inst, state, L_eq, step)
     error_mu, error_0, kkt_multipliers, violation = _kkt_at(
         inst, state, L_eq, newton, lam_step, raw_new, first_new, z_new, s_new
     )
-    barrier_done, mu = _update_barrier(
-        inst.settings, state.barrier, error_mu, s_new, z_new, inst.constraint_rows, state.phase == 0
+    barrier_done, mu, barrier_free, progress_refs = _update_barrier(
+        inst.settings, state, error_mu, jnp.maximum(error_0, violation), s_new, z_new, inst.constraint_rows
     )
     lam, rho, eq_last, outer, updated = _update_multipliers(
         inst.settings, state, newton, barrier_done, error_mu, lam_step, first_new[2]
@@ -966,6 +1115,8 @@ def _step(inst: _Instance, carry: _Carry) -> _Carry:
         acceptable_count=acceptable,
         halvings=step.tried - 1,
         phase=phase,
+        barrier_free=barrier_free,
+        progress_refs=progress_refs,
     )
     if inst.preconditioned:
         return _Carry(new_state, first_new, kkt_multipliers, L_eq)
@@ -1033,6 +1184,8 @@ def _init(inst: _Instance, x0, raw0, L0, duals: Duals | None) -> _Carry:
         acceptable_count=jnp.asarray(0),
         halvings=jnp.asarray(0),
         phase=jnp.where(warm & inst.newton_possible & settings.warm_newton, 1, 0),
+        barrier_free=jnp.asarray(settings.barrier_rule == "quality") & ~warm,
+        progress_refs=jnp.full(_PROGRESS_REFS, jnp.inf, x0.dtype),
     )
     if inst.preconditioned:
         return _Carry(initial, first0, jnp.zeros_like(c0), L0)

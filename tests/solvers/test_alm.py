@@ -5,6 +5,7 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -485,6 +486,16 @@ def test_forward_substitution_solves_lower_triangular_systems(n, m):
     assert np.allclose(ours, reference, rtol=0, atol=1e-13 * np.abs(reference).max())
 
 
+def _barrier_state(mu, phase=0, free=False, refs=(np.inf,) * 4):
+    """What :func:`alm._update_barrier` reads of a state."""
+    return SimpleNamespace(
+        barrier=jnp.asarray(mu),
+        phase=jnp.asarray(phase),
+        barrier_free=jnp.asarray(free),
+        progress_refs=jnp.asarray(refs),
+    )
+
+
 def test_loqo_barrier_follows_centrality_and_the_monotone_rule_otherwise():
     """``barrier_rule="loqo"``: before the first Newton phase μ = σ · mean(s z) over the real
     rows, σ = 0.1 · min(0.05 (1 − ξ) / ξ, 2)³, ξ = min / mean; a perfectly centred point (ξ = 1)
@@ -494,15 +505,91 @@ def test_loqo_barrier_follows_centrality_and_the_monotone_rule_otherwise():
     loqo = alm.Settings(barrier_rule="loqo")
     real = jnp.array([True, True, True, False])
     s, z = jnp.array([1e-2, 2e-2, 4e-2, 1.0]), jnp.array([1e-3, 5e-4, 2.5e-4, 7.0])  # s z = 1e-5 each
-    done, mu = alm._update_barrier(loqo, 0.1, 5.0, s, z, real, jnp.asarray(True))
+    done, mu, _, _ = alm._update_barrier(loqo, _barrier_state(0.1), 5.0, 1.0, s, z, real)
     assert not done and mu == loqo.barrier_min
     z = jnp.array([1e-3, 5e-4, 2.5e-6, 7.0])  # s z = 1e-5, 1e-5, 1e-7: ξ ≈ 0.015
-    _, mu = alm._update_barrier(loqo, 0.1, 5.0, s, z, real, jnp.asarray(True))
+    _, mu, _, _ = alm._update_barrier(loqo, _barrier_state(0.1), 5.0, 1.0, s, z, real)
     mean = (2e-5 + 1e-7) / 3
     np.testing.assert_allclose(mu, 0.8 * mean, rtol=1e-12)
-    _, mu = alm._update_barrier(loqo, 0.1, 5.0, 1e6 * s, z, real, jnp.asarray(True))
+    _, mu, _, _ = alm._update_barrier(loqo, _barrier_state(0.1), 5.0, 1.0, 1e6 * s, z, real)
     assert mu == loqo.barrier_init
-    for settings, free in [(loqo, False), (alm.Settings(), True)]:
-        assert alm._update_barrier(settings, 0.1, 5.0, s, z, real, jnp.asarray(free))[1] == 0.1
-        done, mu = alm._update_barrier(settings, 0.1, 0.5, s, z, real, jnp.asarray(free))
+    for settings, phase in [(loqo, 1), (alm.Settings(), 0)]:
+        assert alm._update_barrier(settings, _barrier_state(0.1, phase), 5.0, 1.0, s, z, real)[1] == 0.1
+        done, mu, _, _ = alm._update_barrier(settings, _barrier_state(0.1, phase), 0.5, 1.0, s, z, real)
         assert done and np.isclose(mu, min(0.2 * 0.1, 0.1**1.5))
+
+
+@pytest.mark.parametrize(
+    "quality, expected",
+    [(lambda t: (t - 0.3) ** 2, 0.3), (lambda t: (t - 2.0) ** 2, 1.0), (lambda t: (t + 1.0) ** 2, 0.0)],
+)
+def test_golden_section_finds_the_minimum_inside_or_at_an_end(quality, expected):
+    """IPOPT's golden-section search on [0, 1]: 8 sections leave a bracket of 0.618⁸ ≈ 2 % of it;
+    a minimum beyond an end returns that end exactly (the end the search never moved)."""
+    sigma = float(jax.jit(lambda: alm._golden_section(quality, jnp.asarray(0.0), jnp.asarray(1.0)))())
+    if 0.0 < expected < 1.0:
+        assert abs(sigma - expected) <= 0.618**8
+    else:
+        assert sigma == expected
+
+
+@pytest.mark.parametrize("phase", [0, 1])
+def test_quality_barrier_steps_as_the_monotone_rule_would_at_the_chosen_barrier(phase):
+    """``barrier_rule="quality"`` builds the step as the step of μ = 0 plus μ times that of a unit
+    barrier: at the μ its oracle chooses (phase 0, free mode) or the state's (phase 1, the Newton
+    phase on the equality), the step equals the default rule's solved directly at that μ (its
+    fraction to the boundary apart in free mode)."""
+    nlp, lo, hi = hs071(), jnp.ones(4), 5 * jnp.ones(4)
+    x0 = jnp.array([1.0, 5.0, 5.0, 1.0])
+    directions = {}
+    for rule in ("quality", "monotone"):
+        settings = alm.Settings(barrier_rule=rule)
+        inst, raw0, L0 = alm._instance(nlp, x0, None, lo, hi, settings)
+        carry = alm._init(inst, x0, raw0, L0, None)
+        state = carry.state._replace(phase=jnp.asarray(phase))
+        if rule == "monotone":
+            state = state._replace(barrier=directions["quality"].mu)
+        newton = jnp.asarray(phase == 1)
+        directions[rule] = alm._newton_direction(inst, state, carry.first, carry.L_eq, newton)
+    quality, monotone = directions["quality"], directions["monotone"]
+    if phase == 0:
+        assert float(quality.mu) != alm.Settings().barrier_init  # the oracle chose its own μ
+    else:
+        assert float(quality.mu) == alm.Settings().barrier_init
+    names = ["dx", "dlam", "ds", "dz", "dx_free", "r_s"]
+    if phase == 0:  # free mode's fraction to the boundary: max(0.99, 1 − KKT error), the error not known yet
+        assert float(quality.tau) == 0.99
+    else:
+        names += ["tau", "alpha_p", "alpha_d"]
+    for name in names:
+        a, b = np.asarray(getattr(quality, name)), np.asarray(getattr(monotone, name))
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * max(1.0, np.abs(b).max()), err_msg=name)
+
+
+def test_quality_barrier_holds_the_free_mode_while_progress_is_made():
+    """IPOPT's "kkt-error" globalisation of the adaptive barrier: the free mode holds while the
+    progress measure is ≤ 0.9999 × one of the last 4 (always with fewer than 4), which it joins;
+    where it is not, the fixed mode starts at μ = 0.8 · mean(s z) (real rows) and follows the
+    monotone rule until progress is made again; in the Newton phase never free."""
+    quality = alm.Settings(barrier_rule="quality")
+    real = jnp.array([True, True, False])
+    s, z = jnp.array([1e-2, 2e-2, 1.0]), jnp.array([1e-3, 1e-3, 5.0])  # mean over the real rows 1.5e-5
+    ones = (1.0,) * 4
+
+    def update(mu, error_mu, progress, **state):
+        state = _barrier_state(mu, **state)
+        done, mu, free, refs = alm._update_barrier(quality, state, error_mu, progress, s, z, real)
+        return bool(done), float(mu), bool(free), np.asarray(refs)
+
+    _, mu, free, refs = update(0.05, 5.0, 1.0, free=True)
+    assert free and mu == 0.05 and refs.tolist() == [np.inf, np.inf, np.inf, 1.0]
+    _, mu, free, refs = update(0.05, 5.0, 0.99, free=True, refs=ones)
+    assert free and mu == 0.05 and refs.tolist() == [1.0, 1.0, 1.0, 0.99]
+    _, mu, free, refs = update(0.05, 5.0, 1.0, free=True, refs=ones)  # not 0.9999 × 1: stalled
+    assert not free and np.isclose(mu, 0.8 * 1.5e-5) and refs.tolist() == list(ones)
+    assert update(0.05, 5.0, 1.0, refs=ones)[1:3] == (0.05, False)  # fixed, barrier problem unsolved
+    done, mu, free, _ = update(0.05, 0.1, 1.0, refs=ones)  # fixed, solved: Fiacco-McCormick
+    assert done and not free and np.isclose(mu, min(0.2 * 0.05, 0.05**1.5))
+    _, mu, free, refs = update(0.05, 5.0, 0.5, refs=ones)  # fixed, progress again: free
+    assert free and refs[-1] == 0.5
+    assert not update(0.05, 5.0, 0.5, phase=1, free=True)[2]

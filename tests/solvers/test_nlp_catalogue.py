@@ -123,11 +123,12 @@ def _ipopt(nlp, x0, lo, hi) -> Solution:
 
 SOLVERS = {
     "alm": _alm,
-    "alm-loqo": lambda nlp, x0, lo, hi: _alm(nlp, x0, lo, hi, "loqo"),  # the adaptive barrier
+    "alm-loqo": lambda nlp, x0, lo, hi: _alm(nlp, x0, lo, hi, "loqo"),  # the adaptive barriers
+    "alm-quality": lambda nlp, x0, lo, hi: _alm(nlp, x0, lo, hi, "quality"),
     "ipopt": _ipopt,
     "slsqp": lambda nlp, x0, lo, hi: solve_slsqp(nlp, x0, None, lo, hi),
 }
-DETECT_INFEASIBILITY = {"alm", "alm-loqo", "ipopt"}  # SLSQP runs to its iteration limit
+DETECT_INFEASIBILITY = {"alm", "alm-loqo", "alm-quality", "ipopt"}  # SLSQP runs to its iteration limit
 
 
 @pytest.mark.parametrize("case", CASES)
