@@ -77,7 +77,7 @@ def test_multi_start_is_for_the_batched_solvers_cold_starts(capsys):
     task = paper_task()
     warm = alm.Duals(np.zeros((1, 1)), np.zeros((1, 1)), np.ones(1), np.full(1, 1e-6))
     for kwargs, says in (
-        ({"barrier_rules": ("newton",)}, "barrier rules must be among ('monotone', 'loqo', 'quality'), got 'newton'"),
+        ({"barrier_rules": ("newton",)}, f"barrier rules must be among {alm.BARRIER_RULES}, got 'newton'"),
         ({"barrier_rules": ("loqo",), "solver": "ipopt"}, "is for the batched solver"),
         ({"barrier_rules": ("loqo",), "duals": warm}, "is for cold starts"),
     ):
