@@ -72,6 +72,19 @@ and crawled; from the augmented-Lagrangian phase with ρ ≤ 10 it also waited f
 the neighbour's λ did not need (measured on a 9-lift database of the default configuration: 1000
 iterations at the iteration limit before, 12 after).
 
+**Barrier rules** (``Settings.barrier_rule``).  Which local optimum of the lifting NLP a solve
+ends in follows how μ falls (docs/design.md, "Which optimum").  ``"monotone"``: the
+Fiacco-McCormick rule above.  ``"quality"``: IPOPT's adaptive rule (``mu_strategy=adaptive``)
+in the first augmented-Lagrangian and the first Newton phase.  At every iteration in its free
+mode μ = σ · mean(s z) with σ chosen by IPOPT's quality-function oracle (a golden-section search
+on the KKT error linearised along the step of each σ; the step is affine in μ, so one
+factorisation serves every σ: :func:`_quality_barrier`); its "kkt-error" globalisation falls back
+to the monotone rule while the KKT error stalls (:func:`_update_barrier`).  In the
+augmented-Lagrangian phase the oracle sees only the inner problem, whose equalities wait for the
+multiplier updates: unfloored, its μ fell to ~1e-7 with the equalities violated by 1e-2, and the
+Newton phase that followed crawled at a tiny μ (halved steps, a fallback, the iteration limit on
+one of the paper's variants); so there the free μ stays ≥ ``newton_barrier`` (the switch's).
+
 Why not the textbook PHR augmented Lagrangian on the inequalities too: on the lifting NLP its
 inner problems are only C¹ across hundreds of active torque, couple and bound constraints, and
 Levenberg-Marquardt / Newton / L-BFGS inner solves stalled at violations of ~1e-4 (measured);
@@ -181,11 +194,10 @@ class Settings(NamedTuple):
     barrier_rule: how μ falls (:data:`BARRIER_RULES`). ``"monotone"`` (default): by the
         Fiacco-McCormick rule (``barrier_factor``, ``barrier_power``) once each barrier problem is
         solved; ``"loqo"``: before the first Newton phase, at every iteration by LOQO's centrality
-        rule (:func:`_update_barrier`), the monotone rule after; ``"quality"``: before the first
-        Newton phase, IPOPT's adaptive rule (``mu_strategy=adaptive``: μ chosen at every
-        iteration by its quality-function oracle, :func:`_quality_barrier`, with its "kkt-error"
-        safeguard falling back to the monotone rule while progress stalls), the monotone rule
-        after; a warm start follows the monotone rule throughout.  Which local optimum a solve
+        rule (:func:`_update_barrier`), the monotone rule after; ``"quality"``: IPOPT's adaptive
+        rule (module docstring, "Barrier rules") in the first augmented-Lagrangian and the first
+        Newton phase, the monotone rule after a fallback; a warm start follows the monotone rule
+        throughout.  Which local optimum a solve
         of the lifting NLP ends in follows its barrier rule, IPOPT's too (docs/design.md, "Which
         optimum"); LOQO converged on 8 of 8 of the paper's variants under ``human_robot`` where
         the monotone rule stopped one at the iteration limit, at as high objectives.
@@ -243,7 +255,8 @@ class State(NamedTuple):
     ``Settings.newton_tries``).  barrier_free: () under ``Settings.barrier_rule = "quality"``,
     whether μ is chosen by the quality function at the next iteration (IPOPT's free mode) or
     follows the monotone rule (its fixed mode).  progress_refs: (4,) the progress measures of the
-    last free-mode iterations (∞ where fewer; :func:`_update_barrier`).
+    last free-mode iterations (∞ where fewer; −∞ for a warm start, which is never free:
+    :func:`_update_barrier`).
     """
 
     x: jax.Array
@@ -710,7 +723,7 @@ def _newton_direction(inst: _Instance, state: State, first, L_eq, newton) -> _Di
         dx_unit, dlam_unit = steps[1]
         ds_unit = -JG.times(dx_unit)
         dz_unit = sigma * JG.times(dx_unit) + 1.0 / s
-        free_mode = state.barrier_free & (state.phase == 0)
+        free_mode = state.barrier_free & (state.phase <= _FREE_PHASES)
         tau = jnp.where(free_mode, jnp.maximum(settings.boundary_fraction, 1.0 - state.kkt_error), tau)
         dual = dual_residual - jnp.where(newton, rho, 0.0) * (Jc.T @ c)
         real = inst.constraint_rows
@@ -719,6 +732,9 @@ def _newton_direction(inst: _Instance, state: State, first, L_eq, newton) -> _Di
         steps_of_mu = (ds, dz, ds_unit, dz_unit)
         dual_sq = dual @ dual / x.shape[0]
         mu_quality = _quality_barrier(settings, s, z, real, steps_of_mu, dual_sq, primal_sq, n_primal, tau)
+        if inst.newton_possible:  # the AL phase's free μ no lower than the switch's (docstring)
+            floor = jnp.where(state.phase == 0, settings.newton_barrier, settings.barrier_min)
+            mu_quality = jnp.maximum(mu_quality, floor)
         mu = jnp.where(free_mode, mu_quality, mu)
         dx, dlam, ds, dz = dx + mu * dx_unit, dlam + mu * dlam_unit, ds + mu * ds_unit, dz + mu * dz_unit
         dx_free = dx_free + mu * frees[1]
@@ -740,6 +756,7 @@ _GOLDEN = (3.0 - 5.0**0.5) / 2.0
 # IPOPT's "kkt-error" globalisation: the free mode holds while the progress measure falls below
 # 0.9999 × one of the last 4; the fixed mode starts from 0.8 × the mean complementarity
 _PROGRESS_FACTOR, _PROGRESS_REFS, _FIXED_FACTOR = 0.9999, 4, 0.8
+_FREE_PHASES = 1
 
 
 def _mean_complementarity(s, z, real):
@@ -956,11 +973,11 @@ def _update_barrier(settings: Settings, state: State, error_mu, progress, s, z, 
     * ``"loqo"``: LOQO's centrality rule at the new point ``s``, ``z`` (m_G,) (``real``: the rows
       that are constraints, not missing bounds): μ = σ · mean(s z), σ = 0.1 · min(0.05 (1 − ξ) / ξ,
       2)³, ξ = min(s z) / mean(s z), within [barrier_min, barrier_init];
-    * ``"quality"``: IPOPT's adaptive rule with its "kkt-error" globalisation.  In free mode
-      :func:`_quality_barrier` chooses the next step's μ; the mode holds while ``progress`` (the
-      new point's max(KKT error, violation)) is ≤ 0.9999 × one of the last 4 free-mode values
-      (``progress_refs``), else the fixed mode starts from μ = 0.8 · mean(s z) and follows the
-      monotone rule until the progress test passes again."""
+    * ``"quality"`` (in phases 0 and 1): IPOPT's adaptive rule with its "kkt-error"
+      globalisation.  In free mode :func:`_quality_barrier` chooses the next step's μ; the mode
+      holds while ``progress`` (the new point's max(KKT error, violation)) is ≤ 0.9999 × one of
+      the last 4 free-mode values (``progress_refs``), else the fixed mode starts from μ = 0.8 ·
+      mean(s z) and follows the monotone rule until the progress test passes again."""
     mu = state.barrier
     done = error_mu <= settings.barrier_kappa * mu
     mu_next = jnp.maximum(
@@ -977,14 +994,15 @@ def _update_barrier(settings: Settings, state: State, error_mu, progress, s, z, 
         loqo = jnp.clip(sigma * mean, settings.barrier_min, settings.barrier_init)
         mu_next = jnp.where(before_newton & any_real, loqo, mu_next)
     if settings.barrier_rule == "quality":
+        free_phase = state.phase <= _FREE_PHASES
         sufficient = progress <= _PROGRESS_FACTOR * jnp.max(refs)
-        next_free = sufficient & before_newton & jnp.any(real)
+        next_free = sufficient & free_phase & jnp.any(real)
         fixed = jnp.clip(
             _FIXED_FACTOR * _mean_complementarity(s, z, real),
             settings.barrier_min,
             _BARRIER_MAX_FACTOR * settings.barrier_init,
         )
-        leaving = barrier_free & ~next_free & before_newton
+        leaving = barrier_free & ~next_free & free_phase
         mu_next = jnp.where(next_free, mu, jnp.where(leaving, fixed, mu_next))
         refs = jnp.where(next_free, jnp.append(refs[1:], progress), refs)
         barrier_free = next_free
@@ -1185,7 +1203,7 @@ def _init(inst: _Instance, x0, raw0, L0, duals: Duals | None) -> _Carry:
         halvings=jnp.asarray(0),
         phase=jnp.where(warm & inst.newton_possible & settings.warm_newton, 1, 0),
         barrier_free=jnp.asarray(settings.barrier_rule == "quality") & ~warm,
-        progress_refs=jnp.full(_PROGRESS_REFS, jnp.inf, x0.dtype),
+        progress_refs=jnp.full(_PROGRESS_REFS, jnp.where(warm, -jnp.inf, jnp.inf), x0.dtype),
     )
     if inst.preconditioned:
         return _Carry(initial, first0, jnp.zeros_like(c0), L0)

@@ -554,6 +554,7 @@ def test_quality_barrier_steps_as_the_monotone_rule_would_at_the_chosen_barrier(
     quality, monotone = directions["quality"], directions["monotone"]
     if phase == 0:
         assert float(quality.mu) != alm.Settings().barrier_init  # the oracle chose its own μ
+        assert float(quality.mu) >= alm.Settings().newton_barrier  # floored before the Newton phase
     else:
         assert float(quality.mu) == alm.Settings().barrier_init
     names = ["dx", "dlam", "ds", "dz", "dx_free", "r_s"]
@@ -570,7 +571,8 @@ def test_quality_barrier_holds_the_free_mode_while_progress_is_made():
     """IPOPT's "kkt-error" globalisation of the adaptive barrier: the free mode holds while the
     progress measure is ≤ 0.9999 × one of the last 4 (always with fewer than 4), which it joins;
     where it is not, the fixed mode starts at μ = 0.8 · mean(s z) (real rows) and follows the
-    monotone rule until progress is made again; in the Newton phase never free."""
+    monotone rule until progress is made again; free in the first augmented-Lagrangian and Newton
+    phases only, never from a warm start."""
     quality = alm.Settings(barrier_rule="quality")
     real = jnp.array([True, True, False])
     s, z = jnp.array([1e-2, 2e-2, 1.0]), jnp.array([1e-3, 1e-3, 5.0])  # mean over the real rows 1.5e-5
@@ -592,4 +594,7 @@ def test_quality_barrier_holds_the_free_mode_while_progress_is_made():
     assert done and not free and np.isclose(mu, min(0.2 * 0.05, 0.05**1.5))
     _, mu, free, refs = update(0.05, 5.0, 0.5, refs=ones)  # fixed, progress again: free
     assert free and refs[-1] == 0.5
-    assert not update(0.05, 5.0, 0.5, phase=1, free=True)[2]
+    assert update(0.05, 5.0, 0.5, phase=1, free=True)[2]  # the first Newton phase is free too
+    assert not update(0.05, 5.0, 0.5, phase=2, free=True)[2]  # after a fallback: monotone
+    warm = (-np.inf,) * 4  # a warm start never becomes free
+    assert not update(0.05, 5.0, 0.0, phase=1, refs=warm)[2]
