@@ -533,11 +533,12 @@ def test_golden_section_finds_the_minimum_inside_or_at_an_end(quality, expected)
         assert sigma == expected
 
 
-@pytest.mark.parametrize("phase", [0, 1])
+@pytest.mark.parametrize("phase", [0, 1, 3])
 def test_quality_barrier_steps_as_the_monotone_rule_would_at_the_chosen_barrier(phase):
     """``barrier_rule="quality"`` builds the step as the step of μ = 0 plus μ times that of a unit
-    barrier: at the μ its oracle chooses (phase 0, free mode) or the state's (phase 1, the Newton
-    phase on the equality), the step equals the default rule's solved directly at that μ (its
+    barrier: at the μ its oracle chooses (free mode: phase 0, floored at ``newton_barrier``, and
+    the first Newton phase, 1, on the equality) or the state's (phase 3, a second Newton phase:
+    the monotone rule), the step equals the default rule's solved directly at that μ (its
     fraction to the boundary apart in free mode)."""
     nlp, lo, hi = hs071(), jnp.ones(4), 5 * jnp.ones(4)
     x0 = jnp.array([1.0, 5.0, 5.0, 1.0])
@@ -549,18 +550,18 @@ def test_quality_barrier_steps_as_the_monotone_rule_would_at_the_chosen_barrier(
         state = carry.state._replace(phase=jnp.asarray(phase))
         if rule == "monotone":
             state = state._replace(barrier=directions["quality"].mu)
-        newton = jnp.asarray(phase == 1)
+        newton = jnp.asarray(phase % 2 == 1)
         directions[rule] = alm._newton_direction(inst, state, carry.first, carry.L_eq, newton)
     quality, monotone = directions["quality"], directions["monotone"]
-    if phase == 0:
-        assert float(quality.mu) != alm.Settings().barrier_init  # the oracle chose its own μ
-        assert float(quality.mu) >= alm.Settings().newton_barrier  # floored before the Newton phase
-    else:
-        assert float(quality.mu) == alm.Settings().barrier_init
+    defaults = alm.Settings()
     names = ["dx", "dlam", "ds", "dz", "dx_free", "r_s"]
-    if phase == 0:  # free mode's fraction to the boundary: max(0.99, 1 − KKT error), the error not known yet
+    if phase <= 1:
+        assert float(quality.mu) != defaults.barrier_init  # the oracle chose its own μ
+        assert float(quality.mu) >= (defaults.newton_barrier if phase == 0 else defaults.barrier_min)
+        # free mode's fraction to the boundary: max(0.99, 1 − KKT error), the error not known yet
         assert float(quality.tau) == 0.99
     else:
+        assert float(quality.mu) == defaults.barrier_init
         names += ["tau", "alpha_p", "alpha_d"]
     for name in names:
         a, b = np.asarray(getattr(quality, name)), np.asarray(getattr(monotone, name))
