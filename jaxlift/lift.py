@@ -328,6 +328,11 @@ def compile_tasks(
     return _batched_solve(config, settings, problem, x0, batch, lo, hi, devices)[1]
 
 
+# the multi-start's second barrier rule (``solve --multi-start``): IPOPT's adaptive rule, whose
+# optima were below IPOPT's own on the paper's task and its variants (docs/design.md, "Which optimum")
+MULTI_START = ("quality",)
+
+
 def solve_tasks(
     tasks: list[LiftTask],
     config: ProblemConfig = ProblemConfig(),

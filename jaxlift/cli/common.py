@@ -82,9 +82,9 @@ def add_restarts_flag(parser) -> None:
     parser.add_argument(
         "--multi-start",
         action="store_true",
-        help="also solve from the same start under LOQO's barrier rule and keep the better lift "
-        "(certified first, then the lower objective; batched solver; ~3-4.5x the iterations and a "
-        "second compiled program)",
+        help="also solve from the same start under IPOPT's adaptive barrier rule (its quality "
+        "function) and keep the better lift (certified first, then the lower objective; batched "
+        "solver; about 2.5x the iterations and a second compiled program)",
     )
 
 
@@ -99,7 +99,9 @@ def restarts(args) -> dict:
         raise JaxliftError("--multi-start is for --solver alm (IPOPT runs once)")
     if args.solver != "alm":
         return {}
-    return {"restarts": args.restarts, "barrier_rules": ("loqo",) if args.multi_start else ()}
+    from jaxlift.lift import MULTI_START
+
+    return {"restarts": args.restarts, "barrier_rules": MULTI_START if args.multi_start else ()}
 
 
 def check_solver(solver: str) -> None:

@@ -75,7 +75,7 @@ iterations at the iteration limit before, 12 after).
 **Barrier rules** (``Settings.barrier_rule``).  Which local optimum of the lifting NLP a solve
 ends in follows how μ falls (docs/design.md, "Which optimum").  ``"monotone"``: the
 Fiacco-McCormick rule above.  ``"quality"``: IPOPT's adaptive rule (``mu_strategy=adaptive``)
-in the first augmented-Lagrangian and the first Newton phase.  At every iteration in its free
+before the first Newton phase, the monotone rule after.  At every iteration in its free
 mode μ = σ · mean(s z) with σ chosen by IPOPT's quality-function oracle (a golden-section search
 on the KKT error linearised along the step of each σ; the step is affine in μ, so one
 factorisation serves every σ: :func:`_quality_barrier`); its "kkt-error" globalisation falls back
@@ -84,6 +84,8 @@ augmented-Lagrangian phase the oracle sees only the inner problem, whose equalit
 multiplier updates: unfloored, its μ fell to ~1e-7 with the equalities violated by 1e-2, and the
 Newton phase that followed crawled at a tiny μ (halved steps, a fallback, the iteration limit on
 one of the paper's variants); so there the free μ stays ≥ ``newton_barrier`` (the switch's).
+Free in the Newton phase too (IPOPT's way) it raised μ at the switch and 3 of 24 bench64 tasks fell
+back to the augmented Lagrangian and diverged; the Newton phase keeps the monotone rule.
 
 Why not the textbook PHR augmented Lagrangian on the inequalities too: on the lifting NLP its
 inner problems are only C¹ across hundreds of active torque, couple and bound constraints, and
@@ -195,9 +197,8 @@ class Settings(NamedTuple):
         Fiacco-McCormick rule (``barrier_factor``, ``barrier_power``) once each barrier problem is
         solved; ``"loqo"``: before the first Newton phase, at every iteration by LOQO's centrality
         rule (:func:`_update_barrier`), the monotone rule after; ``"quality"``: IPOPT's adaptive
-        rule (module docstring, "Barrier rules") in the first augmented-Lagrangian and the first
-        Newton phase, the monotone rule after a fallback; a warm start follows the monotone rule
-        throughout.  Which local optimum a solve
+        rule (module docstring, "Barrier rules") before the first Newton phase, the monotone rule
+        after; a warm start follows the monotone rule throughout.  Which local optimum a solve
         of the lifting NLP ends in follows its barrier rule, IPOPT's too (docs/design.md, "Which
         optimum"); LOQO converged on 8 of 8 of the paper's variants under ``human_robot`` where
         the monotone rule stopped one at the iteration limit, at as high objectives.
@@ -723,7 +724,7 @@ def _newton_direction(inst: _Instance, state: State, first, L_eq, newton) -> _Di
         dx_unit, dlam_unit = steps[1]
         ds_unit = -JG.times(dx_unit)
         dz_unit = sigma * JG.times(dx_unit) + 1.0 / s
-        free_mode = state.barrier_free & (state.phase <= _FREE_PHASES)
+        free_mode = state.barrier_free & (state.phase == 0)
         tau = jnp.where(free_mode, jnp.maximum(settings.boundary_fraction, 1.0 - state.kkt_error), tau)
         dual = dual_residual - jnp.where(newton, rho, 0.0) * (Jc.T @ c)
         real = inst.constraint_rows
@@ -756,7 +757,6 @@ _GOLDEN = (3.0 - 5.0**0.5) / 2.0
 # IPOPT's "kkt-error" globalisation: the free mode holds while the progress measure falls below
 # 0.9999 × one of the last 4; the fixed mode starts from 0.8 × the mean complementarity
 _PROGRESS_FACTOR, _PROGRESS_REFS, _FIXED_FACTOR = 0.9999, 4, 0.8
-_FREE_PHASES = 1
 
 
 def _mean_complementarity(s, z, real):
@@ -973,7 +973,7 @@ def _update_barrier(settings: Settings, state: State, error_mu, progress, s, z, 
     * ``"loqo"``: LOQO's centrality rule at the new point ``s``, ``z`` (m_G,) (``real``: the rows
       that are constraints, not missing bounds): μ = σ · mean(s z), σ = 0.1 · min(0.05 (1 − ξ) / ξ,
       2)³, ξ = min(s z) / mean(s z), within [barrier_min, barrier_init];
-    * ``"quality"`` (in phases 0 and 1): IPOPT's adaptive rule with its "kkt-error"
+    * ``"quality"`` (before the first Newton phase): IPOPT's adaptive rule with its "kkt-error"
       globalisation.  In free mode :func:`_quality_barrier` chooses the next step's μ; the mode
       holds while ``progress`` (the new point's max(KKT error, violation)) is ≤ 0.9999 × one of
       the last 4 free-mode values (``progress_refs``), else the fixed mode starts from μ = 0.8 ·
@@ -994,15 +994,14 @@ def _update_barrier(settings: Settings, state: State, error_mu, progress, s, z, 
         loqo = jnp.clip(sigma * mean, settings.barrier_min, settings.barrier_init)
         mu_next = jnp.where(before_newton & any_real, loqo, mu_next)
     if settings.barrier_rule == "quality":
-        free_phase = state.phase <= _FREE_PHASES
         sufficient = progress <= _PROGRESS_FACTOR * jnp.max(refs)
-        next_free = sufficient & free_phase & jnp.any(real)
+        next_free = sufficient & before_newton & jnp.any(real)
         fixed = jnp.clip(
             _FIXED_FACTOR * _mean_complementarity(s, z, real),
             settings.barrier_min,
             _BARRIER_MAX_FACTOR * settings.barrier_init,
         )
-        leaving = barrier_free & ~next_free & free_phase
+        leaving = barrier_free & ~next_free & before_newton
         mu_next = jnp.where(next_free, mu, jnp.where(leaving, fixed, mu_next))
         refs = jnp.where(next_free, jnp.append(refs[1:], progress), refs)
         barrier_free = next_free

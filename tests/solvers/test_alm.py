@@ -533,13 +533,12 @@ def test_golden_section_finds_the_minimum_inside_or_at_an_end(quality, expected)
         assert sigma == expected
 
 
-@pytest.mark.parametrize("phase", [0, 1, 3])
+@pytest.mark.parametrize("phase", [0, 1])
 def test_quality_barrier_steps_as_the_monotone_rule_would_at_the_chosen_barrier(phase):
     """``barrier_rule="quality"`` builds the step as the step of μ = 0 plus μ times that of a unit
-    barrier: at the μ its oracle chooses (free mode: phase 0, floored at ``newton_barrier``, and
-    the first Newton phase, 1, on the equality) or the state's (phase 3, a second Newton phase:
-    the monotone rule), the step equals the default rule's solved directly at that μ (its
-    fraction to the boundary apart in free mode)."""
+    barrier: at the μ its oracle chooses (free mode, phase 0: floored at ``newton_barrier``) or
+    the state's (phase 1, the Newton phase on the equality: the monotone rule), the step equals the
+    default rule's solved directly at that μ (its fraction to the boundary apart in free mode)."""
     nlp, lo, hi = hs071(), jnp.ones(4), 5 * jnp.ones(4)
     x0 = jnp.array([1.0, 5.0, 5.0, 1.0])
     directions = {}
@@ -555,9 +554,9 @@ def test_quality_barrier_steps_as_the_monotone_rule_would_at_the_chosen_barrier(
     quality, monotone = directions["quality"], directions["monotone"]
     defaults = alm.Settings()
     names = ["dx", "dlam", "ds", "dz", "dx_free", "r_s"]
-    if phase <= 1:
+    if phase == 0:
         assert float(quality.mu) != defaults.barrier_init  # the oracle chose its own μ
-        assert float(quality.mu) >= (defaults.newton_barrier if phase == 0 else defaults.barrier_min)
+        assert float(quality.mu) >= defaults.newton_barrier
         # free mode's fraction to the boundary: max(0.99, 1 − KKT error), the error not known yet
         assert float(quality.tau) == 0.99
     else:
@@ -572,8 +571,8 @@ def test_quality_barrier_holds_the_free_mode_while_progress_is_made():
     """IPOPT's "kkt-error" globalisation of the adaptive barrier: the free mode holds while the
     progress measure is ≤ 0.9999 × one of the last 4 (always with fewer than 4), which it joins;
     where it is not, the fixed mode starts at μ = 0.8 · mean(s z) (real rows) and follows the
-    monotone rule until progress is made again; free in the first augmented-Lagrangian and Newton
-    phases only, never from a warm start."""
+    monotone rule until progress is made again; free before the first Newton phase only, never
+    from a warm start."""
     quality = alm.Settings(barrier_rule="quality")
     real = jnp.array([True, True, False])
     s, z = jnp.array([1e-2, 2e-2, 1.0]), jnp.array([1e-3, 1e-3, 5.0])  # mean over the real rows 1.5e-5
@@ -595,7 +594,6 @@ def test_quality_barrier_holds_the_free_mode_while_progress_is_made():
     assert done and not free and np.isclose(mu, min(0.2 * 0.05, 0.05**1.5))
     _, mu, free, refs = update(0.05, 5.0, 0.5, refs=ones)  # fixed, progress again: free
     assert free and refs[-1] == 0.5
-    assert update(0.05, 5.0, 0.5, phase=1, free=True)[2]  # the first Newton phase is free too
-    assert not update(0.05, 5.0, 0.5, phase=2, free=True)[2]  # after a fallback: monotone
+    assert not update(0.05, 5.0, 0.5, phase=1, free=True)[2]  # the Newton phase: monotone
     warm = (-np.inf,) * 4  # a warm start never becomes free
-    assert not update(0.05, 5.0, 0.0, phase=1, refs=warm)[2]
+    assert not update(0.05, 5.0, 0.0, refs=warm)[2]
