@@ -724,18 +724,15 @@ def _newton_direction(inst: _Instance, state: State, first, L_eq, newton) -> _Di
         dx_unit, dlam_unit = steps[1]
         ds_unit = -JG.times(dx_unit)
         dz_unit = sigma * JG.times(dx_unit) + 1.0 / s
-        free_mode = state.barrier_free & (state.phase == 0)
+        free_mode = state.barrier_free & (state.phase == 0)  # the AL phase: the inner problem's KKT
         tau = jnp.where(free_mode, jnp.maximum(settings.boundary_fraction, 1.0 - state.kkt_error), tau)
-        dual = dual_residual - jnp.where(newton, rho, 0.0) * (Jc.T @ c)
         real = inst.constraint_rows
-        primal_sq = jnp.sum(jnp.where(real, r_g, 0.0) ** 2) + jnp.where(newton, c @ c, 0.0)
-        n_primal = jnp.sum(real) + jnp.where(newton, c.shape[0], 0)
+        primal_sq = jnp.sum(jnp.where(real, r_g, 0.0) ** 2)
         steps_of_mu = (ds, dz, ds_unit, dz_unit)
-        dual_sq = dual @ dual / x.shape[0]
-        mu_quality = _quality_barrier(settings, s, z, real, steps_of_mu, dual_sq, primal_sq, n_primal, tau)
-        if inst.newton_possible:  # the AL phase's free μ no lower than the switch's (docstring)
-            floor = jnp.where(state.phase == 0, settings.newton_barrier, settings.barrier_min)
-            mu_quality = jnp.maximum(mu_quality, floor)
+        dual_sq = dual_residual @ dual_residual / x.shape[0]
+        mu_quality = _quality_barrier(settings, s, z, real, steps_of_mu, dual_sq, primal_sq, tau)
+        if inst.newton_possible:  # no lower than the switch's (module docstring, "Barrier rules")
+            mu_quality = jnp.maximum(mu_quality, settings.newton_barrier)
         mu = jnp.where(free_mode, mu_quality, mu)
         dx, dlam, ds, dz = dx + mu * dx_unit, dlam + mu * dlam_unit, ds + mu * ds_unit, dz + mu * dz_unit
         dx_free = dx_free + mu * frees[1]
@@ -798,14 +795,14 @@ def _golden_section(quality: Callable, lo, up):
     return jnp.where(unmoved & (quality(end) < q_best), end, best)
 
 
-def _quality_barrier(settings: Settings, s, z, real, steps, dual_sq, primal_sq, n_primal, tau):
+def _quality_barrier(settings: Settings, s, z, real, steps, dual_sq, primal_sq, tau):
     """IPOPT's quality-function oracle: μ = σ · mean(s z) with σ minimising the linearised KKT
-    error after the step of that μ, ``q(σ) = (1 − α_d)² ‖∇L‖² / n + (1 − α_p)² ‖primal‖² /
-    n_primal + ‖(s + α_p ds)(z + α_d dz)‖² / m`` (α_p, α_d the fractions to the boundary of the
-    step, m the rows of G that are constraints, ``real``), searched above 1 where q falls there,
+    error after the step of that μ, ``q(σ) = (1 − α_d)² ‖∇L‖² / n + (1 − α_p)² ‖G + s‖² / m +
+    ‖(s + α_p ds)(z + α_d dz)‖² / m`` (α_p, α_d the fractions to the boundary ``tau`` of the step,
+    m the rows of G that are constraints, ``real`` (m_G,)), searched above 1 where q falls there,
     else below (:func:`_golden_section`), μ within [``barrier_min``, 1000 × ``barrier_init``] (the
     mean complementarity of a cold start, s z = μ₀).  steps: (ds, dz) of μ = 0 and per unit μ
-    (m_G,); dual_sq: ‖∇L‖² / n; primal_sq: ‖G + s‖² (+ ‖c̃‖² in the Newton phase)."""
+    (m_G,); dual_sq: ‖∇L‖² / n (the inner problem's Lagrangian); primal_sq: ‖G + s‖² (real rows)."""
     ds0, dz0, ds1, dz1 = steps
     n_real = jnp.maximum(jnp.sum(real), 1)
     average = _mean_complementarity(s, z, real)
@@ -819,7 +816,7 @@ def _quality_barrier(settings: Settings, s, z, real, steps, dual_sq, primal_sq, 
         complementarity = jnp.where(real, (s + alpha_p * ds) * (z + alpha_d * dz), 0.0)
         return (
             (1.0 - alpha_d) ** 2 * dual_sq
-            + (1.0 - alpha_p) ** 2 * primal_sq / jnp.maximum(n_primal, 1)
+            + (1.0 - alpha_p) ** 2 * primal_sq / n_real
             + complementarity @ complementarity / n_real
         )
 
