@@ -597,3 +597,10 @@ def test_quality_barrier_holds_the_free_mode_while_progress_is_made():
     assert not update(0.05, 5.0, 0.5, phase=1, free=True)[2]  # the Newton phase: monotone
     warm = (-np.inf,) * 4  # a warm start never becomes free
     assert not update(0.05, 5.0, 0.0, refs=warm)[2]
+    x0, lo, hi = jnp.array([1.0, 5.0, 5.0, 1.0]), jnp.ones(4), 5 * jnp.ones(4)
+    inst, raw0, L0 = alm._instance(hs071(), x0, None, lo, hi, quality)
+    cold = alm._init(inst, x0, raw0, L0, None).state
+    duals = alm.Duals(jnp.zeros(1), jnp.ones(9), jnp.asarray(10.0), jnp.asarray(1e-6))
+    warm_state = alm._init(inst, x0, raw0, L0, duals).state
+    assert bool(cold.barrier_free) and np.all(np.asarray(cold.progress_refs) == np.inf)
+    assert not bool(warm_state.barrier_free) and np.all(np.asarray(warm_state.progress_refs) == -np.inf)
