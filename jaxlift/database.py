@@ -506,7 +506,8 @@ def _commit(path: Path, attrs: dict, table, layout, directory: Path, retired=(),
         if index[0] is not None:
             retired.append((index[0], time.time()))
         index = (_write_index(directory, table[:full], layout), full)
-    first = [(index[0], full * SEGMENT_ROWS)] if index[0] else []
+    # the full segments' rows: a database once stored in one file may hold more than SEGMENT_ROWS
+    first = [(index[0], sum(rows for _, rows in table[: index[1]]))] if index[0] else []
     sources = [(f"{directory.name}/{name}", rows) for name, rows in first + table[index[1] :]]
 
     def fill(tmp):

@@ -281,3 +281,18 @@ def test_a_writer_killed_during_appends_to_a_million_rows_leaves_a_consistent_da
     synthetic_database(path, 16 * database.SEGMENT_ROWS)
     kill_appends(path, np.random.default_rng(1), kills=5, segment_rows=database.SEGMENT_ROWS, longest_s=4.0)
     assert len(LiftDB(path)) > 10**6
+
+
+def test_appends_to_a_file_larger_than_a_segment_keep_every_row(tmp_path, monkeypatch):
+    """A database stored in one file of more rows than a segment holds (schema 4 of any size, or
+    one written before SEGMENT_ROWS fell) becomes its first segment; once two segments are full
+    the main file maps them through an index, which must hold all their rows (it held 2 × 64 of
+    the 500 + 64 and the database read as 128 rows)."""
+    path = tmp_path / "lifts.h5"
+    synthetic_database(path, 500)
+    monkeypatch.setattr(database, "SEGMENT_ROWS", 64)
+    for k in range(9):
+        append_rows(path, rows_of(8, 500 + 8 * k))
+    db = LiftDB(path)
+    assert db.attrs["index"] != json.dumps([None, 0])  # the full segments are mapped by an index
+    assert check_consistent(path) == 572
