@@ -364,8 +364,9 @@ def solve_tasks(
         :func:`better` lift (certified over uncertified over failed, then the lower objective);
         ``iterations``, ``solve_time_s`` and ``compile_time_s`` count every solve.  Which
         local optimum a solve ends in follows its barrier rule (docs/design.md, "Which optimum"):
-        ``("loqo",)`` beside the default monotone rule took the paper's task and its variants from
-        0.983 to 0.978 × IPOPT's objective (median; max 1.021 → 1.017) at ~4.5× the iterations.
+        :data:`MULTI_START` (``("quality",)``, IPOPT's adaptive rule) beside the default monotone
+        rule took the paper's task and its variants from 0.983 to 0.966 × IPOPT's objective
+        (median; max 1.021 → 0.996) at ~2.3× the iterations.
     fallback: solve a warm-started task (its ``duals.barrier > 0``) whose solve did not converge
         again from the initial guess, and keep that one if it converged (``start`` says which).
     ipopt_options: keyword arguments of :func:`jaxlift.solvers.ipopt.solve_ipopt` (``tol``,
