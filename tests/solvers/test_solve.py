@@ -231,17 +231,19 @@ def test_cli_rejects_bad_input_with_one_line():
 
 
 def test_multi_start_keeps_the_lower_of_the_barrier_rules(solved):
-    """``barrier_rules=("loqo",)``: each task solved under the default rule and under LOQO's from
-    the same start; the lift kept is the better of the two solved apart (certified over
-    uncertified over failed, then the lower objective), its iterations both solves'."""
-    from jaxlift.lift import rank
+    """``barrier_rules=MULTI_START`` (IPOPT's quality-function rule): each task solved under the
+    default rule and under the quality rule from the same start; the lift kept is the better of
+    the two solved apart (certified over uncertified over failed, then the lower objective), its
+    iterations both solves'."""
+    from jaxlift.lift import MULTI_START, rank
     from jaxlift.solvers.alm import Settings
 
     tasks, monotone = solved
     tasks, monotone = tasks[:3], monotone[:3]
-    loqo = solve_tasks(tasks, SMALL, settings=Settings(barrier_rule="loqo"))
-    both = solve_tasks(tasks, SMALL, barrier_rules=("loqo",))
-    for m, q, b in zip(monotone, loqo, both, strict=True):
+    (rule,) = MULTI_START
+    other = solve_tasks(tasks, SMALL, settings=Settings(barrier_rule=rule))
+    both = solve_tasks(tasks, SMALL, barrier_rules=MULTI_START)
+    for m, q, b in zip(monotone, other, both, strict=True):
         best = max(rank(m), rank(q))
         assert best > 0 and rank(b) == best
         assert b.objective == min(r.objective for r in (m, q) if rank(r) == best)
