@@ -719,25 +719,26 @@ def _newton_direction(inst: _Instance, state: State, first, L_eq, newton) -> _Di
     dx, dlam = steps[0]
     dx_free = frees[0]
     ds, dz = _dual_step(JG, sigma, z, s, r_g, r_s, dx)
-    tau = jnp.maximum(settings.boundary_fraction, 1.0 - mu)
     if quality:
         dx_unit, dlam_unit = steps[1]
         ds_unit = -JG.times(dx_unit)
         dz_unit = sigma * JG.times(dx_unit) + 1.0 / s
         free_mode = state.barrier_free & (state.phase == 0)  # the AL phase: the inner problem's KKT
-        tau = jnp.where(free_mode, jnp.maximum(settings.boundary_fraction, 1.0 - state.kkt_error), tau)
+        free_tau = jnp.maximum(settings.boundary_fraction, 1.0 - state.kkt_error)
         real = inst.constraint_rows
         primal_sq = jnp.sum(jnp.where(real, r_g, 0.0) ** 2)
         steps_of_mu = (ds, dz, ds_unit, dz_unit)
         dual_sq = dual_residual @ dual_residual / x.shape[0]
-        mu_quality = _quality_barrier(settings, s, z, real, steps_of_mu, dual_sq, primal_sq, tau)
+        mu_quality = _quality_barrier(settings, s, z, real, steps_of_mu, dual_sq, primal_sq, free_tau)
         if inst.newton_possible:  # no lower than the switch's (module docstring, "Barrier rules")
             mu_quality = jnp.maximum(mu_quality, settings.newton_barrier)
         mu = jnp.where(free_mode, mu_quality, mu)
         dx, dlam, ds, dz = dx + mu * dx_unit, dlam + mu * dlam_unit, ds + mu * ds_unit, dz + mu * dz_unit
         dx_free = dx_free + mu * frees[1]
         r_s = s * z - mu
-        tau = jnp.where(free_mode, tau, jnp.maximum(settings.boundary_fraction, 1.0 - mu))
+    tau = jnp.maximum(settings.boundary_fraction, 1.0 - mu)
+    if quality:
+        tau = jnp.where(free_mode, free_tau, tau)
     alpha_p = _max_step(tau, s, ds)
     alpha_d = _max_step(tau, z, dz)
     return _Direction(
@@ -754,6 +755,11 @@ _GOLDEN = (3.0 - 5.0**0.5) / 2.0
 # IPOPT's "kkt-error" globalisation: the free mode holds while the progress measure falls below
 # 0.9999 × one of the last 4; the fixed mode starts from 0.8 × the mean complementarity
 _PROGRESS_FACTOR, _PROGRESS_REFS, _FIXED_FACTOR = 0.9999, 4, 0.8
+
+
+def _barrier_max(settings: Settings) -> float:
+    """The quality rule's largest μ: 1000 × the mean complementarity of a cold start (s z = μ₀)."""
+    return _BARRIER_MAX_FACTOR * settings.barrier_init
 
 
 def _mean_complementarity(s, z, real):
@@ -806,7 +812,7 @@ def _quality_barrier(settings: Settings, s, z, real, steps, dual_sq, primal_sq, 
     ds0, dz0, ds1, dz1 = steps
     n_real = jnp.maximum(jnp.sum(real), 1)
     average = _mean_complementarity(s, z, real)
-    mu_max = _BARRIER_MAX_FACTOR * settings.barrier_init
+    mu_max = _barrier_max(settings)
 
     def quality(sigma):
         mu = sigma * average
@@ -993,11 +999,8 @@ def _update_barrier(settings: Settings, state: State, error_mu, progress, s, z, 
     if settings.barrier_rule == "quality":
         sufficient = progress <= _PROGRESS_FACTOR * jnp.max(refs)
         next_free = sufficient & before_newton & jnp.any(real)
-        fixed = jnp.clip(
-            _FIXED_FACTOR * _mean_complementarity(s, z, real),
-            settings.barrier_min,
-            _BARRIER_MAX_FACTOR * settings.barrier_init,
-        )
+        fixed = _FIXED_FACTOR * _mean_complementarity(s, z, real)
+        fixed = jnp.clip(fixed, settings.barrier_min, _barrier_max(settings))
         leaving = barrier_free & ~next_free & before_newton
         mu_next = jnp.where(next_free, mu, jnp.where(leaving, fixed, mu_next))
         refs = jnp.where(next_free, jnp.append(refs[1:], progress), refs)
