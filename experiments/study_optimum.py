@@ -44,6 +44,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=formatter)
     parser.add_argument("--tasks", choices=["variants", "bench64"], default="variants")
     parser.add_argument("--first", type=int, default=None, help="only the first N tasks")
+    parser.add_argument("--skip", type=int, default=0, help="leave out the first N tasks (before --first)")
     parser.add_argument("--config", type=Path, default=None, help="a TOML [problem] (default: the default)")
     parser.add_argument("--variants", nargs="*", default=[""], help='e.g. "" "restarts=1" "barrier_init=1.0"')
     parser.add_argument(
@@ -68,7 +69,7 @@ def main() -> None:
         tasks = paper_variants()
     else:
         tasks = load_grid(Path(__file__).parent / "grids" / "bench64.toml").tasks()
-    tasks = tasks[: args.first]
+    tasks = tasks[args.skip :][: args.first]
     if args.reference:
         rows = [json.loads(args.reference.read_text())["rows"][0]]
         assert rows[0]["variant"] == "ipopt" and len(rows[0]["objectives"]) == len(tasks), args.reference
@@ -85,6 +86,8 @@ def main() -> None:
                 "wall_s": time.perf_counter() - t0,
             }
         ]
+    label = args.tasks if not args.skip else f"{args.tasks}, from task {args.skip}"
+    write(args.out, config, label, rows)
     reference = np.array(rows[0]["objectives"])
     ok_ipopt = np.isin(rows[0]["statuses"], ["converged", "uncertified"])
     print(
@@ -130,7 +133,7 @@ def main() -> None:
             f"{row['solve_s']:.1f} s solving (+ {row['compile_s']:.1f} s compile)",
             flush=True,
         )
-        write(args.out, config, args.tasks, rows)
+        write(args.out, config, label, rows)
 
 
 def write(out: Path | None, config, tasks: str, rows: list[dict]) -> None:

@@ -317,15 +317,18 @@ def compile_tasks(
     config: ProblemConfig = ProblemConfig(),
     *,
     settings: alm.Settings = alm.Settings(),
+    barrier_rules: tuple[str, ...] | None = None,
     devices=None,
 ) -> float:
     """Compile, without solving, the batched solve :func:`solve_tasks` runs for this many tasks
-    with this configuration, settings and devices; returns the compile time in s (0 when
-    already compiled).  (A benchmark's warm-up; :func:`solve_tasks` compiles on first use.)"""
+    with this configuration, settings, ``barrier_rules`` (its first program; as there, None: the
+    default multi-start) and devices; returns the compile time in s (0 when already compiled).
+    (A benchmark's warm-up; :func:`solve_tasks` compiles on first use.)"""
     ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
     problem, _, _, batch, x0, bounds = _inputs(tasks, config)
     lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
-    return _batched_solve(config, settings, problem, x0, batch, lo, hi, devices)[1]
+    program, _ = _program_settings(settings, _barrier_rules(barrier_rules, "alm", settings))
+    return _batched_solve(config, program, problem, x0, batch, lo, hi, devices)[1]
 
 
 # the multi-start's second barrier rule (``solve --multi-start``): IPOPT's adaptive rule, whose
@@ -342,7 +345,7 @@ def solve_tasks(
     x0: np.ndarray | None = None,
     duals: alm.Duals | None = None,
     restarts: int = 0,
-    barrier_rules: tuple[str, ...] = (),
+    barrier_rules: tuple[str, ...] | None = None,
     fallback: bool = False,
     devices=None,
     ipopt_options: dict | None = None,
@@ -358,15 +361,19 @@ def solve_tasks(
     objective (batched solver only; the same compiled program).  Each restart costs about one
     more solve and brings the objective nearer IPOPT's (the reset barrier lets the iterate leave
     the first solution's active set); ``iterations`` and ``solve_time_s`` count every round.
-    barrier_rules: a multi-start: after the solve (and its restarts), solve each task again from
-        the same start with ``settings`` under each of these barrier rules
-        (:data:`jaxlift.solvers.alm.BARRIER_RULES`; a program compiled per rule) and keep the
-        :func:`better` lift (certified over uncertified over failed, then the lower objective);
-        ``iterations``, ``solve_time_s`` and ``compile_time_s`` count every solve.  Which
-        local optimum a solve ends in follows its barrier rule (docs/design.md, "Which optimum"):
-        :data:`MULTI_START` (``("quality",)``, IPOPT's adaptive rule) beside the default monotone
-        rule took the paper's task and its variants from 0.983 to 0.966 × IPOPT's objective
-        (median; max 1.021 → 0.996) at ~2.3× the iterations.
+    barrier_rules: the multi-start — default (None) :data:`MULTI_START` for the batched solver:
+        each cold-started task is solved from the same start under ``settings``' barrier rule and
+        under each of these (:data:`jaxlift.solvers.alm.BARRIER_RULES`), and the :func:`better`
+        lift is kept (certified over uncertified over failed, then the lower objective);
+        ``iterations``, ``solve_time_s`` and ``compile_time_s`` count every solve; ``()``: one
+        solve per task.  Which local optimum a solve ends in follows its barrier rule
+        (docs/design.md, "Which optimum"): the monotone rule and IPOPT's adaptive one
+        (``("quality",)``) took the paper's task and its variants from 0.983 to 0.966 × IPOPT's
+        objective (median; max 1.021 → 0.996) at ~2.3× the iterations.  The monotone + quality
+        pair runs as one compiled program (the quality rule's, its first start not adaptive:
+        ``Duals.adaptive``), both starts of every task in one batch over the devices; other
+        rules compile a program each.  Warm-started tasks (``duals.barrier > 0``) are solved
+        once: they begin in the Newton phase, where the rules agree.
     fallback: solve a warm-started task (its ``duals.barrier > 0``) whose solve did not converge
         again from the initial guess, and keep that one if it converged (``start`` says which).
     ipopt_options: keyword arguments of :func:`jaxlift.solvers.ipopt.solve_ipopt` (``tol``,
@@ -378,21 +385,16 @@ def solve_tasks(
         raise JaxliftError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if int(restarts) != restarts or restarts < 0:
         raise JaxliftError(f"restarts must be a non-negative integer, got {restarts!r}")
-    unknown = [rule for rule in barrier_rules if rule not in alm.BARRIER_RULES]
-    if unknown:
-        raise JaxliftError(f"barrier rules must be among {alm.BARRIER_RULES}, got {unknown[0]!r}")
-    if barrier_rules and solver != "alm":
-        raise JaxliftError("barrier_rules (a multi-start) is for the batched solver (alm)")
+    rules = _barrier_rules(barrier_rules, solver, settings)
     warm = np.zeros(len(tasks), bool) if duals is None else np.asarray(duals.barrier) > 0
-    if barrier_rules and np.any(warm):
-        raise JaxliftError("barrier_rules (a multi-start) is for cold starts: a warm start begins in the "
-                           "Newton phase, where the barrier rules agree")
     given = x0
     problem, evaluate, params, batch, x0, bounds = _inputs(tasks, config, x0)
 
-    def evaluations(x):
-        ev = jax.tree_util.tree_map(np.asarray, evaluate(np.asarray(x), batch))
-        return [jax.tree_util.tree_map(lambda a, i=i: a[i], ev) for i in range(len(tasks))]
+    def evaluations(x, rows=None):
+        rows = np.arange(len(tasks)) if rows is None else np.asarray(rows)
+        params_of = jax.tree_util.tree_map(lambda a: np.asarray(a)[rows], batch)
+        ev = jax.tree_util.tree_map(np.asarray, evaluate(np.asarray(x), params_of))
+        return [jax.tree_util.tree_map(lambda a, i=i: a[i], ev) for i in range(len(rows))]
 
     if solver == "ipopt":
         from jaxlift.solvers.ipopt import solve_ipopt, status_label
@@ -424,17 +426,43 @@ def solve_tasks(
         return results
 
     lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
-    run, compile_s = _batched_solve(config, settings, problem, x0, batch, lo, hi, devices)
+    program, one_program = _program_settings(settings, rules)
+    run, compile_s = _batched_solve(config, program, problem, x0, batch, lo, hi, devices)
+    sizes = (problem.n_eq, problem.n_ineq + 2 * problem.n_variables)
+    # the first start: the monotone rule in the one program of a monotone + quality multi-start
+    if duals is None:
+        duals = alm.cold_duals(*sizes, (len(tasks),), adaptive=not one_program)
+    elif one_program:
+        duals = duals._replace(adaptive=np.zeros(len(tasks), bool))
+    cold = np.flatnonzero(~warm)
+    multi = bool(rules) and len(cold) > 0
+
+    def rows_of(tree, rows):
+        return jax.tree_util.tree_map(lambda a: np.asarray(a)[rows], tree)
+
+    def joined(*trees):
+        return jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(b) for b in a]), *trees)
+
     t0 = time.perf_counter()
-    states = jax.tree_util.tree_map(np.asarray, run(x0, batch, lo, hi, duals))
+    if one_program and multi:  # both starts of each cold task in one batch: the devices share them
+        second = alm.cold_duals(*sizes, (len(cold),), adaptive=True)
+        both = run(*joined((x0, batch, lo, hi, duals), (*rows_of((x0, batch, lo, hi), cold), second)))
+        both = jax.tree_util.tree_map(np.asarray, both)
+        states = rows_of(both, np.arange(len(tasks)))
+        adaptive = rows_of(both, len(tasks) + np.arange(len(cold)))
+    else:
+        states = jax.tree_util.tree_map(np.asarray, run(x0, batch, lo, hi, duals))
+    cold_start = alm.cold_duals(*sizes, (len(tasks),), adaptive=not one_program)
     for _ in range(restarts):
-        states = _lower_of(states, jax.tree_util.tree_map(np.asarray, run(states.x, batch, lo, hi)))
+        again = run(states.x, batch, lo, hi, cold_start)
+        states = _lower_of(states, jax.tree_util.tree_map(np.asarray, again))
     start = np.where(warm, "warm", "guess" if given is None else "given").astype(object)
     failed = np.flatnonzero(warm & (states.status != Status.CONVERGED)) if fallback else []
     if len(failed):
-        rows = jax.tree_util.tree_map(lambda a: a[failed], (batch, lo, hi))
+        rows = rows_of((batch, lo, hi), failed)
         guess = np.asarray(_jitted(config)[1](rows[0]))
-        again = jax.tree_util.tree_map(np.asarray, run(guess, *rows))
+        again = run(guess, *rows, rows_of(cold_start, failed))
+        again = jax.tree_util.tree_map(np.asarray, again)
         better = again.status == Status.CONVERGED
         keep = failed[better]
         again = jax.tree_util.tree_map(lambda a: a[better], again)
@@ -444,39 +472,71 @@ def solve_tasks(
         start[keep] = "guess after warm"
     solve_s = time.perf_counter() - t0
 
-    def lifts_of(states, solve_s, compile_s):
+    def lifts_of(states, rows, solve_s, compile_s):
         results = []
-        for i, (task, ev) in enumerate(zip(tasks, evaluations(states.x), strict=True)):
+        for i, (row, ev) in enumerate(zip(rows, evaluations(states.x, rows), strict=True)):
             results.append(
                 _result(
                     problem,
                     ev,
-                    task,
+                    tasks[row],
                     states.x[i],
                     solver=solver,
                     status=Status(int(states.status[i])).label,
                     objective=states.objective[i],
                     violation=states.violation[i],
                     iterations=states.iterations[i],
-                    solve_s=solve_s / len(tasks),
+                    solve_s=solve_s / len(rows),
                     compile_s=compile_s if i == 0 else 0.0,
                     duals=alm.Duals(states.lam[i], states.z[i], states.penalty[i], states.barrier[i]),
                     state=jax.tree_util.tree_map(lambda a, i=i: a[i], states),
                 )
             )
-            results[-1].start = str(start[i])
+            results[-1].start = str(start[row])
         return results
 
-    results = lifts_of(states, solve_s, compile_s)
-    for rule in barrier_rules:
-        other, compile_s = _batched_solve(
-            config, settings._replace(barrier_rule=rule), problem, x0, batch, lo, hi, devices
-        )
-        t0 = time.perf_counter()
-        states = jax.tree_util.tree_map(np.asarray, other(x0, batch, lo, hi, duals))
-        others = lifts_of(states, time.perf_counter() - t0, compile_s)
-        results = [_better_of(held, new) for held, new in zip(results, others, strict=True)]
+    results = lifts_of(states, range(len(tasks)), solve_s, compile_s)
+    if not multi:
+        return results
+    if one_program:
+        others = [(adaptive, 0.0, 0.0)]
+    else:  # a program per further rule, each solving the cold tasks again from their starts
+        others = []
+        for rule in rules:
+            other, compile_s = _batched_solve(
+                config, settings._replace(barrier_rule=rule), problem, x0, batch, lo, hi, devices
+            )
+            t0 = time.perf_counter()
+            again = other(*rows_of((x0, batch, lo, hi, duals), cold))
+            others.append((jax.tree_util.tree_map(np.asarray, again), time.perf_counter() - t0, compile_s))
+    for again, seconds, compile_s in others:
+        for row, new in zip(cold, lifts_of(again, cold, seconds, compile_s), strict=True):
+            results[row] = _better_of(results[row], new)
     return results
+
+
+def _barrier_rules(barrier_rules, solver: str, settings: alm.Settings) -> tuple[str, ...]:
+    """The multi-start's further barrier rules of :func:`solve_tasks`' ``barrier_rules`` (None:
+    :data:`MULTI_START` for the batched solver, none for IPOPT), checked; ``settings``' own rule
+    left out (its solve is the first start)."""
+    if barrier_rules is None:
+        barrier_rules = MULTI_START if solver == "alm" else ()
+    rules = tuple(barrier_rules)
+    unknown = [rule for rule in rules if rule not in alm.BARRIER_RULES]
+    if unknown:
+        raise JaxliftError(f"barrier rules must be among {alm.BARRIER_RULES}, got {unknown[0]!r}")
+    if rules and solver != "alm":
+        raise JaxliftError("barrier_rules (a multi-start) is for the batched solver (alm)")
+    return tuple(rule for rule in rules if rule != settings.barrier_rule)
+
+
+def _program_settings(settings: alm.Settings, rules: tuple[str, ...]) -> tuple[alm.Settings, bool]:
+    """``(settings of the first compiled program, whether it is the only one)``: a monotone +
+    quality multi-start runs in one program, the quality rule's, whose ``Duals.adaptive`` False
+    starts follow the monotone rule throughout (the same iterates up to rounding)."""
+    if settings.barrier_rule == "monotone" and tuple(rules) == ("quality",):
+        return settings._replace(barrier_rule="quality"), True
+    return settings, False
 
 
 def rank(lift: LiftResult) -> int:

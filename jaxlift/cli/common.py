@@ -69,7 +69,7 @@ def task_from_args(args):
 
 
 def add_restarts_flag(parser) -> None:
-    """``--restarts N`` and ``--multi-start`` (the batched solver's restarts and multi-start,
+    """``--restarts N`` and ``--single-start`` (the batched solver's restarts and multi-start,
     :func:`jaxlift.lift.solve_tasks`)."""
     parser.add_argument(
         "--restarts",
@@ -80,28 +80,26 @@ def add_restarts_flag(parser) -> None:
         "(batched solver; each about one more solve; default 0)",
     )
     parser.add_argument(
-        "--multi-start",
+        "--single-start",
         action="store_true",
-        help="also solve from the same start under IPOPT's adaptive barrier rule (its quality "
-        "function) and keep the better lift (certified first, then the lower objective; batched "
-        "solver; about 2.5x the iterations and a second compiled program)",
+        help="solve each task once, under the monotone barrier rule, instead of the default "
+        "multi-start (that rule and IPOPT's adaptive one from the same start, the better lift kept; "
+        "batched solver): about 40%% of the iterations, some objectives a few %% higher",
     )
 
 
 def restarts(args) -> dict:
     """``restarts=`` and ``barrier_rules=`` for solve_task from ``--restarts`` and
-    ``--multi-start`` (batched solver only)."""
+    ``--single-start`` (batched solver only)."""
     if args.restarts < 0:
         raise JaxliftError(f"--restarts must be a non-negative integer, got {args.restarts}")
     if args.restarts and args.solver != "alm":
         raise JaxliftError("--restarts is for --solver alm (IPOPT runs once)")
-    if args.multi_start and args.solver != "alm":
-        raise JaxliftError("--multi-start is for --solver alm (IPOPT runs once)")
     if args.solver != "alm":
         return {}
     from jaxlift.lift import MULTI_START
 
-    return {"restarts": args.restarts, "barrier_rules": MULTI_START if args.multi_start else ()}
+    return {"restarts": args.restarts, "barrier_rules": () if args.single_start else MULTI_START}
 
 
 def check_solver(solver: str) -> None:

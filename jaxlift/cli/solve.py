@@ -87,8 +87,6 @@ def cmd_solve(args) -> int:
             "--paper solves the paper's task as it is; drop --task / --mass / --duration / --start / --goal"
         )
     check_solver(args.solver)
-    if args.warm_start and args.multi_start:
-        raise JaxliftError("--multi-start is for cold solves: drop it or --warm-start")
     task = task_from_args(args)
     x0, duals, warm, db = None, None, None, None
     if args.warm_start:

@@ -256,8 +256,8 @@ class State(NamedTuple):
     ``Settings.newton_tries``).  barrier_free: () under ``Settings.barrier_rule = "quality"``,
     whether μ is chosen by the quality function at the next iteration (IPOPT's free mode) or
     follows the monotone rule (its fixed mode).  progress_refs: (4,) the progress measures of the
-    last free-mode iterations (∞ where fewer; −∞ for a warm start, which is never free:
-    :func:`_update_barrier`).
+    last free-mode iterations (∞ where fewer; −∞ for a start that is never free — a warm one,
+    or a cold one with ``Duals.adaptive`` False: :func:`_update_barrier`).
     """
 
     x: jax.Array
@@ -292,22 +292,30 @@ class Duals(NamedTuple):
     one starts from ``lam``, ``penalty`` and μ = ``barrier`` with ``s = max(−G, min(10⁻², μ /
     z))`` and ``z = max(z, μ / s)`` (so ``s z = μ`` on the constraints that were active, as in
     IPOPT's warm start).  The shapes are the same either way: cold and warm instances share one
-    compiled program.
+    compiled program.  adaptive: () under ``Settings.barrier_rule = "quality"``, whether a cold
+    start begins in the quality rule's free mode (True, the default) or follows the monotone rule
+    throughout (False: the same iterates as ``barrier_rule = "monotone"`` up to rounding, so one
+    program solves both starts of a multi-start); a warm start is never free.
     """
 
     lam: jax.Array
     z: jax.Array
     penalty: jax.Array
     barrier: jax.Array
+    adaptive: jax.Array | bool = True
 
 
-def cold_duals(m_eq: int, m_G: int, batch: tuple[int, ...] = (), dtype=np.float64) -> Duals:
-    """:class:`Duals` that start cold, with leading axes ``batch`` (NumPy)."""
+def cold_duals(
+    m_eq: int, m_G: int, batch: tuple[int, ...] = (), dtype=np.float64, adaptive: bool = True
+) -> Duals:
+    """:class:`Duals` that start cold, with leading axes ``batch`` (NumPy); ``adaptive``: see
+    :class:`Duals`."""
     return Duals(
         lam=np.zeros((*batch, m_eq), dtype),
         z=np.zeros((*batch, m_G), dtype),
         penalty=np.zeros(batch, dtype),
         barrier=np.zeros(batch, dtype),
+        adaptive=np.full(batch, adaptive, bool),
     )
 
 
@@ -1176,6 +1184,7 @@ def _init(inst: _Instance, x0, raw0, L0, duals: Duals | None) -> _Carry:
         zero = jnp.zeros((), x0.dtype)
         duals = Duals(jnp.zeros_like(c0), jnp.zeros_like(G0), zero, zero)
     warm = duals.barrier > 0.0
+    free = jnp.asarray(settings.barrier_rule == "quality") & ~warm & jnp.asarray(duals.adaptive)
     mu0 = jnp.where(warm, duals.barrier, settings.barrier_init).astype(x0.dtype)
     z_warm = jnp.where(warm, duals.z, 0.0)
     s0 = jnp.maximum(-G0, jnp.where(warm, jnp.minimum(1e-2, mu0 / jnp.maximum(z_warm, mu0)), 1e-2))
@@ -1201,8 +1210,8 @@ def _init(inst: _Instance, x0, raw0, L0, duals: Duals | None) -> _Carry:
         acceptable_count=jnp.asarray(0),
         halvings=jnp.asarray(0),
         phase=jnp.where(warm & inst.newton_possible & settings.warm_newton, 1, 0),
-        barrier_free=jnp.asarray(settings.barrier_rule == "quality") & ~warm,
-        progress_refs=jnp.full(_PROGRESS_REFS, jnp.where(warm, -jnp.inf, jnp.inf), x0.dtype),
+        barrier_free=free,
+        progress_refs=jnp.full(_PROGRESS_REFS, jnp.where(free, jnp.inf, -jnp.inf), x0.dtype),
     )
     if inst.preconditioned:
         return _Carry(initial, first0, jnp.zeros_like(c0), L0)

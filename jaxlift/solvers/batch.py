@@ -84,7 +84,12 @@ def _batch_args(x0, params, lo, hi, duals: Duals | None, sizes: tuple[int, int])
     if duals is None:
         duals = cold_duals(*sizes, batch=(x0.shape[0],), dtype=dtype)
     else:
-        duals = Duals(*(np.asarray(a, dtype) for a in duals))
+        barrier = np.asarray(duals.barrier, dtype)
+        duals = Duals(
+            *(np.asarray(a, dtype) for a in duals[:3]),
+            barrier,
+            np.broadcast_to(np.asarray(duals.adaptive, bool), barrier.shape).copy(),
+        )
     return (*jax.tree_util.tree_map(np.asarray, (x0, params, lo, hi)), duals)
 
 

@@ -1,12 +1,12 @@
 """The command line: --help, --version, the models command and its errors."""
 
+import argparse
 import json
 import os
 import re
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
 import jaxlift
@@ -64,22 +64,23 @@ def test_solver_ipopt_without_cyipopt_is_one_line_and_exit_2(tmp_path, monkeypat
     assert not out_db.exists() and not (tmp_path / "paper").exists()
 
 
-def test_multi_start_is_for_the_batched_solvers_cold_starts(capsys):
-    """``--multi-start`` / ``barrier_rules``: one line and exit 2 with IPOPT; from Python an unknown
-    rule, IPOPT or a warm start is a JaxliftError — all before anything is compiled or solved."""
-    pytest.importorskip("cyipopt")
-    assert main(["solve", "--paper", "--solver", "ipopt", "--multi-start"]) == 2
-    err = capsys.readouterr().err
-    assert err.strip().count("\n") == 0 and "--multi-start is for --solver alm" in err, err
-    assert main(["solve", "--paper", "--multi-start", "--warm-start", "no_such.h5"]) == 2
-    err = capsys.readouterr().err
-    assert err.strip().count("\n") == 0 and "--multi-start is for cold solves" in err, err
+def test_the_multi_start_is_the_batched_solvers_default_and_single_start_one_flag_away():
+    """``--single-start`` maps to ``barrier_rules=()``, no flag to :data:`MULTI_START` (the batched
+    solver; IPOPT runs once); from Python an unknown rule or a multi-start with IPOPT is a
+    JaxliftError before anything is compiled or solved."""
+    from jaxlift.cli.common import restarts
+    from jaxlift.lift import MULTI_START
+
+    def options(solver="alm", single_start=False):
+        return restarts(argparse.Namespace(restarts=0, solver=solver, single_start=single_start))
+
+    assert options() == {"restarts": 0, "barrier_rules": MULTI_START} and MULTI_START
+    assert options(single_start=True) == {"restarts": 0, "barrier_rules": ()}
+    assert options("ipopt") == {} and options("ipopt", True) == {}
     task = paper_task()
-    warm = alm.Duals(np.zeros((1, 1)), np.zeros((1, 1)), np.ones(1), np.full(1, 1e-6))
     for kwargs, says in (
         ({"barrier_rules": ("newton",)}, f"barrier rules must be among {alm.BARRIER_RULES}, got 'newton'"),
         ({"barrier_rules": ("loqo",), "solver": "ipopt"}, "is for the batched solver"),
-        ({"barrier_rules": ("loqo",), "duals": warm}, "is for cold starts"),
     ):
         with pytest.raises(JaxliftError, match=re.escape(says)):
             solve_tasks([task], **kwargs)

@@ -604,3 +604,27 @@ def test_quality_barrier_holds_the_free_mode_while_progress_is_made():
     warm_state = alm._init(inst, x0, raw0, L0, duals).state
     assert bool(cold.barrier_free) and np.all(np.asarray(cold.progress_refs) == np.inf)
     assert not bool(warm_state.barrier_free) and np.all(np.asarray(warm_state.progress_refs) == -np.inf)
+    monotone_start = duals._replace(barrier=jnp.asarray(0.0), adaptive=jnp.asarray(False))
+    cold_monotone = alm._init(inst, x0, raw0, L0, monotone_start).state
+    assert not bool(cold_monotone.barrier_free) and np.all(np.asarray(cold_monotone.progress_refs) == -np.inf)
+
+
+def test_a_start_that_is_not_adaptive_follows_the_monotone_rule_in_the_quality_program():
+    """``Duals.adaptive = False`` under ``barrier_rule="quality"``: the iterates of the monotone
+    rule's own program (up to rounding: the quality program builds each step as the step of μ = 0
+    plus μ times that of a unit barrier), so one program serves both starts of a multi-start;
+    an adaptive start of the same program takes another path."""
+    x0, lo, hi = jnp.array([1.0, 5.0, 5.0, 1.0]), jnp.ones(4), 5 * jnp.ones(4)
+    m_eq, m_G = alm.dual_sizes(hs071(), x0, None)
+
+    def solve(settings, adaptive):
+        duals = alm.Duals(*(jnp.asarray(a) for a in alm.cold_duals(m_eq, m_G, adaptive=adaptive)))
+        return jax.jit(lambda x0, d: alm.solve(hs071(), x0, None, lo, hi, settings, d))(x0, duals)
+
+    monotone = solve(alm.Settings(), True)
+    fixed = solve(alm.Settings(barrier_rule="quality"), False)
+    free = solve(alm.Settings(barrier_rule="quality"), True)
+    assert int(monotone.status) == int(fixed.status) == int(free.status) == Status.CONVERGED
+    assert int(fixed.iterations) == int(monotone.iterations)
+    np.testing.assert_allclose(np.asarray(fixed.x), np.asarray(monotone.x), rtol=1e-9)
+    assert int(free.iterations) != int(monotone.iterations)

@@ -14,7 +14,7 @@ from conftest import CACHE
 
 from jaxlift import certify
 from jaxlift.lift import compile_tasks, solve_tasks
-from jaxlift.problem import ProblemConfig
+from jaxlift.problem import LiftProblem, ProblemConfig
 from jaxlift.task import paper_variants
 
 pytestmark = pytest.mark.slow  # solves lifts or compiles the solver: not in the quick run
@@ -230,21 +230,29 @@ def test_cli_rejects_bad_input_with_one_line():
     assert run.returncode == 2 and "--paper" in run.stderr
 
 
-def test_multi_start_keeps_the_lower_of_the_barrier_rules(solved):
-    """``barrier_rules=MULTI_START`` (IPOPT's quality-function rule): each task solved under the
-    default rule and under the quality rule from the same start; the lift kept is the better of
-    the two solved apart (certified over uncertified over failed, then the lower objective), its
+def test_the_default_multi_start_keeps_the_better_of_its_two_starts(solved):
+    """The default (``barrier_rules=None``: :data:`MULTI_START`): each task solved from the same
+    start under the monotone rule and under IPOPT's quality-function rule, both in the quality
+    rule's program (the first start not adaptive), and the lift kept is the better of the two
+    solved apart (certified over uncertified over failed, then the lower objective), its
     iterations both solves'."""
     from jaxlift.lift import MULTI_START, rank
-    from jaxlift.solvers.alm import Settings
+    from jaxlift.solvers.alm import Settings, cold_duals
 
-    tasks, monotone = solved
-    tasks, monotone = tasks[:3], monotone[:3]
+    tasks, both = solved
+    tasks, both = tasks[:3], both[:3]
     (rule,) = MULTI_START
-    other = solve_tasks(tasks, SMALL, settings=Settings(barrier_rule=rule))
-    both = solve_tasks(tasks, SMALL, barrier_rules=MULTI_START)
+    quality = Settings(barrier_rule=rule)
+    problem = LiftProblem(SMALL)
+    not_adaptive = cold_duals(problem.n_eq, problem.n_ineq + 2 * problem.n_variables, (3,), adaptive=False)
+    monotone = solve_tasks(tasks, SMALL, settings=quality, duals=not_adaptive)
+    other = solve_tasks(tasks, SMALL, settings=quality)
     for m, q, b in zip(monotone, other, both, strict=True):
         best = max(rank(m), rank(q))
         assert best > 0 and rank(b) == best
         assert b.objective == min(r.objective for r in (m, q) if rank(r) == best)
         assert b.iterations == m.iterations + q.iterations
+    assert any(m.iterations != q.iterations for m, q in zip(monotone, other, strict=True))
+    single = solve_tasks(tasks[:1], SMALL, barrier_rules=())[0]  # the monotone rule's own program
+    assert single.iterations == monotone[0].iterations
+    assert single.objective == pytest.approx(monotone[0].objective, rel=1e-8)
