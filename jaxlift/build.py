@@ -211,6 +211,7 @@ def solve_chunk(
     settings: alm.Settings = alm.Settings(),
     devices=None,
     starts=None,
+    barrier_rules: tuple[str, ...] | None = None,
 ) -> list:
     """Solve ``tasks`` (1 to ``batch`` :class:`~jaxlift.task.LiftTask`) in one batched solver call.
 
@@ -218,6 +219,8 @@ def solve_chunk(
     process and device).  starts: per task, the solved lift to warm-start it from, or None for
     the initial guess (default: every task from the guess); a warm start that does not converge
     is solved again from the guess (``LiftResult.start``).  IPOPT starts from the lift's x.
+    barrier_rules: the cold solves' multi-start (:func:`jaxlift.lift.solve_tasks`; default
+    :data:`jaxlift.lift.MULTI_START`, ``()`` one start).
     Returns ``len(tasks)`` :class:`~jaxlift.lift.LiftResult`.  This is what a Dask worker runs for
     each chunk (:mod:`jaxlift.cluster`), and what the in-process build runs.
     """
@@ -227,17 +230,30 @@ def solve_chunk(
     if not 1 <= len(tasks) <= batch:
         raise JaxliftError(f"a chunk holds 1 to {batch} tasks, got {len(tasks)}")
     if starts is None or all(start is None for start in starts):
-        return solve_tasks(tasks, config, solver=solver, settings=settings, devices=devices)
+        return solve_tasks(
+            tasks, config, solver=solver, settings=settings, devices=devices, barrier_rules=barrier_rules
+        )
     x0, duals = starting_points(tasks, config, list(starts))
     if solver != "alm":
         duals = None
     return solve_tasks(
-        tasks, config, solver=solver, settings=settings, devices=devices, x0=x0, duals=duals, fallback=True
+        tasks,
+        config,
+        solver=solver,
+        settings=settings,
+        devices=devices,
+        x0=x0,
+        duals=duals,
+        fallback=True,
+        barrier_rules=barrier_rules,
     )
 
 
-def in_process_solver(config, *, batch: int, solver: str, settings: alm.Settings, devices=None):
-    """The ``solve_chunks`` of :func:`run_build` that solves the chunks one after another here."""
+def in_process_solver(
+    config, *, batch: int, solver: str, settings: alm.Settings, devices=None, barrier_rules=None
+):
+    """The ``solve_chunks`` of :func:`run_build` that solves the chunks one after another here
+    (:func:`solve_chunk`'s arguments)."""
 
     def solve_chunks(tasks, chunks, starts=None):
         for indices in chunks:
@@ -250,6 +266,7 @@ def in_process_solver(config, *, batch: int, solver: str, settings: alm.Settings
                 settings=settings,
                 devices=devices,
                 starts=None if starts is None else [starts.get(int(i)) for i in indices],
+                barrier_rules=barrier_rules,
             )
             t1 = time.time()
             timing = ChunkTiming(
@@ -416,6 +433,7 @@ def build_database(
     progress: bool = True,
     continuation: bool = True,
     seeds: int | None = None,
+    barrier_rules: tuple[str, ...] | None = None,
 ) -> BuildReport:
     """Solve every lift of ``grid`` that ``out`` does not hold, here, and append them to ``out``.
 
@@ -423,14 +441,22 @@ def build_database(
     the size).  devices: JAX devices to share each batch's lifts among (default: all).  solver:
     ``"alm"`` (batched) or ``"ipopt"`` (one by one).  Lifts that do not converge are stored with
     their status.  continuation, seeds: solve in waves from solved neighbours (default; False:
-    every lift cold, from the initial guess — :func:`run_build`).  Returns a
+    every lift cold, from the initial guess — :func:`run_build`).  barrier_rules: the cold
+    solves' multi-start (:func:`solve_chunk`; ``()``: one start).  Returns a
     :class:`BuildReport`.  On a Dask cluster: :func:`jaxlift.cluster.build_database_on_cluster`.
     """
     ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
     return run_build(
         grid,
         out,
-        in_process_solver(grid.config, batch=batch, solver=solver, settings=settings, devices=devices),
+        in_process_solver(
+            grid.config,
+            batch=batch,
+            solver=solver,
+            settings=settings,
+            devices=devices,
+            barrier_rules=barrier_rules,
+        ),
         batch=batch,
         solver=solver,
         settings=settings,

@@ -48,6 +48,12 @@ def add_build_db(sub) -> None:
         help="solve every lift from the initial guess (default: in waves, each lift from a solved neighbour)",
     )
     build.add_argument(
+        "--single-start",
+        action="store_true",
+        help="solve each lift from the initial guess once, under the monotone barrier rule, instead of "
+        "the default multi-start (that rule and IPOPT's adaptive one, the better lift kept; batched solver)",
+    )
+    build.add_argument(
         "--seeds",
         type=int,
         metavar="N",
@@ -129,7 +135,11 @@ def cmd_build_db(args) -> int:
         f"in batches of {args.batch} on {where}",
         flush=True,
     )
-    continuation = {"continuation": not args.cold, "seeds": args.seeds}
+    build_options = {"continuation": not args.cold, "seeds": args.seeds}
+    if args.solver == "alm":
+        from jaxlift.lift import MULTI_START
+
+        build_options["barrier_rules"] = () if args.single_start else MULTI_START
     if not args.cold:
         from jaxlift.continuation import plan
 
@@ -150,11 +160,11 @@ def cmd_build_db(args) -> int:
             progress=not args.quiet,
             cache_dir=runtime.CACHE_DIR if args.workers is not None else None,
             connect_timeout_s=args.connect_timeout,
-            **continuation,
+            **build_options,
         )
     else:
         report = build_database(
-            grid, args.out, batch=args.batch, solver=args.solver, progress=not args.quiet, **continuation
+            grid, args.out, batch=args.batch, solver=args.solver, progress=not args.quiet, **build_options
         )
     failed = report.n_lifts - report.n_converged
     from jaxlift.database import LiftDB
