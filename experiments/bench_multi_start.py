@@ -1,7 +1,7 @@
 """What the default multi-start costs: the monotone rule's own program against the quality rule's
-program running the same (not adaptive) start, and the multi-start (both starts in that one
+program running the same (not adaptive) start, and the multi-starts (every start in that one
 program) against the single start, side by side in one process, on the paper's task and its 7
-variants at the default configuration; then one task (``jaxlift solve``'s case), whose two starts
+variants at the default configuration; then one task (``jaxlift solve``'s case), whose starts
 share the CPU devices.
 
     python experiments/bench_multi_start.py --repeats 3 --out experiments/results/multi_start.json
@@ -31,7 +31,7 @@ def main() -> None:
 
     import jax
 
-    from jaxlift.lift import MULTI_START, solve_tasks
+    from jaxlift.lift import MULTI_START, SINGLE_START, MultiStart, solve_tasks
     from jaxlift.problem import LiftProblem, ProblemConfig
     from jaxlift.solvers.alm import Settings, cold_duals
     from jaxlift.task import paper_variants
@@ -45,11 +45,18 @@ def main() -> None:
         return cold_duals(problem.n_eq, problem.n_ineq + 2 * problem.n_variables, (n,), adaptive=False)
 
     cases = {
-        "single start, the monotone rule's program": lambda ts: solve_tasks(ts, config, barrier_rules=()),
-        "single start, the quality rule's program (not adaptive)": lambda ts: solve_tasks(
-            ts, config, settings=quality, duals=fixed(len(ts))
+        "single start, the monotone rule's program": lambda ts: solve_tasks(
+            ts, config, multi_start=SINGLE_START
         ),
-        "multi-start (default), one program": lambda ts: solve_tasks(ts, config, barrier_rules=MULTI_START),
+        "single start, the quality rule's program (not adaptive)": lambda ts: solve_tasks(
+            ts, config, settings=quality, duals=fixed(len(ts)), multi_start=SINGLE_START
+        ),
+        "two starts (monotone + quality), one program": lambda ts: solve_tasks(
+            ts, config, multi_start=MultiStart(("quality",), 0)
+        ),
+        "multi-start (default: 4 starts), one program": lambda ts: solve_tasks(
+            ts, config, multi_start=MULTI_START
+        ),
     }
     rows = []
     for group, ts in (("8 tasks", tasks), ("1 task", tasks[:1])):

@@ -211,7 +211,7 @@ def solve_chunk(
     settings: alm.Settings = alm.Settings(),
     devices=None,
     starts=None,
-    barrier_rules: tuple[str, ...] | None = None,
+    multi_start=None,
 ) -> list:
     """Solve ``tasks`` (1 to ``batch`` :class:`~jaxlift.task.LiftTask`) in one batched solver call.
 
@@ -219,8 +219,8 @@ def solve_chunk(
     process and device).  starts: per task, the solved lift to warm-start it from, or None for
     the initial guess (default: every task from the guess); a warm start that does not converge
     is solved again from the guess (``LiftResult.start``).  IPOPT starts from the lift's x.
-    barrier_rules: the cold solves' multi-start (:func:`jaxlift.lift.solve_tasks`; default
-    :data:`jaxlift.lift.MULTI_START`, ``()`` one start).
+    multi_start: the cold solves' starts (:class:`jaxlift.lift.MultiStart`; default
+    :data:`jaxlift.lift.MULTI_START`; :data:`~jaxlift.lift.SINGLE_START` one start).
     Returns ``len(tasks)`` :class:`~jaxlift.lift.LiftResult`.  This is what a Dask worker runs for
     each chunk (:mod:`jaxlift.cluster`), and what the in-process build runs.
     """
@@ -231,7 +231,7 @@ def solve_chunk(
         raise JaxliftError(f"a chunk holds 1 to {batch} tasks, got {len(tasks)}")
     if starts is None or all(start is None for start in starts):
         return solve_tasks(
-            tasks, config, solver=solver, settings=settings, devices=devices, barrier_rules=barrier_rules
+            tasks, config, solver=solver, settings=settings, devices=devices, multi_start=multi_start
         )
     x0, duals = starting_points(tasks, config, list(starts))
     if solver != "alm":
@@ -245,12 +245,12 @@ def solve_chunk(
         x0=x0,
         duals=duals,
         fallback=True,
-        barrier_rules=barrier_rules,
+        multi_start=multi_start,
     )
 
 
 def in_process_solver(
-    config, *, batch: int, solver: str, settings: alm.Settings, devices=None, barrier_rules=None
+    config, *, batch: int, solver: str, settings: alm.Settings, devices=None, multi_start=None
 ):
     """The ``solve_chunks`` of :func:`run_build` that solves the chunks one after another here
     (:func:`solve_chunk`'s arguments)."""
@@ -266,7 +266,7 @@ def in_process_solver(
                 settings=settings,
                 devices=devices,
                 starts=None if starts is None else [starts.get(int(i)) for i in indices],
-                barrier_rules=barrier_rules,
+                multi_start=multi_start,
             )
             t1 = time.time()
             timing = ChunkTiming(
@@ -433,7 +433,7 @@ def build_database(
     progress: bool = True,
     continuation: bool = True,
     seeds: int | None = None,
-    barrier_rules: tuple[str, ...] | None = None,
+    multi_start=None,
 ) -> BuildReport:
     """Solve every lift of ``grid`` that ``out`` does not hold, here, and append them to ``out``.
 
@@ -441,8 +441,8 @@ def build_database(
     the size).  devices: JAX devices to share each batch's lifts among (default: all).  solver:
     ``"alm"`` (batched) or ``"ipopt"`` (one by one).  Lifts that do not converge are stored with
     their status.  continuation, seeds: solve in waves from solved neighbours (default; False:
-    every lift cold, from the initial guess — :func:`run_build`).  barrier_rules: the cold
-    solves' multi-start (:func:`solve_chunk`; ``()``: one start).  Returns a
+    every lift cold, from the initial guess — :func:`run_build`).  multi_start: the cold
+    solves' starts (:func:`solve_chunk`).  Returns a
     :class:`BuildReport`.  On a Dask cluster: :func:`jaxlift.cluster.build_database_on_cluster`.
     """
     ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
@@ -455,7 +455,7 @@ def build_database(
             solver=solver,
             settings=settings,
             devices=devices,
-            barrier_rules=barrier_rules,
+            multi_start=multi_start,
         ),
         batch=batch,
         solver=solver,

@@ -82,7 +82,7 @@ def _first_line(err: BaseException) -> str:
 
 
 def _solve_chunk_task(
-    key, indices, tasks, config, batch, solver, settings, version, starts=None, barrier_rules=None
+    key, indices, tasks, config, batch, solver, settings, version, starts=None, multi_start=None
 ) -> SolvedChunk:
     """One chunk on a worker: the lifts of ``tasks`` (grid ``indices``), timed by the worker's clock."""
     import jax
@@ -94,7 +94,7 @@ def _solve_chunk_task(
     if not jax.config.jax_enable_x64:
         raise JaxliftError("worker's JAX is not in float64 mode")
     started = time.time()
-    options = {"settings": settings, "starts": starts, "barrier_rules": barrier_rules}
+    options = {"settings": settings, "starts": starts, "multi_start": multi_start}
     results = solve_chunk(tasks, config, batch=batch, solver=solver, **options)
     finished = time.time()
     try:
@@ -112,7 +112,7 @@ def _solve_chunk_task(
     return SolvedChunk(indices, results, timing)
 
 
-def cluster_solver(client, config, *, batch: int, solver: str, settings: alm.Settings, barrier_rules=None):
+def cluster_solver(client, config, *, batch: int, solver: str, settings: alm.Settings, multi_start=None):
     """The ``solve_chunks`` of :func:`jaxlift.build.run_build` that submits every chunk to the
     Dask ``client``'s cluster and yields them as they finish; a chunk that fails (its error, or a
     worker killed under it more often than Dask's ``allowed-failures``) raises
@@ -135,7 +135,7 @@ def cluster_solver(client, config, *, batch: int, solver: str, settings: alm.Set
                 settings,
                 __version__,
                 None if starts is None else [starts.get(int(i)) for i in indices],
-                barrier_rules,
+                multi_start,
                 key=key,
                 pure=False,
             )
@@ -200,7 +200,7 @@ def build_database_on_cluster(
     pin: bool | None = None,
     continuation: bool = True,
     seeds: int | None = None,
-    barrier_rules: tuple[str, ...] | None = None,
+    multi_start=None,
 ) -> BuildReport:
     """Like :func:`jaxlift.build.build_database`, with the chunks solved on a Dask cluster.
 
@@ -211,7 +211,7 @@ def build_database_on_cluster(
     ``~/.cache/jaxlift/jax``).  pin: pin the workers to a core each (:class:`WorkerSetup`; default:
     when they are the local cluster started here).  continuation, seeds: as
     :func:`jaxlift.build.run_build`'s (each wave's chunks are submitted once the wave before it
-    is stored); barrier_rules: as :func:`jaxlift.build.build_database`'s.  The database is
+    is stored); multi_start: as :func:`jaxlift.build.build_database`'s.  The database is
     written by this process only.
     Returns a :class:`~jaxlift.build.BuildReport` whose ``chunks`` say where and when each chunk
     was solved.
@@ -248,7 +248,7 @@ def build_database_on_cluster(
                 batch=batch,
                 solver=solver,
                 settings=settings,
-                barrier_rules=barrier_rules,
+                multi_start=multi_start,
             ),
             batch=batch,
             solver=solver,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -57,7 +58,9 @@ class LiftResult:
     start: where the solve started — ``"guess"`` (:meth:`LiftProblem.initial_guess`), ``"given"``
     (a given x0, cold duals), ``"warm"`` (x0 and duals of a solved neighbour or a prediction:
     :func:`warm_start`) or ``"guess after warm"`` (the warm start did not converge and the lift
-    was solved again from the guess: ``solve_tasks(fallback=True)``); not stored in databases.
+    was solved again from the guess: ``solve_tasks(fallback=True)``), or ``"perturbed guess
+    k"`` / ``"perturbed given k"`` (the multi-start's k-th perturbed start: :func:`perturbed_guess`);
+    not stored in databases.
     """
 
     task: LiftTask
@@ -317,23 +320,37 @@ def compile_tasks(
     config: ProblemConfig = ProblemConfig(),
     *,
     settings: alm.Settings = alm.Settings(),
-    barrier_rules: tuple[str, ...] | None = None,
+    multi_start: MultiStart | None = None,
     devices=None,
 ) -> float:
     """Compile, without solving, the batched solve :func:`solve_tasks` runs for this many tasks
-    with this configuration, settings, ``barrier_rules`` (its first program; as there, None: the
-    default multi-start) and devices; returns the compile time in s (0 when already compiled).
+    with this configuration, settings, ``multi_start`` (its first program; as there, None: the
+    default) and devices; returns the compile time in s (0 when already compiled).
     (A benchmark's warm-up; :func:`solve_tasks` compiles on first use.)"""
     ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
     problem, _, _, batch, x0, bounds = _inputs(tasks, config)
     lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
-    program, _ = _program_settings(settings, _barrier_rules(barrier_rules, "alm", settings))
+    program, _ = _program_settings(settings, _multi_start(multi_start, "alm", settings)[0])
     return _batched_solve(config, program, problem, x0, batch, lo, hi, devices)[1]
 
 
-# the multi-start's second barrier rule (``solve --multi-start``): IPOPT's adaptive rule, whose
-# optima were below IPOPT's own on the paper's task and its variants (docs/design.md, "Which optimum")
-MULTI_START = ("quality",)
+class MultiStart(NamedTuple):
+    """How many starts the batched solver solves each cold task from, the better lift kept
+    (:func:`better`).  barrier_rules: the rules (:data:`jaxlift.solvers.alm.BARRIER_RULES`) it is
+    solved under beside ``Settings.barrier_rule``'s, from the same start.  perturbations: the
+    perturbed copies of its start (:func:`perturbed_guess`) also solved, each under every rule.
+    The defaults, :data:`MULTI_START`: IPOPT's adaptive rule (``"quality"``) beside the monotone
+    one, and one perturbed start — 4 solves per task (docs/design.md, "Which optimum", says what
+    each one buys)."""
+
+    barrier_rules: tuple[str, ...] = ("quality",)
+    perturbations: int = 1
+
+
+MULTI_START = MultiStart()
+"""The batched solver's default multi-start."""
+SINGLE_START = MultiStart(barrier_rules=(), perturbations=0)
+"""One solve per task (``--single-start``): ``Settings.barrier_rule``'s, from the given start."""
 
 
 def solve_tasks(
@@ -345,7 +362,7 @@ def solve_tasks(
     x0: np.ndarray | None = None,
     duals: alm.Duals | None = None,
     restarts: int = 0,
-    barrier_rules: tuple[str, ...] | None = None,
+    multi_start: MultiStart | None = None,
     fallback: bool = False,
     devices=None,
     ipopt_options: dict | None = None,
@@ -361,19 +378,18 @@ def solve_tasks(
     objective (batched solver only; the same compiled program).  Each restart costs about one
     more solve and brings the objective nearer IPOPT's (the reset barrier lets the iterate leave
     the first solution's active set); ``iterations`` and ``solve_time_s`` count every round.
-    barrier_rules: the multi-start — default (None) :data:`MULTI_START` for the batched solver:
-        each cold-started task is solved from the same start under ``settings``' barrier rule and
-        under each of these (:data:`jaxlift.solvers.alm.BARRIER_RULES`), and the :func:`better`
-        lift is kept (certified over uncertified over failed, then the lower objective);
-        ``iterations``, ``solve_time_s`` and ``compile_time_s`` count every solve; ``()``: one
-        solve per task.  Which local optimum a solve ends in follows its barrier rule
-        (docs/design.md, "Which optimum"): the monotone rule and IPOPT's adaptive one
-        (``("quality",)``) took the paper's task and its variants from 0.983 to 0.966 × IPOPT's
-        objective (median; max 1.021 → 0.996) at ~2.3× the iterations.  The monotone + quality
-        pair runs as one compiled program (the quality rule's, its first start not adaptive:
-        ``Duals.adaptive``), both starts of every task in one batch over the devices; other
-        rules compile a program each.  Warm-started tasks (``duals.barrier > 0``) are solved
-        once: they begin in the Newton phase, where the rules agree.
+    multi_start: the starts each cold-started task is solved from (:class:`MultiStart`; default,
+        None: :data:`MULTI_START` for the batched solver, one start for IPOPT): the given start
+        under ``settings``' barrier rule and under each of ``multi_start.barrier_rules``, and
+        ``multi_start.perturbations`` perturbed copies of it (:func:`perturbed_guess`) under each
+        rule, the :func:`better` lift of all kept (certified over uncertified over failed, then
+        the lower objective); ``iterations``, ``solve_time_s`` and ``compile_time_s`` count every
+        solve, ``start`` says which start won.  Which local optimum a solve ends in follows its
+        barrier rule and its start (docs/design.md, "Which optimum").  With the monotone rule and
+        ``("quality",)`` every start runs in one compiled program (the quality rule's; its
+        monotone starts not adaptive: ``Duals.adaptive``), all of them in one batch over the
+        devices; other rules compile a program each.  Warm-started tasks (``duals.barrier > 0``)
+        are solved once: they begin in the Newton phase, where the rules agree.
     fallback: solve a warm-started task (its ``duals.barrier > 0``) whose solve did not converge
         again from the initial guess, and keep that one if it converged (``start`` says which).
     ipopt_options: keyword arguments of :func:`jaxlift.solvers.ipopt.solve_ipopt` (``tol``,
@@ -385,7 +401,7 @@ def solve_tasks(
         raise JaxliftError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if int(restarts) != restarts or restarts < 0:
         raise JaxliftError(f"restarts must be a non-negative integer, got {restarts!r}")
-    rules = _barrier_rules(barrier_rules, solver, settings)
+    rules, perturbations = _multi_start(multi_start, solver, settings)
     warm = np.zeros(len(tasks), bool) if duals is None else np.asarray(duals.barrier) > 0
     given = x0
     problem, evaluate, params, batch, x0, bounds = _inputs(tasks, config, x0)
@@ -435,7 +451,15 @@ def solve_tasks(
     elif one_program:
         duals = duals._replace(adaptive=np.zeros(len(tasks), bool))
     cold = np.flatnonzero(~warm)
-    multi = bool(rules) and len(cold) > 0
+    # the multi-start's further starts of the cold tasks: (barrier rule, guess) but the first solve's
+    guesses = [x0[cold]]
+    guesses += [perturbed_guess(x0[cold], lo[cold], hi[cold], k) for k in range(1, perturbations + 1)]
+    further = [
+        (rule, k)
+        for k in range(len(guesses))
+        for rule in (settings.barrier_rule, *rules)
+        if (rule, k) != (settings.barrier_rule, 0) and len(cold)
+    ]
 
     def rows_of(tree, rows):
         return jax.tree_util.tree_map(lambda a: np.asarray(a)[rows], tree)
@@ -443,13 +467,19 @@ def solve_tasks(
     def joined(*trees):
         return jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(b) for b in a]), *trees)
 
+    def starts_of(starts, start_duals):
+        """The batch of ``starts`` ((rule, guess) pairs) of every cold task, one after another."""
+        return [(guesses[k], *rows_of((batch, lo, hi), cold), start_duals(rule)) for rule, k in starts]
+
     t0 = time.perf_counter()
-    if one_program and multi:  # both starts of each cold task in one batch: the devices share them
-        second = alm.cold_duals(*sizes, (len(cold),), adaptive=True)
-        both = run(*joined((x0, batch, lo, hi, duals), (*rows_of((x0, batch, lo, hi), cold), second)))
-        both = jax.tree_util.tree_map(np.asarray, both)
-        states = rows_of(both, np.arange(len(tasks)))
-        adaptive = rows_of(both, len(tasks) + np.arange(len(cold)))
+    if one_program and further:  # every start in one batch: the devices share them
+        # in the quality rule's program, the monotone rule's starts are those not adaptive
+        adaptive = {r: alm.cold_duals(*sizes, (len(cold),), adaptive=r == "quality") for r, _ in further}
+        parts = starts_of(further, adaptive.get)
+        every = jax.tree_util.tree_map(np.asarray, run(*joined((x0, batch, lo, hi, duals), *parts)))
+        states = rows_of(every, np.arange(len(tasks)))
+        first = len(tasks) + len(cold) * np.arange(len(further))
+        ends = [rows_of(every, j + np.arange(len(cold))) for j in first]
     else:
         states = jax.tree_util.tree_map(np.asarray, run(x0, batch, lo, hi, duals))
     cold_start = alm.cold_duals(*sizes, (len(tasks),), adaptive=not one_program)
@@ -496,38 +526,59 @@ def solve_tasks(
         return results
 
     results = lifts_of(states, range(len(tasks)), solve_s, compile_s)
-    if not multi:
+    if not further:
         return results
     if one_program:
-        others = [(adaptive, 0.0, 0.0)]
-    else:  # a program per further rule, each solving the cold tasks again from their starts
+        others = [(pair, end, 0.0, 0.0) for pair, end in zip(further, ends, strict=True)]
+    else:  # a program per barrier rule, each solving its starts of the cold tasks in one batch
         others = []
-        for rule in rules:
-            other, compile_s = _batched_solve(
-                config, settings._replace(barrier_rule=rule), problem, x0, batch, lo, hi, devices
-            )
+        for rule in dict.fromkeys(rule for rule, _ in further):
+            starts = [(r, k) for r, k in further if r == rule]
+            other, compile_s = run, 0.0
+            if rule != settings.barrier_rule:
+                other, compile_s = _batched_solve(
+                    config, settings._replace(barrier_rule=rule), problem, x0, batch, lo, hi, devices
+                )
             t0 = time.perf_counter()
-            again = other(*rows_of((x0, batch, lo, hi, duals), cold))
-            others.append((jax.tree_util.tree_map(np.asarray, again), time.perf_counter() - t0, compile_s))
-    for again, seconds, compile_s in others:
+            every = other(*joined(*starts_of(starts, lambda rule: rows_of(duals, cold))))
+            every = jax.tree_util.tree_map(np.asarray, every)
+            seconds = (time.perf_counter() - t0) / len(starts)
+            for j, pair in enumerate(starts):
+                rows = j * len(cold) + np.arange(len(cold))
+                others.append((pair, rows_of(every, rows), seconds, compile_s if j == 0 else 0.0))
+    for (_, k), again, seconds, compile_s in others:
         for row, new in zip(cold, lifts_of(again, cold, seconds, compile_s), strict=True):
+            if k:
+                new.start = f"perturbed {new.start} {k}"
             results[row] = _better_of(results[row], new)
     return results
 
 
-def _barrier_rules(barrier_rules, solver: str, settings: alm.Settings) -> tuple[str, ...]:
-    """The multi-start's further barrier rules of :func:`solve_tasks`' ``barrier_rules`` (None:
-    :data:`MULTI_START` for the batched solver, none for IPOPT), checked; ``settings``' own rule
-    left out (its solve is the first start)."""
-    if barrier_rules is None:
-        barrier_rules = MULTI_START if solver == "alm" else ()
-    rules = tuple(barrier_rules)
+def perturbed_guess(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, k: int, size: float = 0.05) -> np.ndarray:
+    """The multi-start's ``k``-th perturbed start of each row of ``x0`` (tasks, n): x0 moved along
+    one fixed pseudo-random direction (a standard normal vector drawn with seed ``k``, the same
+    for every task, so that a lift does not depend on its batch), ``size`` × each variable's range
+    at most 1 (scaled units: rad for joint control points, m for the box's position), then clipped
+    to ``lo``, ``hi`` (tasks, n)."""
+    direction = np.random.default_rng(k).standard_normal(x0.shape[-1])
+    return np.clip(x0 + size * direction * np.minimum(hi - lo, 1.0), lo, hi)
+
+
+def _multi_start(multi_start: MultiStart | None, solver: str, settings: alm.Settings) -> tuple[tuple, int]:
+    """``(further barrier rules, perturbations)`` of :func:`solve_tasks`' ``multi_start`` (None:
+    :data:`MULTI_START` for the batched solver, :data:`SINGLE_START` for IPOPT), checked;
+    ``settings``' own rule left out of the rules (its solve is the first start)."""
+    if multi_start is None:
+        multi_start = MULTI_START if solver == "alm" else SINGLE_START
+    rules, perturbations = tuple(multi_start.barrier_rules), multi_start.perturbations
     unknown = [rule for rule in rules if rule not in alm.BARRIER_RULES]
     if unknown:
         raise JaxliftError(f"barrier rules must be among {alm.BARRIER_RULES}, got {unknown[0]!r}")
-    if rules and solver != "alm":
-        raise JaxliftError("barrier_rules (a multi-start) is for the batched solver (alm)")
-    return tuple(rule for rule in rules if rule != settings.barrier_rule)
+    if isinstance(perturbations, bool) or int(perturbations) != perturbations or perturbations < 0:
+        raise JaxliftError(f"perturbations must be a non-negative integer, got {perturbations!r}")
+    if (rules or perturbations) and solver != "alm":
+        raise JaxliftError("a multi-start is for the batched solver (alm): IPOPT runs once")
+    return tuple(rule for rule in rules if rule != settings.barrier_rule), int(perturbations)
 
 
 def _program_settings(settings: alm.Settings, rules: tuple[str, ...]) -> tuple[alm.Settings, bool]:

@@ -82,14 +82,15 @@ def add_restarts_flag(parser) -> None:
     parser.add_argument(
         "--single-start",
         action="store_true",
-        help="solve each task once, under the monotone barrier rule, instead of the default "
-        "multi-start (that rule and IPOPT's adaptive one from the same start, the better lift kept; "
-        "batched solver): about 40%% of the iterations, some objectives a few %% higher",
+        help="solve each task once, from the initial guess under the monotone barrier rule, instead "
+        "of the default multi-start (that rule and IPOPT's adaptive one, each from the guess and from a "
+        "perturbed guess, the better lift kept; batched solver): a quarter of the work, some objectives "
+        "a few %% higher",
     )
 
 
 def restarts(args) -> dict:
-    """``restarts=`` and ``barrier_rules=`` for solve_task from ``--restarts`` and
+    """``restarts=`` and ``multi_start=`` for solve_task from ``--restarts`` and
     ``--single-start`` (batched solver only)."""
     if args.restarts < 0:
         raise JaxliftError(f"--restarts must be a non-negative integer, got {args.restarts}")
@@ -97,9 +98,9 @@ def restarts(args) -> dict:
         raise JaxliftError("--restarts is for --solver alm (IPOPT runs once)")
     if args.solver != "alm":
         return {}
-    from jaxlift.lift import MULTI_START
+    from jaxlift.lift import MULTI_START, SINGLE_START
 
-    return {"restarts": args.restarts, "barrier_rules": () if args.single_start else MULTI_START}
+    return {"restarts": args.restarts, "multi_start": SINGLE_START if args.single_start else MULTI_START}
 
 
 def check_solver(solver: str) -> None:

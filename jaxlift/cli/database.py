@@ -50,8 +50,8 @@ def add_build_db(sub) -> None:
     build.add_argument(
         "--single-start",
         action="store_true",
-        help="solve each lift from the initial guess once, under the monotone barrier rule, instead of "
-        "the default multi-start (that rule and IPOPT's adaptive one, the better lift kept; batched solver)",
+        help="solve each cold lift once, from the initial guess under the monotone barrier rule, instead "
+        "of the default multi-start (solve --help; batched solver)",
     )
     build.add_argument(
         "--seeds",
@@ -137,9 +137,9 @@ def cmd_build_db(args) -> int:
     )
     build_options = {"continuation": not args.cold, "seeds": args.seeds}
     if args.solver == "alm":
-        from jaxlift.lift import MULTI_START
+        from jaxlift.lift import MULTI_START, SINGLE_START
 
-        build_options["barrier_rules"] = () if args.single_start else MULTI_START
+        build_options["multi_start"] = SINGLE_START if args.single_start else MULTI_START
     if not args.cold:
         from jaxlift.continuation import plan
 

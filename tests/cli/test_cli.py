@@ -65,25 +65,28 @@ def test_solver_ipopt_without_cyipopt_is_one_line_and_exit_2(tmp_path, monkeypat
 
 
 def test_the_multi_start_is_the_batched_solvers_default_and_single_start_one_flag_away():
-    """``--single-start`` maps to ``barrier_rules=()``, no flag to :data:`MULTI_START` (the batched
-    solver; IPOPT runs once); from Python an unknown rule or a multi-start with IPOPT is a
-    JaxliftError before anything is compiled or solved."""
+    """``--single-start`` maps to :data:`SINGLE_START`, no flag to :data:`MULTI_START` (the batched
+    solver; IPOPT runs once); from Python an unknown rule, a bad count of perturbations or a
+    multi-start with IPOPT is a JaxliftError before anything is compiled or solved."""
     from jaxlift.cli.common import restarts
-    from jaxlift.lift import MULTI_START
+    from jaxlift.lift import MULTI_START, SINGLE_START, MultiStart
 
     def options(solver="alm", single_start=False):
         return restarts(argparse.Namespace(restarts=0, solver=solver, single_start=single_start))
 
-    assert options() == {"restarts": 0, "barrier_rules": MULTI_START} and MULTI_START
-    assert options(single_start=True) == {"restarts": 0, "barrier_rules": ()}
+    assert options() == {"restarts": 0, "multi_start": MULTI_START} and MULTI_START != SINGLE_START
+    assert options(single_start=True) == {"restarts": 0, "multi_start": SINGLE_START}
     assert options("ipopt") == {} and options("ipopt", True) == {}
     task = paper_task()
-    for kwargs, says in (
-        ({"barrier_rules": ("newton",)}, f"barrier rules must be among {alm.BARRIER_RULES}, got 'newton'"),
-        ({"barrier_rules": ("loqo",), "solver": "ipopt"}, "is for the batched solver"),
+    for multi_start, solver, says in (
+        (MultiStart(("newton",)), "alm", f"barrier rules must be among {alm.BARRIER_RULES}, got 'newton'"),
+        (MultiStart((), -1), "alm", "perturbations must be a non-negative integer, got -1"),
+        (MultiStart((), 1.5), "alm", "perturbations must be a non-negative integer, got 1.5"),
+        (MultiStart(("loqo",), 0), "ipopt", "a multi-start is for the batched solver"),
+        (MultiStart((), 1), "ipopt", "a multi-start is for the batched solver"),
     ):
         with pytest.raises(JaxliftError, match=re.escape(says)):
-            solve_tasks([task], **kwargs)
+            solve_tasks([task], solver=solver, multi_start=multi_start)
 
 
 @pytest.mark.slow

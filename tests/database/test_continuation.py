@@ -26,7 +26,7 @@ def test_every_point_has_a_parent_one_wave_and_one_step_nearer_a_seed(shape, see
 
 def test_a_continuation_build_is_as_good_as_a_cold_one_in_fewer_iterations(tmp_path):
     """Three masses 0.5 kg apart (the small configuration), one start per lift
-    (``barrier_rules=()``): a seed solved cold, the next from it, the last from that — optima at
+    (:data:`~jaxlift.lift.SINGLE_START`): a seed solved cold, the next from it, the last from that — optima at
     least as low as solving each cold from the same one start, each warm one in fewer iterations,
     and the Python API's report counts them.  (Not the same optima: here the cold solves of 10
     and 10.5 kg settle 3.3 % and 2.7 % higher than the continuation — measured.  Under the default
@@ -35,13 +35,14 @@ def test_a_continuation_build_is_as_good_as_a_cold_one_in_fewer_iterations(tmp_p
     from jaxlift.build import build_database
     from jaxlift.database import LiftDB
     from jaxlift.grid import grid_from_dict
+    from jaxlift.lift import SINGLE_START
 
     grid = grid_from_dict({"problem": {"n_ctrl": 6, "n_time": 5}, "axes": {"box_mass": [9.5, 10.0, 10.5]}})
     reports, dbs = {}, {}
     for continuation in (True, False):
         out = tmp_path / f"{continuation}.h5"
         reports[continuation] = build_database(
-            grid, out, batch=3, seeds=1, continuation=continuation, progress=False, barrier_rules=()
+            grid, out, batch=3, seeds=1, continuation=continuation, progress=False, multi_start=SINGLE_START
         )
         dbs[continuation] = LiftDB(out)
     warm, cold = dbs[True], dbs[False]

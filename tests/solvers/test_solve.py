@@ -14,7 +14,7 @@ from conftest import CACHE
 
 from jaxlift import certify
 from jaxlift.lift import compile_tasks, solve_tasks
-from jaxlift.problem import LiftProblem, ProblemConfig
+from jaxlift.problem import ProblemConfig
 from jaxlift.task import paper_variants
 
 pytestmark = pytest.mark.slow  # solves lifts or compiles the solver: not in the quick run
@@ -230,29 +230,37 @@ def test_cli_rejects_bad_input_with_one_line():
     assert run.returncode == 2 and "--paper" in run.stderr
 
 
-def test_the_default_multi_start_keeps_the_better_of_its_two_starts(solved):
-    """The default (``barrier_rules=None``: :data:`MULTI_START`): each task solved from the same
-    start under the monotone rule and under IPOPT's quality-function rule, both in the quality
-    rule's program (the first start not adaptive), and the lift kept is the better of the two
-    solved apart (certified over uncertified over failed, then the lower objective), its
-    iterations both solves'."""
-    from jaxlift.lift import MULTI_START, rank
+def test_the_default_multi_start_keeps_the_best_of_its_four_starts(solved):
+    """The default (:data:`MULTI_START`): each task solved under the monotone rule and under
+    IPOPT's quality-function rule, from the initial guess and from its perturbed copy, all four in
+    the quality rule's program (the monotone starts not adaptive); the lift kept is the best of
+    the four solved apart (certified over uncertified over failed, then the lower objective), its
+    iterations all four's, its ``start`` the winner's."""
+    from jaxlift.lift import MULTI_START, SINGLE_START, _inputs, perturbed_guess, rank
     from jaxlift.solvers.alm import Settings, cold_duals
 
-    tasks, both = solved
-    tasks, both = tasks[:3], both[:3]
-    (rule,) = MULTI_START
-    quality = Settings(barrier_rule=rule)
-    problem = LiftProblem(SMALL)
+    tasks, best_of = solved
+    tasks, best_of = tasks[:3], best_of[:3]
+    assert MULTI_START.barrier_rules == ("quality",) and MULTI_START.perturbations == 1
+    quality = Settings(barrier_rule="quality")
+    problem, _, _, _, x0, bounds = _inputs(tasks, SMALL)
+    lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
     not_adaptive = cold_duals(problem.n_eq, problem.n_ineq + 2 * problem.n_variables, (3,), adaptive=False)
-    monotone = solve_tasks(tasks, SMALL, settings=quality, duals=not_adaptive)
-    other = solve_tasks(tasks, SMALL, settings=quality)
-    for m, q, b in zip(monotone, other, both, strict=True):
-        best = max(rank(m), rank(q))
+    starts = {}
+    for k, x in enumerate((x0, perturbed_guess(x0, lo, hi, 1))):
+        for rule, duals in (("monotone", not_adaptive), ("quality", None)):
+            one = solve_tasks(tasks, SMALL, settings=quality, x0=x, duals=duals, multi_start=SINGLE_START)
+            starts[rule, k] = one
+    for i, b in enumerate(best_of):
+        each = [starts[key][i] for key in starts]
+        best = max(rank(r) for r in each)
         assert best > 0 and rank(b) == best
-        assert b.objective == min(r.objective for r in (m, q) if rank(r) == best)
-        assert b.iterations == m.iterations + q.iterations
-    assert any(m.iterations != q.iterations for m, q in zip(monotone, other, strict=True))
-    single = solve_tasks(tasks[:1], SMALL, barrier_rules=())[0]  # the monotone rule's own program
-    assert single.iterations == monotone[0].iterations
-    assert single.objective == pytest.approx(monotone[0].objective, rel=1e-8)
+        assert b.objective == min(r.objective for r in each if rank(r) == best)
+        assert b.iterations == sum(r.iterations for r in each)
+        winner = [key for key in starts if starts[key][i].objective == b.objective][0]
+        assert b.start == ("guess" if winner[1] == 0 else "perturbed guess 1")
+    iterations = [[starts[key][i].iterations for key in starts] for i in range(3)]
+    assert any(len(set(row)) > 1 for row in iterations)
+    single = solve_tasks(tasks[:1], SMALL, multi_start=SINGLE_START)[0]  # the monotone rule's own program
+    assert single.iterations == starts["monotone", 0][0].iterations
+    assert single.objective == pytest.approx(starts["monotone", 0][0].objective, rel=1e-8)
