@@ -30,7 +30,7 @@ def test_a_continuation_build_is_as_good_as_a_cold_one_in_fewer_iterations(tmp_p
     least as low as solving each cold from the same one start, each warm one in fewer iterations,
     and the Python API's report counts them.  (Not the same optima: here the cold solves of 10
     and 10.5 kg settle 3.3 % and 2.7 % higher than the continuation — measured.  Under the default
-    multi-start the cold solves of those two end 2.9 % and 2.5 % *below* the continuation's, which
+    multi-start the cold solves of those two end 2.9 % and 2.4 % *below* the continuation's, which
     follows the seed's optimum: measured, docs/design.md, "Continuation".)"""
     from jaxlift.build import build_database
     from jaxlift.database import LiftDB
