@@ -29,6 +29,9 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
 
+    from jaxlift.runtime import ensure
+
+    ensure()  # the CLI's process set-up (thread pools, XLA flags) before anything starts JAX
     import jax
 
     from jaxlift.lift import MULTI_START, SINGLE_START, MultiStart, solve_tasks
