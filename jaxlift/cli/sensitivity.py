@@ -76,7 +76,7 @@ def cmd_sensitivity(args) -> int:
     import json
 
     from jaxlift import sensitivity as sens
-    from jaxlift.lift import solve_task
+    from jaxlift.lift import SINGLE_START, solve_task
     from jaxlift.problem import ProblemConfig
 
     task_flags = args.task or any(getattr(args, f) is not None for f in ("mass", "duration", "start", "goal"))
@@ -110,7 +110,10 @@ def cmd_sensitivity(args) -> int:
         if args.solver == "ipopt":
             result = sens.solve_stored(stored)
         else:
-            result = solve_task(stored.task, stored.config, settings=sens.TIGHT, x0=stored.x)
+            # one start: the stored optimum refined, not another one found
+            result = solve_task(
+                stored.task, stored.config, settings=sens.TIGHT, x0=stored.x, multi_start=SINGLE_START
+            )
         source = f"lift {index} of {args.db}, re-solved from its x by {args.solver}"
     else:
         from jaxlift.files import read_structured
@@ -188,7 +191,7 @@ def _sensitivity_predict(args, sens, names) -> int:
     import json
 
     from jaxlift.database import LiftDB
-    from jaxlift.lift import solve_tasks
+    from jaxlift.lift import SINGLE_START, solve_tasks
 
     db = LiftDB(args.db)
     task = task_from_args(args)
@@ -207,8 +210,9 @@ def _sensitivity_predict(args, sens, names) -> int:
     }
     status = 0
     if args.solve:
-        warm = solve_tasks([task], db.config, x0=p.x[None])[0]
-        cold = solve_tasks([task], db.config)[0]
+        # one start each: the prediction's start against the initial guess's
+        warm = solve_tasks([task], db.config, x0=p.x[None], multi_start=SINGLE_START)[0]
+        cold = solve_tasks([task], db.config, multi_start=SINGLE_START)[0]
         for name, r in (("from_prediction", warm), ("cold", cold)):
             out[f"solve_{name}"] = {"status": r.status, "iterations": r.iterations, "objective": r.objective}
         solved, _ = sens.evaluate_quantities(db.config, task, warm.x)
