@@ -84,8 +84,8 @@ def add_restarts_flag(parser) -> None:
         action="store_true",
         help="solve each task once, from the initial guess under the monotone barrier rule, instead "
         "of the default multi-start (that rule and IPOPT's adaptive one, each from the guess and from a "
-        "perturbed guess, the better lift kept; batched solver): a quarter of the work, some objectives "
-        "a few %% higher",
+        "perturbed guess, the better lift kept; batched solver): a fifth to a quarter of the "
+        "iterations, some objectives a few %% higher",
     )
 
 
