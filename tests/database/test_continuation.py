@@ -59,16 +59,17 @@ def test_a_continuation_build_is_as_good_as_a_cold_one_in_fewer_iterations(tmp_p
 
 
 def test_polish_carries_the_lower_optima_to_the_cold_builds_lifts(tmp_path):
-    """The cold build of the same three masses, polished: each lift re-solved from its grid
-    neighbours' solutions — the two that the cold solves left in higher optima come down (to the
+    """The cold build of the same three masses, one start per lift, polished: each lift re-solved
+    from its grid neighbours' solutions — the two that the cold solves left in higher optima come down (to the
     continuation's, within the tolerances), none goes up, and the file is rewritten whole."""
     from jaxlift.build import build_database, polish_database
     from jaxlift.database import LiftDB
     from jaxlift.grid import grid_from_dict
+    from jaxlift.lift import SINGLE_START
 
     grid = grid_from_dict({"problem": {"n_ctrl": 6, "n_time": 5}, "axes": {"box_mass": [9.5, 10.0, 10.5]}})
     out = tmp_path / "cold.h5"
-    build_database(grid, out, batch=3, continuation=False, progress=False)
+    build_database(grid, out, batch=3, continuation=False, progress=False, multi_start=SINGLE_START)
     before = LiftDB(out)
     report = polish_database(grid, out, batch=3, progress=False)
     after = LiftDB(out)
