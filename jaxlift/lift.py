@@ -245,7 +245,7 @@ def warm_start(
     larger μ pushes the iterate off the neighbour's active set."""
     x0 = np.stack([np.asarray(lift.x, np.float64) for lift in lifts])
     problem = _problem(lifts[0].config)
-    duals = alm.cold_duals(problem.n_eq, problem.n_ineq + 2 * problem.n_variables, (len(lifts),))
+    duals = _cold_duals(problem, len(lifts))
     for i, lift in enumerate(lifts):
         if lift.eq_multipliers is not None and np.isfinite(lift.penalty) and lift.penalty > 0:
             duals.lam[i] = lift.eq_multipliers
@@ -265,7 +265,7 @@ def starting_points(
     if len(lifts) != len(tasks):
         raise JaxliftError(f"{len(tasks)} tasks but {len(lifts)} starts")
     problem, _, _, _, x0, _ = _inputs(tasks, config)
-    duals = alm.cold_duals(problem.n_eq, problem.n_ineq + 2 * problem.n_variables, (len(tasks),))
+    duals = _cold_duals(problem, len(tasks))
     warm = [i for i, lift in enumerate(lifts) if lift is not None]
     if warm:
         x_warm, duals_warm = warm_start([lifts[i] for i in warm])
@@ -273,6 +273,11 @@ def starting_points(
         for mine, theirs in zip(duals, duals_warm, strict=True):
             mine[warm] = theirs
     return x0, duals
+
+
+def _cold_duals(problem: LiftProblem, n: int, adaptive: bool = True) -> alm.Duals:
+    """:func:`jaxlift.solvers.alm.cold_duals` of ``n`` instances of ``problem``."""
+    return alm.cold_duals(problem.n_eq, problem.n_ineq + 2 * problem.n_variables, (n,), adaptive=adaptive)
 
 
 _COMPILED: dict = {}
@@ -444,10 +449,9 @@ def solve_tasks(
     lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
     program, one_program = _program_settings(settings, rules)
     run, compile_s = _batched_solve(config, program, problem, x0, batch, lo, hi, devices)
-    sizes = (problem.n_eq, problem.n_ineq + 2 * problem.n_variables)
     # the first start: the monotone rule in the one program of a monotone + quality multi-start
     if duals is None:
-        duals = alm.cold_duals(*sizes, (len(tasks),), adaptive=not one_program)
+        duals = _cold_duals(problem, len(tasks), adaptive=not one_program)
     elif one_program:
         duals = duals._replace(adaptive=np.zeros(len(tasks), bool))
     cold = np.flatnonzero(~warm)
@@ -474,7 +478,7 @@ def solve_tasks(
     t0 = time.perf_counter()
     if one_program and further:  # every start in one batch: the devices share them
         # in the quality rule's program, the monotone rule's starts are those not adaptive
-        adaptive = {r: alm.cold_duals(*sizes, (len(cold),), adaptive=r == "quality") for r, _ in further}
+        adaptive = {r: _cold_duals(problem, len(cold), adaptive=r == "quality") for r, _ in further}
         parts = starts_of(further, adaptive.get)
         every = jax.tree_util.tree_map(np.asarray, run(*joined((x0, batch, lo, hi, duals), *parts)))
         states = rows_of(every, np.arange(len(tasks)))
@@ -482,7 +486,7 @@ def solve_tasks(
         ends = [rows_of(every, j + np.arange(len(cold))) for j in first]
     else:
         states = jax.tree_util.tree_map(np.asarray, run(x0, batch, lo, hi, duals))
-    cold_start = alm.cold_duals(*sizes, (len(tasks),), adaptive=not one_program)
+    cold_start = _cold_duals(problem, len(tasks), adaptive=not one_program)
     for _ in range(restarts):
         again = run(states.x, batch, lo, hi, cold_start)
         states = _lower_of(states, jax.tree_util.tree_map(np.asarray, again))
