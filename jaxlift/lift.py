@@ -391,10 +391,11 @@ def solve_tasks(
         the lower objective); ``iterations``, ``solve_time_s`` and ``compile_time_s`` count every
         solve, ``start`` says which start won.  Which local optimum a solve ends in follows its
         barrier rule and its start (docs/design.md, "Which optimum").  With the monotone rule and
-        ``("quality",)`` every start runs in one compiled program (the quality rule's; its
-        monotone starts not adaptive: ``Duals.adaptive``), all of them in one batch over the
-        devices; other rules compile a program each.  Warm-started tasks (``duals.barrier > 0``)
-        are solved once: they begin in the Newton phase, where the rules agree.
+        ``("quality",)`` or no further rule every start runs in one compiled program (the
+        quality rule's; its monotone starts not adaptive: ``Duals.adaptive``), all of them in one
+        batch over the devices; other rules compile a program each.  Warm-started tasks
+        (``duals.barrier > 0``) are solved once: they begin in the Newton phase, where the rules
+        agree.
     fallback: solve a warm-started task (its ``duals.barrier > 0``) whose solve did not converge
         again from the initial guess, and keep that one if it converged (``start`` says which).
     ipopt_options: keyword arguments of :func:`jaxlift.solvers.ipopt.solve_ipopt` (``tol``,
@@ -586,10 +587,11 @@ def _multi_start(multi_start: MultiStart | None, solver: str, settings: alm.Sett
 
 
 def _program_settings(settings: alm.Settings, rules: tuple[str, ...]) -> tuple[alm.Settings, bool]:
-    """``(settings of the first compiled program, whether it is the only one)``: a monotone +
-    quality multi-start runs in one program, the quality rule's, whose ``Duals.adaptive`` False
-    starts follow the monotone rule throughout (the same iterates up to rounding)."""
-    if settings.barrier_rule == "monotone" and tuple(rules) == ("quality",):
+    """``(settings of the first compiled program, whether it is the only one)``: the monotone rule
+    alone or beside the quality rule runs in one program, the quality rule's, whose
+    ``Duals.adaptive`` False starts follow the monotone rule throughout (the same iterates up to
+    rounding) — so one start and the default multi-start share one compiled program per shape."""
+    if settings.barrier_rule == "monotone" and tuple(rules) in ((), ("quality",)):
         return settings._replace(barrier_rule="quality"), True
     return settings, False
 
