@@ -2,16 +2,18 @@
 
     python experiments/bench_continuation.py --out experiments/results/continuation.json
 
-For each grid (the built-in default grid, 12 lifts, and ``--large``: 17 masses × 13 goal heights
-= 221 lifts, both in the default configuration) it builds the database four ways, one after
-another in this process, the solver compiled beforehand: the batched solver cold (``--cold``),
-in waves from solved neighbours (the default), that database polished (``--polish``), and IPOPT
-cold and warm-started in the same waves (``--solver ipopt``; on the large grid only with
-``--ipopt-large``).  Per build: lifts/s, iterations per lift, objectives against
-the cold build's (min / median / max of the ratio).  Then ``--held-out`` tasks drawn uniformly
-inside the large grid's span are solved cold, from the nearest stored lift, from the prediction,
-and from both (the lower kept: what ``jaxlift solve --warm-start`` does), against the polished
-continuation database: iterations and objective / cold.
+For each grid (the built-in default grid, 12 lifts, and the large one: ``--large-shape`` masses
+6-14 kg × goal heights 0.62-0.78 m, default 17 × 13 = 221 lifts, both in the default
+configuration) it builds the database five ways, one after another in this process, the solver
+compiled beforehand: the batched solver cold under its default multi-start (``--cold``), cold
+from one start per lift (``--cold --single-start``), in waves from solved neighbours (the
+default), that database polished (``--polish``), and IPOPT cold and warm-started in the same
+waves (``--solver ipopt``; on the large grid only with ``--ipopt-large``, nowhere with
+``--no-ipopt``).  Per build: lifts/s, iterations per lift, objectives against each cold build's
+(min / median / max of the ratio).  Then ``--held-out`` tasks drawn uniformly inside the large
+grid's span are solved cold (the default multi-start and one start), from the nearest stored
+lift, from the prediction, and from both (the lower kept: what ``jaxlift solve --warm-start``
+does), against the polished continuation database: iterations and objective / each cold.
 """
 
 from __future__ import annotations
@@ -19,18 +21,23 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-LARGE = {
-    "axes": {
-        "box_mass": np.linspace(6.0, 14.0, 17).tolist(),
-        "box_goal_z": np.linspace(0.62, 0.78, 13).tolist(),
+
+def large_grid(masses: int, heights: int) -> dict:
+    """The large grid's definition: ``masses`` box masses 6-14 kg × ``heights`` goal heights
+    0.62-0.78 m (the default task otherwise)."""
+    return {
+        "axes": {
+            "box_mass": np.linspace(6.0, 14.0, masses).tolist(),
+            "box_goal_z": np.linspace(0.62, 0.78, heights).tolist(),
+        }
     }
-}
 
 
 def objectives(db) -> np.ndarray:
@@ -89,6 +96,8 @@ def main() -> None:
     parser.add_argument("--held-out", type=int, default=16)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--no-large", action="store_true", help="the default grid only")
+    parser.add_argument("--large-shape", type=int, nargs=2, default=(17, 13), metavar=("MASSES", "HEIGHTS"))
+    parser.add_argument("--no-ipopt", action="store_true", help="no IPOPT builds")
     parser.add_argument(
         "--ipopt-large",
         action="store_true",
@@ -101,13 +110,13 @@ def main() -> None:
     from jaxlift.build import polish_database
     from jaxlift.database import LiftDB
     from jaxlift.grid import grid_from_dict, load_grid
-    from jaxlift.lift import compile_tasks, solve_tasks
+    from jaxlift.lift import SINGLE_START, compile_tasks, solve_tasks
     from jaxlift.prediction import solve_from_database
     from jaxlift.runtime import ensure
 
     ensure()
     record = {
-        "command": "python experiments/bench_continuation.py",
+        "command": "python experiments/bench_continuation.py " + " ".join(sys.argv[1:]),
         "date": time.strftime("%Y-%m-%d"),
         "machine": f"{platform.machine()}, {jax.local_device_count()} CPU devices",
         "batch": args.batch,
@@ -115,12 +124,15 @@ def main() -> None:
     }
     grids = {"default": load_grid()}
     if not args.no_large:
-        grids["large"] = grid_from_dict(LARGE, "large grid")
+        grids["large"] = grid_from_dict(large_grid(*args.large_shape), "large grid")
     compile_tasks(grids["default"].tasks()[: args.batch], grids["default"].config)
     work = Path(tempfile.mkdtemp(prefix="bench_continuation_"))
     for name, grid in grids.items():
         row = {"n_lifts": len(grid)}
         row["alm_cold"] = build(grid, work / f"{name}_cold.h5", batch=args.batch, continuation=False)
+        row["alm_cold_single"] = build(
+            grid, work / f"{name}_cold1.h5", batch=args.batch, continuation=False, multi_start=SINGLE_START
+        )
         row["alm_continuation"] = build(grid, work / f"{name}_cont.h5", batch=args.batch)
         t0 = time.perf_counter()
         polished = polish_database(grid, work / f"{name}_cont.h5", batch=args.batch, progress=False)
@@ -133,17 +145,22 @@ def main() -> None:
             "polish_iterations": polished.iterations,
             "objectives": objectives(db).tolist(),
         }
-        if name == "default" or args.ipopt_large:
+        if (name == "default" or args.ipopt_large) and not args.no_ipopt:
             row["ipopt_continuation"] = build(
                 grid, work / f"{name}_ipopt_cont.h5", batch=args.batch, solver="ipopt"
             )
             row["ipopt_cold"] = build(
                 grid, work / f"{name}_ipopt_cold.h5", batch=args.batch, solver="ipopt", continuation=False
             )
-        cold = row["alm_cold"]["objectives"]
-        for key in ("alm_continuation", "alm_continuation_polished", "ipopt_continuation", "ipopt_cold"):
+        cold, single = row["alm_cold"]["objectives"], row["alm_cold_single"]["objectives"]
+        for key in ("alm_cold_single", "alm_continuation", "alm_continuation_polished", "ipopt_continuation",
+                    "ipopt_cold"):
             if key in row:
                 row[key]["objective_over_alm_cold"] = ratios(row[key]["objectives"], cold)
+                row[key]["objective_over_alm_cold_single"] = ratios(row[key]["objectives"], single)
+        row["speedup_cold_single_over_cold"] = (
+            row["alm_cold_single"]["lifts_per_s"] / row["alm_cold"]["lifts_per_s"]
+        )
         row["speedup_continuation_over_cold"] = (
             row["alm_continuation"]["lifts_per_s"] / row["alm_cold"]["lifts_per_s"]
         )
@@ -173,6 +190,9 @@ def main() -> None:
     t0 = time.perf_counter()
     cold = solve_tasks(tasks, grid.config)
     runs = {"cold": (cold, time.perf_counter() - t0)}
+    t0 = time.perf_counter()
+    single = solve_tasks(tasks, grid.config, multi_start=SINGLE_START)
+    runs["cold_single"] = (single, time.perf_counter() - t0)
     for label, starts in (
         ("nearest", ("nearest",)),
         ("prediction", ("prediction",)),
@@ -189,6 +209,9 @@ def main() -> None:
             "iterations_median": float(np.median(its)),
             "iterations": its.tolist(),
             "objective_over_cold": ratios([r.objective for r in results], [r.objective for r in cold]),
+            "objective_over_cold_single": ratios(
+                [r.objective for r in results], [r.objective for r in single]
+            ),
             "starts_kept": [r.start for r in results],
         }
         shown = {k: v for k, v in held[label].items() if k not in ("iterations", "starts_kept")}
