@@ -12,8 +12,9 @@ waves (``--solver ipopt``; on the large grid only with ``--ipopt-large``, nowher
 ``--no-ipopt``).  Per build: lifts/s, iterations per lift, objectives against each cold build's
 (min / median / max of the ratio).  Then ``--held-out`` tasks drawn uniformly inside the large
 grid's span are solved cold (the default multi-start and one start), from the nearest stored
-lift, from the prediction, and from both (the lower kept: what ``jaxlift solve --warm-start``
-does), against the polished continuation database: iterations and objective / each cold.
+lift, from the prediction, from both (the lower kept: what ``jaxlift solve --warm-start``
+does) and from the prediction and the 4 nearest lifts, against the polished continuation
+database: iterations and objective / each cold.
 """
 
 from __future__ import annotations
@@ -193,13 +194,15 @@ def main() -> None:
     t0 = time.perf_counter()
     single = solve_tasks(tasks, grid.config, multi_start=SINGLE_START)
     runs["cold_single"] = (single, time.perf_counter() - t0)
-    for label, starts in (
-        ("nearest", ("nearest",)),
-        ("prediction", ("prediction",)),
-        ("both", ("prediction", "nearest")),
+    for label, starts, nearest in (
+        ("nearest", ("nearest",), 1),
+        ("prediction", ("prediction",), 1),
+        ("both", ("prediction", "nearest"), 1),
+        ("prediction_and_4_nearest", ("prediction", "nearest"), 4),
     ):
         t0 = time.perf_counter()
-        runs[label] = (solve_from_database(db, tasks, starts=starts), time.perf_counter() - t0)
+        found = solve_from_database(db, tasks, starts=starts, nearest=nearest)
+        runs[label] = (found, time.perf_counter() - t0)
     held = {}
     for label, (results, seconds) in runs.items():
         its = np.array([r.iterations for r in results])

@@ -169,14 +169,14 @@ def _evaluate(predictions: list[PredictedLift]) -> None:
 STARTS = ("prediction", "nearest")
 
 
-def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, **solve_options):
+def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, nearest: int = 1, **solve_options):
     """Solve ``tasks`` (one or a list) in ``db``'s configuration, each warm-started from its
-    :func:`predict`\\ ion and/or its nearest converged stored lift (``starts``), all the starts of
-    all tasks in one batched call; a warm start that does not converge is solved again from the
-    initial guess.  Per task the lift kept is the :func:`jaxlift.lift.better` one (certified over
-    uncertified over failed, then the lower objective; the first of equals); its ``start`` names
-    where it came from (``"prediction"``, ``"nearest"``, or ``"guess after warm"``) and its
-    ``iterations`` count every start's.  solve_options:
+    :func:`predict`\\ ion and/or its ``nearest`` nearest converged stored lifts (``starts``), all
+    the starts of all tasks in one batched call; a warm start that does not converge is solved
+    again from the initial guess.  Per task the lift kept is the :func:`jaxlift.lift.better` one
+    (certified over uncertified over failed, then the lower objective; the first of equals); its
+    ``start`` names where it came from (``"prediction"``, ``"nearest"``, ``"nearest 2"``, ... or
+    ``"guess after warm"``) and its ``iterations`` count every start's.  solve_options:
     :func:`jaxlift.lift.solve_tasks`'s (``solver``, ``settings``, ``devices``)."""
     from jaxlift.lift import better, solve_tasks, starting_points
 
@@ -185,13 +185,17 @@ def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, **solve_
     unknown = set(starts) - set(STARTS)
     if not starts or unknown:
         raise JaxliftError(f"starts must be some of {STARTS}, got {tuple(starts)}")
-    begin = {}
-    if "prediction" in starts:
-        begin["prediction"] = predict(db, tasks)
-    if "nearest" in starts:
-        nearest = db.nearest(tasks, k=1)[0][:, 0]
-        begin["nearest"] = [db.lift(int(i)) for i in nearest]
-    names = [name for name in starts]
+    if isinstance(nearest, bool) or int(nearest) != nearest or nearest < 1:
+        raise JaxliftError(f"nearest must be a positive integer, got {nearest!r}")
+    begin = {}  # start name -> each task's starting lift
+    for start in dict.fromkeys(starts):
+        if start == "prediction":
+            begin["prediction"] = predict(db, tasks)
+        else:
+            rows = db.nearest(tasks, k=int(nearest))[0]
+            for j in range(rows.shape[1]):
+                begin["nearest" if j == 0 else f"nearest {j + 1}"] = [db.lift(int(i)) for i in rows[:, j]]
+    names = list(begin)
     all_tasks = [task for _ in names for task in tasks]
     x0, duals = starting_points(all_tasks, db.config, [lift for name in names for lift in begin[name]])
     if solve_options.get("solver", "alm") != "alm":

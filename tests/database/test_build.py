@@ -315,6 +315,31 @@ def test_solve_warm_started_from_the_database(built):
     assert summary["objective"] <= cold.objective * 1.01
 
 
+def test_a_warm_start_from_several_neighbours_keeps_the_best_of_them(built):
+    """``solve_from_database(..., nearest=3)``: a task started from each of its three nearest
+    stored lifts in one batch, the best kept — the same lift as solving from each apart and
+    taking the lowest, its iterations all three's, its ``start`` the winner's name."""
+    from jaxlift.errors import JaxliftError
+    from jaxlift.lift import rank, solve_tasks, starting_points
+    from jaxlift.prediction import solve_from_database
+
+    _, out, _, _ = built
+    db = LiftDB(out)
+    task = db.task(0).replace(box_mass=db.task(0).box_mass + 0.7)
+    kept = solve_from_database(db, task, starts=("nearest",), nearest=3)
+    rows = db.nearest(task, k=3)[0]
+    assert len(set(rows.tolist())) == 3
+    x0, duals = starting_points([task] * 3, db.config, [db.lift(int(r)) for r in rows])
+    apart = solve_tasks([task] * 3, db.config, x0=x0, duals=duals)
+    assert all(r.solver_converged for r in apart)
+    best = max(range(3), key=lambda i: (rank(apart[i]), -apart[i].objective))
+    assert kept.objective == pytest.approx(apart[best].objective, rel=1e-12)
+    assert kept.start == ("nearest", "nearest 2", "nearest 3")[best]
+    assert kept.iterations == sum(r.iterations for r in apart)
+    with pytest.raises(JaxliftError, match="nearest must be a positive integer, got 0"):
+        solve_from_database(db, task, nearest=0)
+
+
 def test_a_chunk_of_the_wrong_size_is_a_jaxlift_error():
     from jaxlift.build import solve_chunk
     from jaxlift.errors import JaxliftError
