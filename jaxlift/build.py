@@ -357,7 +357,7 @@ def run_build(
                         )
                     n_solved += len(results)
                     n_converged += sum(r.converged for r in results)
-                    n_warm += sum(r.start != "guess" for r in results)
+                    n_warm += sum(r.warm_started for r in results)
                     n_fallback += sum(r.start == "guess after warm" for r in results)
                     iterations += sum(int(r.iterations) for r in results)
                     bar.update(len(results))

@@ -109,6 +109,12 @@ class LiftResult:
         """The solver met its tolerances (certified or not: ``"converged"`` or ``"uncertified"``)."""
         return self.status in ("converged", UNCERTIFIED)
 
+    @property
+    def warm_started(self) -> bool:
+        """The solve started warm (``start`` ``"warm"``, or ``"guess after warm"`` when that start
+        failed); a cold start of the multi-start, perturbed or not, did not."""
+        return self.start in ("warm", "guess after warm")
+
     def peak_torques(self, human_names, robot_names) -> dict[str, float]:
         """Peak |τ| (N·m) of the human's physical joints and the robot's arm joints by name."""
         peaks = {}

@@ -119,6 +119,20 @@ def test_per_instance_functions_compile_once_for_any_batch_size():
     assert np.array_equal(three["y"], five["y"][:3])
 
 
+def test_a_lift_knows_whether_it_started_warm():
+    """What a continuation build counts as warm (``BuildReport.n_warm``): a warm start, failed
+    over to the guess or not — not the multi-start's perturbed cold starts."""
+    from types import SimpleNamespace
+
+    from jaxlift.lift import LiftResult
+
+    def warm(start):
+        return LiftResult.warm_started.fget(SimpleNamespace(start=start))
+
+    assert warm("warm") and warm("guess after warm")
+    assert not any(warm(s) for s in ("guess", "given", "perturbed guess 1", "perturbed given 2"))
+
+
 def test_restarts_keep_the_better_result(solved):
     tasks, results = solved
     again = solve_tasks(tasks, SMALL, restarts=1)  # its first round is the fixture's solve
