@@ -61,7 +61,8 @@ class BuildReport:
     n_warm: int = 0
     """Lifts solved now that started from a solved neighbour (a continuation build)."""
     n_fallback: int = 0
-    """Of those, lifts whose warm start did not converge and were solved again from the guess."""
+    """Of those, lifts whose warm start kept less than its parent (:func:`solve_chunk`) and that
+    a cold solve did better."""
     iterations: int = 0
     """Solver iterations of the lifts solved now, in all (a fallback's warm attempt included)."""
 
@@ -217,14 +218,17 @@ def solve_chunk(
 
     The batched solver's program does not depend on the chunk's size (it compiles once per
     process and device).  starts: per task, the solved lift to warm-start it from, or None for
-    the initial guess (default: every task from the guess); a warm start that does not converge
-    is solved again from the guess (``LiftResult.start``).  IPOPT starts from the lift's x.
+    the initial guess (default: every task from the guess); a warm start that keeps less than
+    its start promised (a lower :func:`~jaxlift.lift.rank`: not converged, or not certified where
+    its start was) is solved again cold under ``multi_start`` and the better lift kept
+    (:func:`~jaxlift.lift.better_of`; ``LiftResult.start`` ``"... after warm"`` where the cold
+    one won, its iterations both solves').  IPOPT starts from the lift's x.
     multi_start: the cold solves' starts (:class:`jaxlift.lift.MultiStart`; default
     :data:`jaxlift.lift.MULTI_START`; :data:`~jaxlift.lift.SINGLE_START` one start).
     Returns ``len(tasks)`` :class:`~jaxlift.lift.LiftResult`.  This is what a Dask worker runs for
     each chunk (:mod:`jaxlift.cluster`), and what the in-process build runs.
     """
-    from jaxlift.lift import solve_tasks, starting_points
+    from jaxlift.lift import better_of, rank, solve_tasks, starting_points
 
     tasks = list(tasks)
     if not 1 <= len(tasks) <= batch:
@@ -233,20 +237,19 @@ def solve_chunk(
         return solve_tasks(
             tasks, config, solver=solver, settings=settings, devices=devices, multi_start=multi_start
         )
+    options = {"solver": solver, "settings": settings, "devices": devices, "multi_start": multi_start}
     x0, duals = starting_points(tasks, config, list(starts))
-    if solver != "alm":
-        duals = None
-    return solve_tasks(
-        tasks,
-        config,
-        solver=solver,
-        settings=settings,
-        devices=devices,
-        x0=x0,
-        duals=duals,
-        fallback=True,
-        multi_start=multi_start,
-    )
+    results = solve_tasks(tasks, config, x0=x0, duals=None if solver != "alm" else duals, **options)
+    for start, result in zip(starts, results, strict=True):
+        if start is not None and result.start == "given":  # IPOPT: started from the lift's x alone
+            result.start = "warm"
+    worse = [i for i, start in enumerate(starts) if start is not None and rank(results[i]) < rank(start)]
+    if worse:
+        again = solve_tasks([tasks[i] for i in worse], config, **options)
+        for i, cold in zip(worse, again, strict=True):
+            cold.start = f"{cold.start} after warm"
+            results[i] = better_of(results[i], cold)
+    return results
 
 
 def in_process_solver(
@@ -358,7 +361,7 @@ def run_build(
                     n_solved += len(results)
                     n_converged += sum(r.converged for r in results)
                     n_warm += sum(r.warm_started for r in results)
-                    n_fallback += sum(r.start == "guess after warm" for r in results)
+                    n_fallback += sum(r.start.endswith(" after warm") for r in results)
                     iterations += sum(int(r.iterations) for r in results)
                     bar.update(len(results))
                     bar.set_postfix_str(f"converged {n_converged}/{n_before + n_solved}")

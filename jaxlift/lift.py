@@ -60,7 +60,8 @@ class LiftResult:
     :func:`warm_start`) or ``"guess after warm"`` (the warm start did not converge and the lift
     was solved again from the guess: ``solve_tasks(fallback=True)``), or ``"perturbed guess
     k"`` / ``"perturbed given k"`` (the multi-start's k-th perturbed start: :func:`perturbed_guess`);
-    not stored in databases.
+    a build's cold re-solve of a warm start that kept less than its parent (:func:`jaxlift.build.solve_chunk`)
+    adds ``" after warm"`` to its winning start's name; not stored in databases.
     """
 
     task: LiftTask
@@ -111,9 +112,9 @@ class LiftResult:
 
     @property
     def warm_started(self) -> bool:
-        """The solve started warm (``start`` ``"warm"``, or ``"guess after warm"`` when that start
-        failed); a cold start of the multi-start, perturbed or not, did not."""
-        return self.start in ("warm", "guess after warm")
+        """The solve started warm (``start`` ``"warm"``, or ``"... after warm"`` when that start
+        was solved again cold); a cold start of the multi-start, perturbed or not, did not."""
+        return self.start == "warm" or self.start.endswith(" after warm")
 
     def peak_torques(self, human_names, robot_names) -> dict[str, float]:
         """Peak |τ| (N·m) of the human's physical joints and the robot's arm joints by name."""
@@ -561,7 +562,7 @@ def solve_tasks(
         for row, new in zip(cold, lifts_of(again, cold, seconds, compile_s), strict=True):
             if k:
                 new.start = f"perturbed {new.start} {k}"
-            results[row] = _better_of(results[row], new)
+            results[row] = better_of(results[row], new)
     return results
 
 
@@ -616,7 +617,7 @@ def better(candidate: LiftResult, held: LiftResult) -> bool:
     return higher or (rank(candidate) == rank(held) > 0 and candidate.objective < held.objective)
 
 
-def _better_of(held: LiftResult, new: LiftResult) -> LiftResult:
+def better_of(held: LiftResult, new: LiftResult) -> LiftResult:
     """The :func:`better` of two solves of one task, with both solves' iterations and times."""
     kept = new if better(new, held) else held
     kept.iterations = held.iterations + new.iterations

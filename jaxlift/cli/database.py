@@ -180,7 +180,7 @@ def cmd_build_db(args) -> int:
     if report.n_solved:
         print(
             f"  {report.iterations} solver iterations; {report.n_warm} lift(s) from a solved neighbour"
-            + (f", {report.n_fallback} of them solved again from the guess" if report.n_fallback else "")
+            + (f", {report.n_fallback} of them bettered by a cold solve" if report.n_fallback else "")
         )
     if args.polish and report.n_lifts:
         import numpy as np

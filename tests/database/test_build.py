@@ -340,6 +340,42 @@ def test_a_warm_start_from_several_neighbours_keeps_the_best_of_them(built):
         solve_from_database(db, task, nearest=0)
 
 
+def test_a_warm_start_that_keeps_less_than_its_parent_is_solved_cold_too(monkeypatch):
+    """solve_chunk: a warm-started lift of a lower rank than its parent's stored lift (here one
+    uncertified from a certified parent, one failed from an uncertified one) is solved again
+    cold, under the chunk's multi-start, and the better of the two kept with both solves'
+    iterations; warm lifts that kept their parent's rank are not re-solved."""
+    from types import SimpleNamespace
+
+    import jaxlift.lift as lift
+    from jaxlift.build import solve_chunk
+
+    def lift_of(rank, objective, start):
+        return SimpleNamespace(
+            converged=rank == 2, solver_converged=rank >= 1, objective=objective, iterations=10,
+            solve_time_s=1.0, compile_time_s=0.0, start=start,
+        )
+
+    calls = []
+
+    def solve_tasks(tasks, config, *, x0=None, duals=None, multi_start=None, **options):
+        calls.append((list(tasks), x0 is not None, multi_start))
+        if x0 is not None:  # the warm solve of the chunk: ranks 2, 1, 0, 1
+            return [lift_of(rank, 1.0, "warm") for rank in (2, 1, 0, 1)]
+        return [lift_of(2, 1.5, "perturbed guess 1") for _ in tasks]
+
+    monkeypatch.setattr(lift, "solve_tasks", solve_tasks)
+    monkeypatch.setattr(lift, "starting_points", lambda tasks, *_: (np.zeros((len(tasks), 1)), None))
+    parents = [lift_of(rank, 1.0, "warm") for rank in (2, 2, 1, 1)]
+    out = solve_chunk(["a", "b", "c", "d"], None, batch=4, starts=parents, multi_start="the build's")
+    assert calls == [(["a", "b", "c", "d"], True, "the build's"), (["b", "c"], False, "the build's")]
+    cold = "perturbed guess 1 after warm"
+    assert [r.start for r in out] == ["warm", cold, cold, "warm"]
+    assert [r.iterations for r in out] == [10, 20, 20, 10]
+    assert [r.objective for r in out] == [1.0, 1.5, 1.5, 1.0]
+    assert all(lift.LiftResult.warm_started.fget(r) for r in out)  # what the build counts as n_warm
+
+
 def test_a_chunk_of_the_wrong_size_is_a_jaxlift_error():
     from jaxlift.build import solve_chunk
     from jaxlift.errors import JaxliftError

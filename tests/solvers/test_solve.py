@@ -129,7 +129,7 @@ def test_a_lift_knows_whether_it_started_warm():
     def warm(start):
         return LiftResult.warm_started.fget(SimpleNamespace(start=start))
 
-    assert warm("warm") and warm("guess after warm")
+    assert warm("warm") and warm("guess after warm") and warm("perturbed guess 1 after warm")
     assert not any(warm(s) for s in ("guess", "given", "perturbed guess 1", "perturbed given 2"))
 
 
