@@ -64,7 +64,7 @@ class BuildReport:
     """Of those, lifts whose warm start kept less than its parent (:func:`solve_chunk`) and that
     a cold solve did better."""
     iterations: int = 0
-    """Solver iterations of the lifts solved now, in all (a fallback's warm attempt included)."""
+    """Solver iterations of the lifts solved now, in all (a warm attempt solved again cold included)."""
 
     @property
     def lifts_per_second(self) -> float:
@@ -221,14 +221,14 @@ def solve_chunk(
     the initial guess (default: every task from the guess); a warm start that keeps less than
     its start promised (a lower :func:`~jaxlift.lift.rank`: not converged, or not certified where
     its start was) is solved again cold under ``multi_start`` and the better lift kept
-    (:func:`~jaxlift.lift.better_of`; ``LiftResult.start`` ``"... after warm"`` where the cold
-    one won, its iterations both solves').  IPOPT starts from the lift's x.
+    (:func:`~jaxlift.lift.solve_again_cold`; ``LiftResult.start`` ``"... after warm"`` where the
+    cold one won, its iterations both solves').  IPOPT starts from the lift's x.
     multi_start: the cold solves' starts (:class:`jaxlift.lift.MultiStart`; default
     :data:`jaxlift.lift.MULTI_START`; :data:`~jaxlift.lift.SINGLE_START` one start).
     Returns ``len(tasks)`` :class:`~jaxlift.lift.LiftResult`.  This is what a Dask worker runs for
     each chunk (:mod:`jaxlift.cluster`), and what the in-process build runs.
     """
-    from jaxlift.lift import better_of, rank, solve_tasks, starting_points
+    from jaxlift.lift import rank, solve_again_cold, solve_tasks, starting_points
 
     tasks = list(tasks)
     if not 1 <= len(tasks) <= batch:
@@ -243,13 +243,8 @@ def solve_chunk(
     for start, result in zip(starts, results, strict=True):
         if start is not None and result.start == "given":  # IPOPT: started from the lift's x alone
             result.start = "warm"
-    worse = [i for i, start in enumerate(starts) if start is not None and rank(results[i]) < rank(start)]
-    if worse:
-        again = solve_tasks([tasks[i] for i in worse], config, **options)
-        for i, cold in zip(worse, again, strict=True):
-            cold.start = f"{cold.start} after warm"
-            results[i] = better_of(results[i], cold)
-    return results
+    promised = [None if start is None else rank(start) for start in starts]
+    return solve_again_cold(tasks, config, results, promised, **options)
 
 
 def in_process_solver(

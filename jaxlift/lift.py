@@ -57,11 +57,11 @@ class LiftResult:
     None for a lift read from a file written before certificates).
     start: where the solve started — ``"guess"`` (:meth:`LiftProblem.initial_guess`), ``"given"``
     (a given x0, cold duals), ``"warm"`` (x0 and duals of a solved neighbour or a prediction:
-    :func:`warm_start`) or ``"guess after warm"`` (the warm start did not converge and the lift
-    was solved again from the guess: ``solve_tasks(fallback=True)``), or ``"perturbed guess
-    k"`` / ``"perturbed given k"`` (the multi-start's k-th perturbed start: :func:`perturbed_guess`);
-    a build's cold re-solve of a warm start that kept less than its parent (:func:`jaxlift.build.solve_chunk`)
-    adds ``" after warm"`` to its winning start's name; not stored in databases.
+    :func:`warm_start`), or ``"perturbed guess k"`` / ``"perturbed given k"`` (the
+    multi-start's k-th perturbed start: :func:`perturbed_guess`); a lift of a warm start that
+    kept less than its start promised and was solved again cold (:func:`solve_again_cold`) has
+    its winning cold start's name and ``" after warm"`` (``"guess after warm"``, ...); not stored
+    in databases.
     """
 
     task: LiftTask
@@ -375,7 +375,6 @@ def solve_tasks(
     duals: alm.Duals | None = None,
     restarts: int = 0,
     multi_start: MultiStart | None = None,
-    fallback: bool = False,
     devices=None,
     ipopt_options: dict | None = None,
 ) -> list[LiftResult]:
@@ -403,8 +402,6 @@ def solve_tasks(
         batch over the devices; other rules compile a program each.  Warm-started tasks
         (``duals.barrier > 0``) are solved once: they begin in the Newton phase, where the rules
         agree.
-    fallback: solve a warm-started task (its ``duals.barrier > 0``) whose solve did not converge
-        again from the initial guess, and keep that one if it converged (``start`` says which).
     ipopt_options: keyword arguments of :func:`jaxlift.solvers.ipopt.solve_ipopt` (``tol``,
     ``constr_viol_tol``, ``options``, ...) for ``solver="ipopt"``.
     The compile time is reported on the first result of a fresh shape (0 when cached).
@@ -499,19 +496,6 @@ def solve_tasks(
         again = run(states.x, batch, lo, hi, cold_start)
         states = _lower_of(states, jax.tree_util.tree_map(np.asarray, again))
     start = np.where(warm, "warm", "guess" if given is None else "given").astype(object)
-    failed = np.flatnonzero(warm & (states.status != Status.CONVERGED)) if fallback else []
-    if len(failed):
-        rows = rows_of((batch, lo, hi), failed)
-        guess = np.asarray(_jitted(config)[1](rows[0]))
-        again = run(guess, *rows, rows_of(cold_start, failed))
-        again = jax.tree_util.tree_map(np.asarray, again)
-        better = again.status == Status.CONVERGED
-        keep = failed[better]
-        again = jax.tree_util.tree_map(lambda a: a[better], again)
-        iterations = again.iterations + states.iterations[keep]  # the warm attempt counts
-        again = again._replace(iterations=iterations, state=again.state._replace(iterations=iterations))
-        states = jax.tree_util.tree_map(lambda old, new: _with_rows(old, keep, new), states, again)
-        start[keep] = "guess after warm"
     solve_s = time.perf_counter() - t0
 
     def lifts_of(states, rows, solve_s, compile_s):
@@ -563,6 +547,25 @@ def solve_tasks(
             if k:
                 new.start = f"perturbed {new.start} {k}"
             results[row] = better_of(results[row], new)
+    return results
+
+
+def solve_again_cold(
+    tasks: list[LiftTask], config: ProblemConfig, results: list[LiftResult], promised: list, **options
+) -> list[LiftResult]:
+    """``results`` (lifts of ``tasks``, warm-started) with each that ranks below what its start
+    promised (``promised``: a :func:`rank` per task, None where nothing was promised) solved
+    again cold by :func:`solve_tasks` (``options``: its keyword arguments, the multi-start
+    included) and the :func:`better_of` the two kept; a cold lift that won is named
+    ``"<its start> after warm"``.  What a build does with a warm start that kept less than its
+    parent (:func:`jaxlift.build.solve_chunk`), and ``solve --warm-start`` with one that kept less
+    than the stored lifts it started from (:func:`jaxlift.prediction.solve_from_database`)."""
+    results = list(results)
+    worse = [i for i, p in enumerate(promised) if p is not None and rank(results[i]) < p]
+    if worse:
+        for i, cold in zip(worse, solve_tasks([tasks[i] for i in worse], config, **options), strict=True):
+            cold.start = f"{cold.start} after warm"
+            results[i] = better_of(results[i], cold)
     return results
 
 
@@ -637,13 +640,6 @@ def _lower_of(states, again):
         lambda old, new: np.where(keep.reshape(-1, *[1] * (old.ndim - 1)), new, old), states, again
     )
     return states._replace(iterations=iterations, state=states.state._replace(iterations=iterations))
-
-
-def _with_rows(old: np.ndarray, rows: np.ndarray, new: np.ndarray) -> np.ndarray:
-    """A copy of ``old`` with its ``rows`` (leading axis) replaced by ``new``."""
-    out = np.array(old, copy=True)
-    out[rows] = new
-    return out
 
 
 def solve_task(task: LiftTask, config: ProblemConfig = ProblemConfig(), **kwargs) -> LiftResult:

@@ -172,13 +172,15 @@ STARTS = ("prediction", "nearest")
 def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, nearest: int = 1, **solve_options):
     """Solve ``tasks`` (one or a list) in ``db``'s configuration, each warm-started from its
     :func:`predict`\\ ion and/or its ``nearest`` nearest converged stored lifts (``starts``), all
-    the starts of all tasks in one batched call; a warm start that does not converge is solved
-    again from the initial guess.  Per task the lift kept is the :func:`jaxlift.lift.better` one
-    (certified over uncertified over failed, then the lower objective; the first of equals); its
-    ``start`` names where it came from (``"prediction"``, ``"nearest"``, ``"nearest 2"``, ... or
-    ``"guess after warm"``) and its ``iterations`` count every start's.  solve_options:
+    the starts of all tasks in one batched call.  Per task the lift kept is the
+    :func:`jaxlift.lift.better` one (certified over uncertified over failed, then the lower
+    objective; the first of equals); where it ranks below the nearest stored lift (not converged,
+    or uncertified from certified lifts) the task is solved again cold, under the multi-start, and
+    the better kept (:func:`jaxlift.lift.solve_again_cold`).  Its ``start`` names where it came
+    from (``"prediction"``, ``"nearest"``, ``"nearest 2"``, ... or ``"guess after warm"``,
+    ``"perturbed guess 1 after warm"``) and its ``iterations`` count every solve's.  solve_options:
     :func:`jaxlift.lift.solve_tasks`'s (``solver``, ``settings``, ``devices``)."""
-    from jaxlift.lift import better, solve_tasks, starting_points
+    from jaxlift.lift import better, rank, solve_again_cold, solve_tasks, starting_points
 
     single = isinstance(tasks, LiftTask)
     tasks = [tasks] if single else list(tasks)
@@ -200,7 +202,7 @@ def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, nearest:
     x0, duals = starting_points(all_tasks, db.config, [lift for name in names for lift in begin[name]])
     if solve_options.get("solver", "alm") != "alm":
         duals = None
-    results = solve_tasks(all_tasks, db.config, x0=x0, duals=duals, fallback=True, **solve_options)
+    results = solve_tasks(all_tasks, db.config, x0=x0, duals=duals, **solve_options)
     out = []
     for i in range(len(tasks)):
         tried = [results[k * len(tasks) + i] for k in range(len(names))]
@@ -212,4 +214,7 @@ def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, nearest:
             best = result if better(result, best) else best
         best.iterations = sum(int(r.iterations) for r in tried)
         out.append(best)
+    # every start came from converged stored lifts: a lift of a lower rank than the nearest one's
+    promised = [rank(db.lift(int(i))) for i in db.nearest(tasks, k=1)[0][:, 0]]
+    out = solve_again_cold(tasks, db.config, out, promised, **solve_options)
     return out[0] if single else out
