@@ -20,6 +20,7 @@ import statistics
 import time
 from datetime import date
 from pathlib import Path
+from types import SimpleNamespace
 
 
 def main() -> None:
@@ -33,26 +34,37 @@ def main() -> None:
 
     ensure()  # the CLI's process set-up (thread pools, XLA flags) before anything starts JAX
     import jax
+    import numpy as np
 
-    from jaxlift.lift import MULTI_START, SINGLE_START, MultiStart, solve_tasks
+    from jaxlift.lift import (
+        MULTI_START,
+        SINGLE_START,
+        MultiStart,
+        _batched_solve,
+        _cold_duals,
+        _inputs,
+        solve_tasks,
+    )
     from jaxlift.problem import LiftProblem, ProblemConfig
-    from jaxlift.solvers.alm import Settings, cold_duals
+    from jaxlift.solvers.alm import Settings
     from jaxlift.task import paper_variants
 
     config = ProblemConfig()
     problem = LiftProblem(config)
     tasks = paper_variants()
-    quality = Settings(barrier_rule="quality")
-
-    def fixed(n):
-        return cold_duals(problem.n_eq, problem.n_ineq + 2 * problem.n_variables, (n,), adaptive=False)
+    def monotone_program(ts):
+        """One start in the monotone rule's own program (solve_tasks runs it in the quality one)."""
+        _, _, _, batch, x0, bounds = _inputs(ts, config)
+        lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
+        run, _ = _batched_solve(config, Settings(), problem, x0, batch, lo, hi, None)
+        states = run(x0, batch, lo, hi, _cold_duals(problem, len(ts)))
+        pairs = zip(np.asarray(states.iterations), np.asarray(states.objective), strict=True)
+        return [SimpleNamespace(iterations=i, objective=o) for i, o in pairs]
 
     cases = {
-        "single start, the monotone rule's program": lambda ts: solve_tasks(
-            ts, config, multi_start=SINGLE_START
-        ),
-        "single start, the quality rule's program (not adaptive)": lambda ts: solve_tasks(
-            ts, config, settings=quality, duals=fixed(len(ts)), multi_start=SINGLE_START
+        "single start, the monotone rule's program": monotone_program,
+        "single start, the quality rule's program (not adaptive: solve_tasks' one start)": (
+            lambda ts: solve_tasks(ts, config, multi_start=SINGLE_START)
         ),
         "two starts (monotone + quality), one program": lambda ts: solve_tasks(
             ts, config, multi_start=MultiStart(("quality",), 0)
