@@ -152,7 +152,12 @@ def cmd_solve(args) -> int:
                 f"warm starts: the nearest lift {warm[0]} of {args.warm_start} (distance {warm[1]:.3g}; "
                 f"stored after {warm[2].iterations} iterations) and a prediction from "
                 f"lifts {warm[3].neighbours.tolist()} (misfit {warm[3].misfit:.2g}"
-                f"{'' if warm[3].inside else ', outside their span'}); kept the one from the {result.start}"
+                f"{'' if warm[3].inside else ', outside their span'}); "
+                + (
+                    f"both ended worse off than the stored lift, so it was solved again cold ({result.start})"
+                    if result.start.endswith(" after warm")
+                    else f"kept the one from the {result.start}"
+                )
             )
         source = f"from {args.config}" if args.config else "the database's" if warm else "the default"
         print(f"configuration ({source}): {describe_config(config)}")
