@@ -189,14 +189,16 @@ def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, nearest:
         raise JaxliftError(f"starts must be some of {STARTS}, got {tuple(starts)}")
     if isinstance(nearest, bool) or int(nearest) != nearest or nearest < 1:
         raise JaxliftError(f"nearest must be a positive integer, got {nearest!r}")
+    rows = db.nearest(tasks, k=int(nearest) if "nearest" in starts else 1)[0]
+    stored = [db.lift(int(i)) for i in rows[:, 0]]  # each task's nearest stored lift
     begin = {}  # start name -> each task's starting lift
     for start in dict.fromkeys(starts):
         if start == "prediction":
             begin["prediction"] = predict(db, tasks)
         else:
-            rows = db.nearest(tasks, k=int(nearest))[0]
-            for j in range(rows.shape[1]):
-                begin["nearest" if j == 0 else f"nearest {j + 1}"] = [db.lift(int(i)) for i in rows[:, j]]
+            begin["nearest"] = stored
+            for j in range(1, rows.shape[1]):
+                begin[f"nearest {j + 1}"] = [db.lift(int(i)) for i in rows[:, j]]
     names = list(begin)
     all_tasks = [task for _ in names for task in tasks]
     x0, duals = starting_points(all_tasks, db.config, [lift for name in names for lift in begin[name]])
@@ -215,6 +217,5 @@ def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, nearest:
         best.iterations = sum(int(r.iterations) for r in tried)
         out.append(best)
     # every start came from converged stored lifts: a lift of a lower rank than the nearest one's
-    promised = [rank(db.lift(int(i))) for i in db.nearest(tasks, k=1)[0][:, 0]]
-    out = solve_again_cold(tasks, db.config, out, promised, **solve_options)
+    out = solve_again_cold(tasks, db.config, out, [rank(lift) for lift in stored], **solve_options)
     return out[0] if single else out
