@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxlift.continuation import COLD, Plan
+from jaxlift.continuation import COLD, Plan, seed_budget
 from jaxlift.continuation import plan as continuation_plan
 from jaxlift.database import (
     APPENDABLE_SCHEMAS,
@@ -307,10 +307,10 @@ def run_build(
     again to finish).  Lifts that do not converge are stored with their status.
 
     continuation: solve the grid in waves (:mod:`jaxlift.continuation`, at most ``seeds`` seeds
-    solved cold, default ``batch``): each wave once the one before it is stored, each lift of it
-    warm-started from its parent's stored lift (``solve_chunks(tasks, chunks, starts)``,
-    ``starts``: grid index → that lift; none where the parent did not converge); else every lift
-    from the initial guess, the chunks in grid order.
+    solved cold, default :func:`jaxlift.continuation.seed_budget`): each wave once the one before
+    it is stored, each lift of it warm-started from its parent's stored lift
+    (``solve_chunks(tasks, chunks, starts)``, ``starts``: grid index → that lift; none where the
+    parent did not converge); else every lift from the initial guess, the chunks in grid order.
     """
     if not isinstance(batch, int) or isinstance(batch, bool) or batch < 1:
         raise JaxliftError(f"batch must be a positive integer, got {batch!r}")
@@ -330,7 +330,7 @@ def run_build(
         n_converged = int(LiftDB(out).converged.sum()) if out.exists() else 0
         bar = _progress(len(tasks), n_before, progress)
         bar.set_postfix_str(f"converged {n_converged}/{n_before}")
-        waves = continuation_plan(grid.shape, batch if seeds is None else seeds) if continuation else None
+        waves = continuation_plan(grid.shape, seed_budget(grid.shape, batch, seeds)) if continuation else None
         chunks = iter(_solved_chunks(out, tasks, todo, solve_chunks, batch, waves))
         try:
             for chunk in chunks:
@@ -466,13 +466,13 @@ def build_database(
 
 @dataclasses.dataclass
 class PolishReport:
-    """What a polish pass did (:func:`polish_database`).
+    """What a polish did (:func:`polish_database`).
 
     n_lifts: lifts in the database.  n_solves: warm solves run (one per lift and stored grid
-    neighbour).  n_improved: lifts replaced by a lower optimum or a better status.
-    improvements (n_improved,): each replaced lift's relative
-    objective decrease, 1 − new / old (NaN where the old one had not converged).  iterations:
-    solver iterations in all.  elapsed_s: seconds.
+    neighbour in the first pass, fewer after).  passes (p,): the warm solves of each pass.
+    n_improved: lifts replaced by a lower optimum or a better status.  improvements
+    (n_improved,): each replaced lift's relative objective decrease, 1 − new / old (NaN where the
+    old one had not converged).  iterations: solver iterations in all.  elapsed_s: seconds.
     """
 
     path: Path
@@ -482,6 +482,12 @@ class PolishReport:
     improvements: np.ndarray
     iterations: int
     elapsed_s: float
+    passes: tuple[int, ...] = ()
+
+
+POLISH_GAIN = 1e-3
+"""A lift that a polish pass lowers by more than this fraction of its objective (or gives a better
+status) is tried at its grid neighbours in the next pass (:func:`polish_database`)."""
 
 
 def grid_neighbours(shape: tuple[int, ...], index: int) -> list[int]:
@@ -505,50 +511,78 @@ def polish_database(
     devices=None,
     settings: alm.Settings = alm.Settings(),
     progress: bool = True,
+    passes: int | None = None,
 ) -> PolishReport:
-    """Re-solve every lift of the database ``out`` (built from ``grid`` by the batched solver)
-    from each stored, converged grid neighbour's solution, and keep the lowest converged
-    objective: a multi-start that carries a better local optimum found at one grid point to its
-    neighbours (one pass).  A lift is replaced by one of a better status (certified over
-    uncertified over not converged), or of the same converged status and a lower objective.
-    The file is rewritten once, atomically (:func:`jaxlift.database.write_lifts`), under the
-    build's lock.  Returns a
-    :class:`PolishReport`."""
+    """Re-solve the lifts of the database ``out`` (built from ``grid`` by the batched solver)
+    from their stored, converged grid neighbours' solutions, and keep the lowest converged
+    objective: a multi-start that carries a better local optimum found at one grid point to the
+    rest of the grid, pass by pass.  The first pass re-solves every lift from each neighbour; each
+    further pass re-solves only the neighbours of the lifts that the pass before replaced by a
+    better status or lowered by more than :data:`POLISH_GAIN`, from those lifts' new solutions;
+    the polish stops after a pass that carried nothing on, or after ``passes`` passes (default:
+    the grid's diameter, Σ (n − 1) over its axes — enough for an optimum to reach every point).
+    Every pass starts from the lifts as the pass before left them, so its solves do not depend on
+    their order or the batch.  A lift is replaced by one of a better status (certified over
+    uncertified over not converged), or of the same converged status and a lower objective.  The
+    file is rewritten atomically (:func:`jaxlift.database.write_lifts`) after each pass that
+    replaced a lift, under the build's lock: an interrupted polish keeps the passes it finished.
+    Returns a :class:`PolishReport`."""
     from jaxlift.lift import better, solve_tasks, starting_points
 
+    if passes is not None and (not isinstance(passes, int) or isinstance(passes, bool) or passes < 1):
+        raise JaxliftError(f"passes must be a positive integer, got {passes!r}")
     ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
     out = Path(out)
     t0 = time.perf_counter()
+    max_passes = max(1, sum(n - 1 for n in grid.shape)) if passes is None else passes
     with _Lock(out):
         tasks, _ = plan_build(grid, out, solver="alm", settings=settings)
         if not out.exists():
             raise JaxliftError(f"database {out} does not exist: build it first")
         db = LiftDB(out)
         row_of = {int(g): r for r, g in enumerate(db.grid_index)}
-        pairs = [
-            (row, row_of[nb])
-            for row, g in enumerate(db.grid_index)
-            for nb in grid_neighbours(grid.shape, int(g))
-            if nb in row_of and db.solver_converged[row_of[nb]]
+        neighbours = [
+            [row_of[nb] for nb in grid_neighbours(grid.shape, int(g)) if nb in row_of] for g in db.grid_index
         ]
         lifts = [db.lift(r) for r in range(len(db))]
-        best = {row: lifts[row] for row in range(len(db))}
-        bar = _progress(len(pairs), 0, progress)
+        best = list(lifts)
+        carried = set(range(len(db)))  # the lifts tried at their neighbours in the next pass
+        solves: list[int] = []
+        bar = _progress(0, 0, progress)
         iterations = 0
         try:
-            for first in range(0, len(pairs), batch):
-                chunk = pairs[first : first + batch]
-                chunk_tasks = [tasks[int(db.grid_index[row])] for row, _ in chunk]
-                x0, duals = starting_points(chunk_tasks, db.config, [lifts[nb] for _, nb in chunk])
-                results = solve_tasks(
-                    chunk_tasks, db.config, settings=settings, x0=x0, duals=duals, devices=devices
-                )
-                for (row, _), result in zip(chunk, results, strict=True):
-                    iterations += int(result.iterations)
-                    held = best[row]
-                    if better(result, held):
-                        best[row] = result
-                bar.update(len(chunk))
+            while carried and len(solves) < max_passes:
+                start = list(best)
+                pairs = [
+                    (row, nb)
+                    for row in range(len(db))
+                    for nb in neighbours[row]
+                    if nb in carried and start[nb].solver_converged
+                ]
+                bar.total += len(pairs)
+                bar.refresh()
+                for first in range(0, len(pairs), batch):
+                    chunk = pairs[first : first + batch]
+                    chunk_tasks = [tasks[int(db.grid_index[row])] for row, _ in chunk]
+                    x0, duals = starting_points(chunk_tasks, db.config, [start[nb] for _, nb in chunk])
+                    results = solve_tasks(
+                        chunk_tasks, db.config, settings=settings, x0=x0, duals=duals, devices=devices
+                    )
+                    for (row, _), result in zip(chunk, results, strict=True):
+                        iterations += int(result.iterations)
+                        if better(result, best[row]):
+                            best[row] = result
+                    bar.update(len(chunk))
+                solves.append(len(pairs))
+                carried = {row for row in range(len(db)) if _carried_on(best[row], start[row])}
+                if any(best[row] is not start[row] for row in range(len(db))):
+                    write_lifts(
+                        out,
+                        best,
+                        grid=grid,
+                        grid_index=db.grid_index,
+                        solver_settings=json.loads(db.attrs["solver_settings"]),
+                    )
         finally:
             bar.close()
         improved = [row for row in range(len(db)) if best[row] is not lifts[row]]
@@ -558,20 +592,23 @@ def polish_database(
                 for r in improved
             ]
         )
-        if improved:
-            write_lifts(
-                out,
-                [best[r] for r in range(len(db))],
-                grid=grid,
-                grid_index=db.grid_index,
-                solver_settings=json.loads(db.attrs["solver_settings"]),
-            )
     return PolishReport(
         path=out,
         n_lifts=len(lifts),
-        n_solves=len(pairs),
+        n_solves=sum(solves),
         n_improved=len(improved),
         improvements=gains,
         iterations=iterations,
         elapsed_s=time.perf_counter() - t0,
+        passes=tuple(solves),
     )
+
+
+def _carried_on(new, old) -> bool:
+    """Whether a polish pass's replacement ``new`` of lift ``old`` is tried at its neighbours in
+    the next pass: a better status, or an objective lower by more than :data:`POLISH_GAIN`."""
+    from jaxlift.lift import rank
+
+    if new is old:
+        return False
+    return rank(new) != rank(old) or new.objective < (1.0 - POLISH_GAIN) * old.objective

@@ -233,7 +233,7 @@ def evaluate_lifts(lifts) -> list[tuple[float, float]]:
     return [(float(v), float(f)) for v, f in zip(violation, ev.objective, strict=True)]
 
 
-WARM_BARRIER = 1e-6
+WARM_BARRIER = 1e-8
 WARM_PENALTY_MAX = alm.Settings().penalty_init  # the cold start's ρ (10)
 
 
@@ -245,11 +245,14 @@ def warm_start(
     (batched solver), their multipliers and penalty ρ (at most ``penalty_max``), with the
     barrier μ starting at ``barrier``; a lift without multipliers starts its duals cold.
 
-    The defaults (μ = 10⁻⁶, ρ ≤ 10, the cold start's ρ) did best on held-out tasks of the 64-lift
-    benchmark grid of the small configuration (``experiments/study_warm_start.py``): a quarter
-    to a third of the cold start's iterations, the same objectives within
-    1 %.  A neighbour's larger ρ turns the new task's first steps into a penalty method, and a
-    larger μ pushes the iterate off the neighbour's active set."""
+    The defaults: μ = 10⁻⁸ and ρ ≤ 10 (the cold start's ρ).  On 16 held-out tasks of a 35-lift
+    grid of the default configuration (``experiments/study_warm_start.py --grid large``) μ =
+    10⁻⁸ took 6.5 iterations (median) against 13 at 10⁻⁶ — from 10⁻⁶ the iterate converged to
+    the tolerance but for the complementarity (s z ≈ μ), and the step to μ = 10⁻⁹ then left the
+    neighbour's active set and took as many iterations again — the objectives within 0.03 %
+    (median 0.001 %); on the 64-lift small-configuration grid 15.5 against 17 (the sum 3 %
+    higher), the same objectives.  A neighbour's larger ρ turns the new task's first steps into a
+    penalty method, and a larger μ pushes the iterate off the neighbour's active set."""
     x0 = np.stack([np.asarray(lift.x, np.float64) for lift in lifts])
     problem = _problem(lifts[0].config)
     duals = _cold_duals(problem, len(lifts))

@@ -57,12 +57,14 @@ def add_build_db(sub) -> None:
         "--seeds",
         type=int,
         metavar="N",
-        help="at most N grid points solved cold to start the waves from (default: --batch)",
+        help="at most N grid points solved cold to start the waves from, the grid's corners among them where "
+        "they fit (default: --batch, at most a quarter of the grid)",
     )
     build.add_argument(
         "--polish",
         action="store_true",
-        help="then re-solve every lift from each grid neighbour's solution, keeping the lowest (alm only)",
+        help="then re-solve every lift from each grid neighbour's solution, keeping the lowest, and again "
+        "around each lift that came down, until none does (alm only)",
     )
     build.add_argument("--quiet", action="store_true", help="no progress bar")
     build.set_defaults(func=cmd_build_db)
@@ -141,9 +143,9 @@ def cmd_build_db(args) -> int:
 
         build_options["multi_start"] = SINGLE_START if args.single_start else MULTI_START
     if not args.cold:
-        from jaxlift.continuation import plan
+        from jaxlift.continuation import plan, seed_budget
 
-        waves = plan(grid.shape, args.batch if args.seeds is None else args.seeds)
+        waves = plan(grid.shape, seed_budget(grid.shape, args.batch, args.seeds))
         print(
             f"continuation: {int((waves.wave == 0).sum())} lift(s) from the initial guess, the rest in "
             f"{int(waves.wave.max())} wave(s), each lift from a solved neighbour (--cold: all from it)",
@@ -193,7 +195,8 @@ def cmd_build_db(args) -> int:
         print(
             f"polish: {polished.n_improved} of {polished.n_lifts} lifts improved from a neighbour's solution"
             + (how if gains.size else "")
-            + f"; {polished.n_solves} solves, {polished.iterations} iterations, {polished.elapsed_s:.1f} s"
+            + f"; {polished.n_solves} solves in {len(polished.passes)} pass(es), "
+            + f"{polished.iterations} iterations, {polished.elapsed_s:.1f} s"
         )
         db = LiftDB(report.path)
         failed = len(db) - int(db.converged.sum())

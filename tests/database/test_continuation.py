@@ -3,18 +3,29 @@
 import numpy as np
 import pytest
 
-from jaxlift.continuation import COLD, plan, seed_stride
+from jaxlift.continuation import COLD, plan, seed_budget, seed_coordinates, seed_stride
 
 
-@pytest.mark.parametrize("shape, seeds", [((5, 5), 8), ((3, 4), 8), ((12,), 3), ((2, 3, 4), 1), ((1,), 8)])
+@pytest.mark.parametrize(
+    "shape, seeds",
+    [((5, 5), 8), ((3, 4), 8), ((12,), 3), ((2, 3, 4), 1), ((1,), 8), ((7, 5), 8), ((3, 2, 2), 3), ((3,), 1)],
+)
 def test_every_point_has_a_parent_one_wave_and_one_step_nearer_a_seed(shape, seeds):
     p = plan(shape, seeds)
     n_seeds = int((p.wave == 0).sum())
-    assert 1 <= n_seeds <= seeds and p.stride == seed_stride(shape, seeds)
-    assert p.stride == 1 or np.prod([-(-n // (p.stride - 1)) for n in shape]) > seeds  # the smallest
+    assert 1 <= n_seeds <= seeds and p.stride == seed_stride(shape, seeds, p.corners)
     coords = np.stack(np.unravel_index(np.arange(len(p.wave)), shape), axis=1)
+    last = np.asarray(shape) - 1
+
+    def seed_count(stride):
+        return np.prod([len(seed_coordinates(n, stride, p.corners)) for n in shape])
+
+    assert p.stride == 1 or seed_count(p.stride - 1) > seeds  # the smallest stride
+    # the corners are seeds wherever they fit (2 per axis longer than one point)
+    assert p.corners == (np.prod([min(n, 2) for n in shape]) <= seeds)
+    seed = (coords % p.stride == 0) | (p.corners & (coords == last))
+    assert np.array_equal(p.wave == 0, seed.all(axis=1))
     assert np.all((p.parent == COLD) == (p.wave == 0))
-    assert np.all(coords[p.wave == 0] % p.stride == 0)
     child = np.flatnonzero(p.wave > 0)
     assert np.array_equal(p.wave[p.parent[child]], p.wave[child] - 1)
     steps = np.abs(coords[child] - coords[p.parent[child]])
@@ -22,6 +33,17 @@ def test_every_point_has_a_parent_one_wave_and_one_step_nearer_a_seed(shape, see
     assert sorted(np.concatenate(p.waves()).tolist()) == list(range(len(p.wave)))
     todo = np.arange(len(p.wave))[1::2]
     assert sorted(np.concatenate([[], *p.waves(todo)]).tolist()) == todo.tolist()
+
+
+def test_a_build_seeds_at_most_a_quarter_of_its_grid_by_default():
+    """One batch of seeds, at most a quarter of the grid: the built-in default grid (3 × 2 × 2)
+    keeps its two seeds, a 7 × 5 grid gets its corners among six."""
+    assert seed_budget((3, 2, 2), 8) == 3 and seed_budget((7, 5), 8) == 8 and seed_budget((2,), 8) == 1
+    assert seed_budget((7, 5), 8, seeds=20) == 20
+    default, large = plan((3, 2, 2), seed_budget((3, 2, 2), 8)), plan((7, 5), seed_budget((7, 5), 8))
+    assert not default.corners and np.flatnonzero(default.wave == 0).tolist() == [0, 8]
+    corners = [np.ravel_multi_index(c, (7, 5)) for c in ((0, 0), (0, 4), (6, 0), (6, 4))]
+    assert large.corners and set(corners) <= set(np.flatnonzero(large.wave == 0).tolist())
 
 
 def test_a_continuation_build_is_as_good_as_a_cold_one_in_fewer_iterations(tmp_path):
@@ -60,22 +82,33 @@ def test_a_continuation_build_is_as_good_as_a_cold_one_in_fewer_iterations(tmp_p
 
 def test_polish_carries_the_lower_optima_to_the_cold_builds_lifts(tmp_path):
     """The cold build of the same three masses, one start per lift, polished: each lift re-solved
-    from its grid neighbours' solutions — the two that the cold solves left in higher optima come down (to the
-    continuation's, within the tolerances), none goes up, and the file is rewritten whole."""
+    from its grid neighbours' solutions, then the neighbours of those that came down re-solved
+    from them — the two that the cold solves left in higher optima come down (to the
+    continuation's, within the tolerances), none goes up, and the file is rewritten whole.  One
+    pass (``passes=1``) carries the lower optimum only one step: the 10.5 kg lift stays higher."""
+    import shutil
+
     from jaxlift.build import build_database, polish_database
     from jaxlift.database import LiftDB
     from jaxlift.grid import grid_from_dict
     from jaxlift.lift import SINGLE_START
 
     grid = grid_from_dict({"problem": {"n_ctrl": 6, "n_time": 5}, "axes": {"box_mass": [9.5, 10.0, 10.5]}})
-    out = tmp_path / "cold.h5"
+    out, once = tmp_path / "cold.h5", tmp_path / "once.h5"
     build_database(grid, out, batch=3, continuation=False, progress=False, multi_start=SINGLE_START)
+    shutil.copy(out, once)
     before = LiftDB(out)
     report = polish_database(grid, out, batch=3, progress=False)
+    one_pass = polish_database(grid, once, batch=3, progress=False, passes=1)
     after = LiftDB(out)
-    assert report.n_lifts == 3 and report.n_solves == 4  # 0 ← 1, 1 ← 0 and 2, 2 ← 1
-    assert report.n_improved >= 1 and np.all(report.improvements > 0)
+    assert report.n_lifts == 3 and report.passes[0] == 4 == one_pass.n_solves  # 0 ← 1, 1 ← 0 and 2, 2 ← 1
+    assert len(report.passes) == 2 and report.n_solves == sum(report.passes)  # at most the diameter, 2
+    assert report.passes[1] <= 3  # only from the lifts the first pass brought down
+    assert report.n_improved >= 2 and np.all(report.improvements > 0)
     assert np.array_equal(after.grid_index, before.grid_index) and after.solver_converged.all()
     old, new = before.statistics["objective"], after.statistics["objective"]
     assert np.all(new <= old) and np.sum(new < old) == report.n_improved
     np.testing.assert_allclose(np.sort((1 - new / old)[new < old]), np.sort(report.improvements), rtol=1e-9)
+    assert np.all(new <= LiftDB(once).statistics["objective"] * (1 + 1e-9))
+    heaviest = int(np.argmax(before.grid_index))
+    assert new[heaviest] < 0.99 * LiftDB(once).statistics["objective"][heaviest]

@@ -131,7 +131,7 @@ def test_write_append_read(tmp_path, tasks):
 
 
 def test_multipliers_round_trip_and_a_schema_2_file_reads_but_takes_no_rows(tmp_path, tasks):
-    from jaxlift.lift import warm_start
+    from jaxlift.lift import WARM_BARRIER, warm_start
     from jaxlift.problem import LiftProblem
 
     problem = LiftProblem(CONFIG)
@@ -152,7 +152,7 @@ def test_multipliers_round_trip_and_a_schema_2_file_reads_but_takes_no_rows(tmp_
     assert np.array_equal(x0[1], second.x) and duals.lam.shape == (2, problem.n_eq)
     assert duals.barrier.tolist() == [1e-5, 0.0] and duals.penalty.tolist() == [1e3, 0.0]  # second: cold
     _, capped = warm_start([first, second])  # the default cap (10) applies to the stored 1e3
-    assert capped.penalty.tolist() == [10.0, 0.0] and capped.barrier.tolist() == [1e-6, 0.0]
+    assert capped.penalty.tolist() == [10.0, 0.0] and capped.barrier.tolist() == [WARM_BARRIER, 0.0]
     assert np.array_equal(duals.z[0], with_duals.ineq_multipliers) and not duals.z[1].any()
     # a file of schema 2 (before duals/ and splines/): read, but a build must not append
     # schema-4 rows to it

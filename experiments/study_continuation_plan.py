@@ -1,0 +1,98 @@
+"""A continuation build and its polish against a cold build of the same grid, lift by lift.
+
+    jaxlift build-db --cold --grid GRID --out /tmp/cold.h5          # or bench_continuation.py's
+    python experiments/study_continuation_plan.py --large-shape 7 5 --cold /tmp/cold.h5 \\
+        --out experiments/results/continuation_plan.json
+
+Builds the grid (``--large-shape``: bench_continuation.py's large grid; else ``--grid``) by
+continuation (the default plan: :func:`jaxlift.continuation.plan` with
+:func:`~jaxlift.continuation.seed_budget`; ``--seeds`` to override), then polishes it
+(:func:`jaxlift.build.polish_database`, every pass), and prints per grid point the objective over
+the cold database's (``--cold``, built beforehand from the same grid: its build time is not
+measured here), after the build and after the polish: min / median / max, how many above 1.001,
+and the map of ratios over the grid.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_continuation import large_grid, objectives, ratios  # noqa: E402
+
+
+def main() -> None:
+    formatter = argparse.RawDescriptionHelpFormatter
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=formatter)
+    parser.add_argument("--cold", required=True, help="a cold build of the same grid")
+    parser.add_argument("--grid", help="a grid file (default: the large grid of --large-shape)")
+    parser.add_argument("--large-shape", type=int, nargs=2, default=(7, 5), metavar=("MASSES", "HEIGHTS"))
+    parser.add_argument("--batch", type=int, default=8)
+    parser.add_argument("--seeds", type=int)
+    parser.add_argument("--passes", type=int, help="polish passes at most (default: the grid's diameter)")
+    parser.add_argument("--out", default="experiments/results/continuation_plan.json")
+    args = parser.parse_args()
+
+    import jax
+
+    from jaxlift.build import build_database, polish_database
+    from jaxlift.continuation import plan, seed_budget
+    from jaxlift.database import LiftDB
+    from jaxlift.grid import grid_from_dict, load_grid
+    from jaxlift.lift import compile_tasks
+    from jaxlift.runtime import ensure
+
+    ensure()
+    grid = load_grid(args.grid) if args.grid else grid_from_dict(large_grid(*args.large_shape), "large grid")
+    cold = objectives(LiftDB(args.cold))
+    if len(cold) != len(grid):
+        raise SystemExit(f"{args.cold} has {len(cold)} lifts, the grid {len(grid)}")
+    waves = plan(grid.shape, seed_budget(grid.shape, args.batch, args.seeds))
+    compile_tasks(grid.tasks()[: args.batch], grid.config)
+    out = Path(tempfile.mkdtemp(prefix="continuation_plan_")) / "cont.h5"
+    t0 = time.perf_counter()
+    report = build_database(grid, out, batch=args.batch, seeds=args.seeds, progress=False)
+    build_s = time.perf_counter() - t0
+    built = objectives(LiftDB(out))
+    polished = polish_database(grid, out, batch=args.batch, passes=args.passes, progress=False)
+    db = LiftDB(out)
+    final = objectives(db)
+    record = {
+        "command": "python experiments/study_continuation_plan.py " + " ".join(sys.argv[1:]),
+        "date": time.strftime("%Y-%m-%d"),
+        "machine": f"{platform.machine()}, {jax.local_device_count()} CPU devices",
+        "shape": list(grid.shape),
+        "seeds": int((waves.wave == 0).sum()),
+        "stride": waves.stride,
+        "corners": waves.corners,
+        "waves": int(waves.wave.max()),
+        "build_s": build_s,
+        "build_iterations": report.iterations,
+        "n_refined_cold": report.n_fallback,
+        "polish_s": polished.elapsed_s,
+        "polish_passes": list(polished.passes),
+        "polish_improved": polished.n_improved,
+        "certified": int(db.converged.sum()),
+        "build_over_cold": ratios(built, cold),
+        "polished_over_cold": ratios(final, cold),
+        "cold_objectives": cold.tolist(),
+        "built_objectives": built.tolist(),
+        "polished_objectives": final.tolist(),
+    }
+    Path(args.out).write_text(json.dumps(record, indent=1))
+    np.set_printoptions(precision=4, suppress=True, linewidth=150)
+    print({k: v for k, v in record.items() if not k.endswith("objectives")})
+    print("polished / cold over the grid:\n", (final / cold).reshape(grid.shape))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
