@@ -14,7 +14,8 @@ waves (``--solver ipopt``; on the large grid only with ``--ipopt-large``, nowher
 grid's span are solved cold (the default multi-start and one start), from the nearest stored
 lift, from the prediction, from both (the lower kept: what ``jaxlift solve --warm-start``
 does) and from the prediction and the 4 nearest lifts, against the polished continuation
-database: iterations and objective / each cold.
+database (``--held-out-db PATH``: against that database of the large grid, nothing built):
+iterations and objective / each cold.
 """
 
 from __future__ import annotations
@@ -97,6 +98,12 @@ def main() -> None:
     parser.add_argument("--held-out", type=int, default=16)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--no-large", action="store_true", help="the default grid only")
+    parser.add_argument(
+        "--held-out-db",
+        metavar="PATH",
+        help="no builds: the held-out tasks against this database of the large grid (e.g. "
+        "study_continuation_plan.py's polished build)",
+    )
     parser.add_argument("--large-shape", type=int, nargs=2, default=(17, 13), metavar=("MASSES", "HEIGHTS"))
     parser.add_argument("--no-ipopt", action="store_true", help="no IPOPT builds")
     parser.add_argument(
@@ -128,7 +135,9 @@ def main() -> None:
         grids["large"] = grid_from_dict(large_grid(*args.large_shape), "large grid")
     compile_tasks(grids["default"].tasks()[: args.batch], grids["default"].config)
     work = Path(tempfile.mkdtemp(prefix="bench_continuation_"))
-    for name, grid in grids.items():
+    if args.held_out_db:
+        grids = {"large": grid_from_dict(large_grid(*args.large_shape), "large grid")}
+    for name, grid in grids.items() if not args.held_out_db else ():
         row = {"n_lifts": len(grid)}
         row["alm_cold"] = build(grid, work / f"{name}_cold.h5", batch=args.batch, continuation=False)
         row["alm_cold_single"] = build(
@@ -186,7 +195,7 @@ def main() -> None:
 
     name = "large" if "large" in grids else "default"
     grid = grids[name]
-    db = LiftDB(work / f"{name}_cont.h5")
+    db = LiftDB(args.held_out_db or work / f"{name}_cont.h5")
     tasks = held_out(grid, args.held_out, args.seed)
     t0 = time.perf_counter()
     cold = solve_tasks(tasks, grid.config)
@@ -219,7 +228,11 @@ def main() -> None:
         }
         shown = {k: v for k, v in held[label].items() if k not in ("iterations", "starts_kept")}
         print(f"held-out {label}: {shown}", flush=True)
-    record["held_out"] = {"database": f"{name} grid, continuation, polished", "n": len(tasks), "runs": held}
+    record["held_out"] = {
+        "database": args.held_out_db or f"{name} grid, continuation, polished",
+        "n": len(tasks),
+        "runs": held,
+    }
     Path(args.out).write_text(json.dumps(record, indent=1))
     print(f"wrote {args.out}")
 
