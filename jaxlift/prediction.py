@@ -178,9 +178,9 @@ def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, nearest:
     or uncertified from certified lifts) the task is solved again cold, under the multi-start, and
     the better kept (:func:`jaxlift.lift.solve_again_cold`).  Its ``start`` names where it came
     from (``"prediction"``, ``"nearest"``, ``"nearest 2"``, ... or ``"guess after warm"``,
-    ``"perturbed guess 1 after warm"``) and its ``iterations`` count every solve's.  solve_options:
+    ``"perturbed guess 1 after warm"``) and its ``iterations`` and times count every solve's.  solve_options:
     :func:`jaxlift.lift.solve_tasks`'s (``solver``, ``settings``, ``devices``)."""
-    from jaxlift.lift import better, rank, solve_again_cold, solve_tasks, starting_points
+    from jaxlift.lift import better_of, rank, solve_again_cold, solve_tasks, starting_points
 
     single = isinstance(tasks, LiftTask)
     tasks = [tasks] if single else list(tasks)
@@ -209,13 +209,9 @@ def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, nearest:
     for i in range(len(tasks)):
         tried = [results[k * len(tasks) + i] for k in range(len(names))]
         for name, result in zip(names, tried, strict=True):
-            if result.start == "warm":
+            if result.start in ("warm", "given"):  # "given": a start without multipliers (IPOPT)
                 result.start = name
-        best = tried[0]
-        for result in tried[1:]:
-            best = result if better(result, best) else best
-        best.iterations = sum(int(r.iterations) for r in tried)
-        out.append(best)
+        out.append(functools.reduce(better_of, tried))
     # every start came from converged stored lifts: a lift of a lower rank than the nearest one's
     out = solve_again_cold(tasks, db.config, out, [rank(lift) for lift in stored], **solve_options)
     return out[0] if single else out

@@ -73,3 +73,33 @@ def test_solve_warm_started_from_the_database_keeps_the_promise_of_the_stored_li
     assert calls == [(["a", "b"], True), (["a"], False)]
     assert (a.start, a.objective, a.iterations) == ("guess after warm", 1.2, 20)
     assert (b.start, b.objective, b.iterations) == ("nearest", 0.9, 10)
+
+
+def test_ipopt_warm_starts_from_the_database_are_named_by_their_start(monkeypatch):
+    """solve_from_database with IPOPT (``solve --solver ipopt --warm-start``): the starts go in
+    without multipliers, the lift kept is named by the stored lift it started from (not
+    "given"), and it counts every start's iterations and time."""
+    import jaxlift.lift as lift
+    from jaxlift.prediction import solve_from_database
+
+    class Stored:
+        config = None
+
+        def nearest(self, tasks, k=1):
+            return np.tile(np.arange(k), (len(tasks), 1)), np.zeros((len(tasks), k))
+
+        def lift(self, row):
+            return lift_of(2, 1.0, "stored")
+
+    duals_given = []
+
+    def solve_tasks(tasks, config, *, x0=None, duals=None, solver="alm", **options):
+        duals_given.append(duals)
+        # two starts of one task: the second ("nearest 2") ends lower
+        return [lift_of(2, objective, "given") for objective in (0.9, 0.8)]
+
+    monkeypatch.setattr(lift, "solve_tasks", solve_tasks)
+    monkeypatch.setattr(lift, "starting_points", lambda tasks, *_: (np.zeros((len(tasks), 1)), "duals"))
+    kept = solve_from_database(Stored(), ["a"], starts=("nearest",), nearest=2, solver="ipopt")[0]
+    assert duals_given == [None]
+    assert (kept.start, kept.objective, kept.iterations, kept.solve_time_s) == ("nearest 2", 0.8, 20, 2.0)
