@@ -9,13 +9,15 @@ continuation (the default plan: :func:`jaxlift.continuation.plan` with
 :func:`~jaxlift.continuation.seed_budget`; ``--seeds`` to override), then polishes it
 (:func:`jaxlift.build.polish_database`, every pass), and prints per grid point the objective over
 the cold database's (``--cold``, built beforehand from the same grid: its build time is not
-measured here), after the build and after the polish: min / median / max, how many above 1.001,
-and the map of ratios over the grid.
+measured here), after the build and after the polish (``--no-polish``: none): min / median /
+max, how many above 1.001, and the map of ratios over the grid.  A one-lift build of the grid's
+first task comes first, untimed: the certificate's and the evaluation's programs compile there.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import sys
@@ -38,6 +40,7 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--seeds", type=int)
     parser.add_argument("--passes", type=int, help="polish passes at most (default: the grid's diameter)")
+    parser.add_argument("--no-polish", action="store_true")
     parser.add_argument("--out", default="experiments/results/continuation_plan.json")
     args = parser.parse_args()
 
@@ -47,7 +50,7 @@ def main() -> None:
     from jaxlift.continuation import plan, seed_budget
     from jaxlift.database import LiftDB
     from jaxlift.grid import grid_from_dict, load_grid
-    from jaxlift.lift import compile_tasks
+    from jaxlift.lift import SINGLE_START, compile_tasks
     from jaxlift.runtime import ensure
 
     ensure()
@@ -57,12 +60,21 @@ def main() -> None:
         raise SystemExit(f"{args.cold} has {len(cold)} lifts, the grid {len(grid)}")
     waves = plan(grid.shape, seed_budget(grid.shape, args.batch, args.seeds))
     compile_tasks(grid.tasks()[: args.batch], grid.config)
-    out = Path(tempfile.mkdtemp(prefix="continuation_plan_")) / "cont.h5"
+    work = Path(tempfile.mkdtemp(prefix="continuation_plan_"))
+    # a warm-up build of one lift, one start: the certificate's and the evaluation's programs
+    # compiled before the timed build (as in bench_continuation.py, where cold builds come first)
+    first = dataclasses.replace(grid, axes=tuple((name, values[:1]) for name, values in grid.axes))
+    build_database(
+        first, work / "warm_up.h5", batch=1, continuation=False, progress=False, multi_start=SINGLE_START
+    )
+    out = work / "cont.h5"
     t0 = time.perf_counter()
     report = build_database(grid, out, batch=args.batch, seeds=args.seeds, progress=False)
     build_s = time.perf_counter() - t0
     built = objectives(LiftDB(out))
-    polished = polish_database(grid, out, batch=args.batch, passes=args.passes, progress=False)
+    polished = None if args.no_polish else polish_database(
+        grid, out, batch=args.batch, passes=args.passes, progress=False
+    )
     db = LiftDB(out)
     final = objectives(db)
     record = {
@@ -77,9 +89,9 @@ def main() -> None:
         "build_s": build_s,
         "build_iterations": report.iterations,
         "n_refined_cold": report.n_fallback,
-        "polish_s": polished.elapsed_s,
-        "polish_passes": list(polished.passes),
-        "polish_improved": polished.n_improved,
+        "polish_s": polished.elapsed_s if polished else None,
+        "polish_passes": list(polished.passes) if polished else None,
+        "polish_improved": polished.n_improved if polished else None,
         "certified": int(db.converged.sum()),
         "build_over_cold": ratios(built, cold),
         "polished_over_cold": ratios(final, cold),
