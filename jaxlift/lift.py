@@ -246,13 +246,15 @@ def warm_start(
     barrier μ starting at ``barrier``; a lift without multipliers starts its duals cold.
 
     The defaults: μ = 10⁻⁸ and ρ ≤ 10 (the cold start's ρ).  On 16 held-out tasks of a 35-lift
-    grid of the default configuration (``experiments/study_warm_start.py --grid large``) μ =
-    10⁻⁸ took 6.5 iterations (median) against 13 at 10⁻⁶ — from 10⁻⁶ the iterate converged to
+    grid of the default configuration (``experiments/study_warm_start.py --large-shape 7 5``)
+    μ = 10⁻⁸ took 6.5 iterations (median) against 13 at 10⁻⁶ — from 10⁻⁶ the iterate converged to
     the tolerance but for the complementarity (s z ≈ μ), and the step to μ = 10⁻⁹ then left the
     neighbour's active set and took as many iterations again — the objectives within 0.03 %
     (median 0.001 %); on the 64-lift small-configuration grid 15.5 against 17 (the sum 3 %
-    higher), the same objectives.  A neighbour's larger ρ turns the new task's first steps into a
-    penalty method, and a larger μ pushes the iterate off the neighbour's active set."""
+    higher), the same objectives; on the built-in default grid's build, whose 5 kg steps make far
+    starts, 8 % more iterations (``experiments/study_warm_barrier_build.py``).  A neighbour's
+    larger ρ turns the new task's first steps into a penalty method, and a larger μ pushes the
+    iterate off the neighbour's active set."""
     x0 = np.stack([np.asarray(lift.x, np.float64) for lift in lifts])
     problem = _problem(lifts[0].config)
     duals = _cold_duals(problem, len(lifts))
