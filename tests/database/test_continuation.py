@@ -1,5 +1,7 @@
 """Continuation builds: the wave plan (pure), and a continuation build against a cold one."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -112,3 +114,24 @@ def test_polish_carries_the_lower_optima_to_the_cold_builds_lifts(tmp_path):
     assert np.all(new <= LiftDB(once).statistics["objective"] * (1 + 1e-9))
     heaviest = int(np.argmax(before.grid_index))
     assert new[heaviest] < 0.99 * LiftDB(once).statistics["objective"][heaviest]
+
+
+@pytest.mark.slow
+def test_build_db_polish_reports_its_passes(tmp_path, capsys):
+    """`jaxlift build-db --cold --single-start --polish` on the three masses: the polish line
+    names the lifts it lowered and its solves per pass (4 then 2, as the Python API's polish of
+    the same cold build above); exit status 1, the lifts of 6 / 5 being uncertified."""
+    from jaxlift.cli import main
+    from jaxlift.database import LiftDB
+
+    grid = tmp_path / "three.toml"
+    grid.write_text("[problem]\nn_ctrl = 6\nn_time = 5\n\n[axes]\nbox_mass = [9.5, 10.0, 10.5]\n")
+    out = tmp_path / "db.h5"
+    status = main(
+        ["build-db", "--grid", str(grid), "--out", str(out), "--batch", "3", "--cold", "--single-start",
+         "--polish", "--quiet"]
+    )
+    text = capsys.readouterr().out
+    assert status == 1 and LiftDB(out).solver_converged.all()
+    assert re.search(r"polish: [23] of 3 lifts improved from a neighbour's solution", text), text
+    assert "; 6 solves in 2 pass(es), " in text, text
