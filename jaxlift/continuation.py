@@ -81,8 +81,9 @@ def plan(shape: tuple[int, ...], seeds: int) -> Plan:
     """The :class:`Plan` of a grid of ``shape`` with at most ``seeds`` seeds (the corners among
     them where they fit)."""
     shape = tuple(int(n) for n in shape)
-    corners = seed_stride(shape, seeds, corners=True) > 0
-    stride = seed_stride(shape, seeds, corners)
+    stride = seed_stride(shape, seeds, corners=True)
+    corners = stride > 0
+    stride = stride if corners else seed_stride(shape, seeds)
     coords = np.stack(np.unravel_index(np.arange(math.prod(shape)), shape), axis=1)
     # the nearest seed coordinate along each axis (ties: the lower)
     nearest = np.empty_like(coords)
