@@ -9,8 +9,12 @@ compiled beforehand: the batched solver cold under its default multi-start (``--
 from one start per lift (``--cold --single-start``), in waves from solved neighbours (the
 default), that database polished (``--polish``), and IPOPT cold and warm-started in the same
 waves (``--solver ipopt``; on the large grid only with ``--ipopt-large``, nowhere with
-``--no-ipopt``).  Per build: lifts/s, iterations per lift, objectives against each cold build's
-(min / median / max of the ratio).  Then ``--held-out`` tasks drawn uniformly inside the large
+``--no-ipopt``).  ``--cold-sample K``: on the large grid the cold builds (the batched solver's
+and IPOPT's) and IPOPT's warm-started one solve only K grid points drawn at random (IPOPT warm
+from each point's parent in the batched solver's continuation build, as that build started it),
+and the ratios are taken there.  ``--polish-passes``: the polish's passes at most.  Per build:
+lifts/s, iterations per lift, objectives against each cold build's (min / median / max of the
+ratio).  Then ``--held-out`` tasks drawn uniformly inside the large
 grid's span are solved cold (the default multi-start and one start), from the nearest stored
 lift, from the prediction, from both (the lower kept: what ``jaxlift solve --warm-start``
 does) and from the prediction and the 4 nearest lifts, against the polished continuation
@@ -76,6 +80,74 @@ def build(grid, out, **kwargs) -> dict:
     }
 
 
+def polish_by_pass(grid, path, **kwargs):
+    """:func:`jaxlift.build.polish_database` of ``path``, and the objectives in grid order after
+    each pass that replaced a lift (as the polish writes them: what fewer passes would give)."""
+    import jaxlift.build
+
+    after_pass = []
+    write_lifts = jaxlift.build.write_lifts
+
+    def recording_write(out, lifts, **options):
+        in_grid_order = np.argsort(options["grid_index"])
+        after_pass.append(np.array([lift.objective for lift in lifts])[in_grid_order])
+        return write_lifts(out, lifts, **options)
+
+    jaxlift.build.write_lifts = recording_write
+    try:
+        report = jaxlift.build.polish_database(grid, path, **kwargs)
+    finally:
+        jaxlift.build.write_lifts = write_lifts
+    return report, after_pass
+
+
+def per_pass(report, after_pass, built, cold, build_s: float, at=None) -> list[dict]:
+    """Each polish pass's solves, the build's and the polish's seconds up to it, and the
+    objectives then over ``cold``'s (at the grid indices ``at`` where given)."""
+    rows, at = [], slice(None) if at is None else at
+    seconds = build_s + np.cumsum(report.pass_seconds)
+    for k, (solves, total_s) in enumerate(zip(report.passes, seconds, strict=True)):
+        objective = np.asarray(after_pass[min(k, len(after_pass) - 1)] if after_pass else built)
+        rows.append(
+            {"pass": k + 1, "solves": solves, "build_and_polish_s": float(total_s),
+             "over_cold": ratios(objective[at], cold)}
+        )
+    return rows
+
+
+def sample_of(grid, count: int, seed: int) -> np.ndarray:
+    """``count`` grid indices drawn without replacement, sorted (a cold build's throughput and
+    objectives estimated on them: cold lifts do not depend on one another)."""
+    rng = np.random.default_rng(seed)
+    return np.sort(rng.choice(len(grid), size=min(count, len(grid)), replace=False))
+
+
+def solve_sample(tasks, config, batch: int, starts=None, **kwargs) -> dict:
+    """:func:`build`'s figures for ``tasks`` solved in chunks of ``batch`` (from ``starts``'s
+    lifts where given, else cold), nothing stored."""
+    from jaxlift.lift import solve_tasks, starting_points
+
+    results = []
+    t0 = time.perf_counter()
+    for first in range(0, len(tasks), batch):
+        chunk = tasks[first : first + batch]
+        if starts is None:
+            results += solve_tasks(chunk, config, **kwargs)
+        else:
+            x0, duals = starting_points(chunk, config, starts[first : first + batch])
+            results += solve_tasks(chunk, config, x0=x0, duals=duals, **kwargs)
+    elapsed = time.perf_counter() - t0
+    return {
+        "elapsed_s": elapsed,
+        "lifts_per_s": len(tasks) / elapsed,
+        "iterations_per_lift": sum(r.iterations for r in results) / len(tasks),
+        "converged": sum(r.status == "converged" for r in results),
+        "solver_converged": sum(r.solver_converged for r in results),
+        "n": len(tasks),
+        "objectives": [r.objective for r in results],
+    }
+
+
 def held_out(grid, count: int, seed: int):
     rng = np.random.default_rng(seed)
     (_, masses), (_, heights) = grid.axes
@@ -105,6 +177,17 @@ def main() -> None:
         "study_continuation_plan.py's polished build)",
     )
     parser.add_argument("--large-shape", type=int, nargs=2, default=(17, 13), metavar=("MASSES", "HEIGHTS"))
+    parser.add_argument(
+        "--cold-sample",
+        type=int,
+        metavar="K",
+        help="on the large grid, the cold builds (and IPOPT's, cold and warm from the continuation "
+        "build's parents) only at K grid points drawn at random: their throughput and objectives "
+        "there (the 221-lift cold four-start build alone takes ~2 h on 2 cores)",
+    )
+    parser.add_argument(
+        "--polish-passes", type=int, help="polish passes at most (default: the grid's diameter)"
+    )
     parser.add_argument("--no-ipopt", action="store_true", help="no IPOPT builds")
     parser.add_argument(
         "--ipopt-large",
@@ -115,7 +198,7 @@ def main() -> None:
 
     import jax
 
-    from jaxlift.build import polish_database
+    from jaxlift.continuation import COLD, plan, seed_budget
     from jaxlift.database import LiftDB
     from jaxlift.grid import grid_from_dict, load_grid
     from jaxlift.lift import SINGLE_START, compile_tasks, solve_tasks
@@ -139,13 +222,46 @@ def main() -> None:
         grids = {"large": grid_from_dict(large_grid(*args.large_shape), "large grid")}
     for name, grid in grids.items() if not args.held_out_db else ():
         row = {"n_lifts": len(grid)}
-        row["alm_cold"] = build(grid, work / f"{name}_cold.h5", batch=args.batch, continuation=False)
-        row["alm_cold_single"] = build(
-            grid, work / f"{name}_cold1.h5", batch=args.batch, continuation=False, multi_start=SINGLE_START
-        )
+        sampled = name == "large" and args.cold_sample
+        sample = sample_of(grid, args.cold_sample, args.seed) if sampled else None
+        with_ipopt = (name == "default" or args.ipopt_large or sample is not None) and not args.no_ipopt
+        if sample is None:
+            row["alm_cold"] = build(grid, work / f"{name}_cold.h5", batch=args.batch, continuation=False)
+            row["alm_cold_single"] = build(
+                grid, work / f"{name}_cold1.h5", batch=args.batch, continuation=False,
+                multi_start=SINGLE_START,
+            )
+        else:
+            row["cold_sample"] = sample.tolist()
+            sample_tasks = [grid.tasks()[i] for i in sample]
+            row["alm_cold"] = solve_sample(sample_tasks, grid.config, args.batch)
+            row["alm_cold_single"] = solve_sample(
+                sample_tasks, grid.config, args.batch, multi_start=SINGLE_START
+            )
         row["alm_continuation"] = build(grid, work / f"{name}_cont.h5", batch=args.batch)
+        if with_ipopt and sample is not None:  # IPOPT warm from the parents the batched solver had
+            waves = plan(grid.shape, seed_budget(grid.shape, args.batch, None))
+            built = LiftDB(work / f"{name}_cont.h5")
+            row_of = {int(g): r for r, g in enumerate(built.grid_index)}
+            parents = [
+                None if waves.parent[i] == COLD else built.lift(row_of[int(waves.parent[i])]) for i in sample
+            ]
+            row["ipopt_continuation"] = solve_sample(
+                sample_tasks, grid.config, args.batch, starts=parents, solver="ipopt"
+            )
+            row["ipopt_cold"] = solve_sample(sample_tasks, grid.config, args.batch, solver="ipopt")
+        elif with_ipopt:
+            row["ipopt_continuation"] = build(
+                grid, work / f"{name}_ipopt_cont.h5", batch=args.batch, solver="ipopt"
+            )
+            row["ipopt_cold"] = build(
+                grid, work / f"{name}_ipopt_cold.h5", batch=args.batch, solver="ipopt", continuation=False
+            )
         t0 = time.perf_counter()
-        polished = polish_database(grid, work / f"{name}_cont.h5", batch=args.batch, progress=False)
+        built = np.asarray(row["alm_continuation"]["objectives"])
+        polished, after_pass = polish_by_pass(
+            grid, work / f"{name}_cont.h5", batch=args.batch, progress=False, passes=args.polish_passes
+        )
         db = LiftDB(work / f"{name}_cont.h5")
         row["alm_continuation_polished"] = {
             "polish_s": time.perf_counter() - t0,
@@ -153,21 +269,22 @@ def main() -> None:
             "n_improved": polished.n_improved,
             "improvements": polished.improvements.tolist(),
             "polish_iterations": polished.iterations,
+            "passes": list(polished.passes),
+            "pass_seconds": list(polished.pass_seconds),
             "objectives": objectives(db).tolist(),
         }
-        if (name == "default" or args.ipopt_large) and not args.no_ipopt:
-            row["ipopt_continuation"] = build(
-                grid, work / f"{name}_ipopt_cont.h5", batch=args.batch, solver="ipopt"
-            )
-            row["ipopt_cold"] = build(
-                grid, work / f"{name}_ipopt_cold.h5", batch=args.batch, solver="ipopt", continuation=False
-            )
         cold, single = row["alm_cold"]["objectives"], row["alm_cold_single"]["objectives"]
+        row["alm_continuation_polished"]["per_pass"] = per_pass(
+            polished, after_pass, built, cold, row["alm_continuation"]["elapsed_s"], at=sample
+        )
         for key in ("alm_cold_single", "alm_continuation", "alm_continuation_polished", "ipopt_continuation",
                     "ipopt_cold"):
             if key in row:
-                row[key]["objective_over_alm_cold"] = ratios(row[key]["objectives"], cold)
-                row[key]["objective_over_alm_cold_single"] = ratios(row[key]["objectives"], single)
+                mine = np.asarray(row[key]["objectives"])
+                if sample is not None and len(mine) == len(grid):  # a whole build: at the sample
+                    mine = mine[sample]
+                row[key]["objective_over_alm_cold"] = ratios(mine, cold)
+                row[key]["objective_over_alm_cold_single"] = ratios(mine, single)
         row["speedup_cold_single_over_cold"] = (
             row["alm_cold_single"]["lifts_per_s"] / row["alm_cold"]["lifts_per_s"]
         )
@@ -178,10 +295,15 @@ def main() -> None:
             row["alm_continuation_polished"]["lifts_per_s_with_build"] / row["alm_cold"]["lifts_per_s"]
         )
         if "ipopt_cold" in row:
+            polished_objectives = np.asarray(row["alm_continuation_polished"]["objectives"])
             row["alm_continuation_polished"]["objective_over_ipopt_cold"] = ratios(
-                row["alm_continuation_polished"]["objectives"], row["ipopt_cold"]["objectives"]
+                polished_objectives if sample is None else polished_objectives[sample],
+                row["ipopt_cold"]["objectives"],
             )
             row["alm_cold"]["objective_over_ipopt_cold"] = ratios(cold, row["ipopt_cold"]["objectives"])
+            row["speedup_continuation_over_ipopt_continuation"] = (
+                row["alm_continuation"]["lifts_per_s"] / row["ipopt_continuation"]["lifts_per_s"]
+            )
         record["grids"][name] = row
         Path(args.out).write_text(json.dumps(record, indent=1))
         print(

@@ -10,7 +10,9 @@ continuation (the default plan: :func:`jaxlift.continuation.plan` with
 (:func:`jaxlift.build.polish_database`, every pass), and prints per grid point the objective over
 the cold database's (``--cold``, built beforehand from the same grid: its build time is not
 measured here), after the build and after the polish (``--no-polish``: none): min / median /
-max, how many above 1.001, and the map of ratios over the grid.  A one-lift build of the grid's
+max, how many above 1.001, and the map of ratios over the grid; and after each polish pass
+(``per_pass``: its seconds, solves and the ratios then — what a polish of fewer passes gives,
+from one run).  A one-lift build of the grid's
 first task comes first, untimed: the certificate's and the evaluation's programs compile there.
 """
 
@@ -28,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_continuation import large_grid, objectives, ratios  # noqa: E402
+from bench_continuation import large_grid, objectives, per_pass, polish_by_pass, ratios  # noqa: E402
 
 
 def main() -> None:
@@ -46,7 +48,7 @@ def main() -> None:
 
     import jax
 
-    from jaxlift.build import build_database, polish_database
+    from jaxlift.build import build_database
     from jaxlift.continuation import plan, seed_budget
     from jaxlift.database import LiftDB
     from jaxlift.grid import grid_from_dict, load_grid
@@ -72,11 +74,12 @@ def main() -> None:
     report = build_database(grid, out, batch=args.batch, seeds=args.seeds, progress=False)
     build_s = time.perf_counter() - t0
     built = objectives(LiftDB(out))
-    polished = None if args.no_polish else polish_database(
-        grid, out, batch=args.batch, passes=args.passes, progress=False
-    )
+    polished, after_pass = None, []
+    if not args.no_polish:
+        polished, after_pass = polish_by_pass(grid, out, batch=args.batch, passes=args.passes, progress=False)
     db = LiftDB(out)
     final = objectives(db)
+    passes = per_pass(polished, after_pass, built, cold, build_s) if polished else []
     record = {
         "command": "python experiments/study_continuation_plan.py " + " ".join(sys.argv[1:]),
         "date": time.strftime("%Y-%m-%d"),
@@ -92,6 +95,7 @@ def main() -> None:
         "polish_s": polished.elapsed_s if polished else None,
         "polish_passes": list(polished.passes) if polished else None,
         "polish_improved": polished.n_improved if polished else None,
+        "per_pass": passes,
         "certified": int(db.converged.sum()),
         "build_over_cold": ratios(built, cold),
         "polished_over_cold": ratios(final, cold),

@@ -239,10 +239,7 @@ def solve_chunk(
         )
     options = {"solver": solver, "settings": settings, "devices": devices, "multi_start": multi_start}
     x0, duals = starting_points(tasks, config, list(starts))
-    results = solve_tasks(tasks, config, x0=x0, duals=None if solver != "alm" else duals, **options)
-    for start, result in zip(starts, results, strict=True):
-        if start is not None and result.start == "given":  # IPOPT: started from the lift's x alone
-            result.start = "warm"
+    results = solve_tasks(tasks, config, x0=x0, duals=duals, **options)
     promised = [None if start is None else rank(start) for start in starts]
     return solve_again_cold(tasks, config, results, promised, **options)
 
@@ -469,7 +466,8 @@ class PolishReport:
     """What a polish did (:func:`polish_database`).
 
     n_lifts: lifts in the database.  n_solves: warm solves run (one per lift and stored grid
-    neighbour in the first pass, fewer after).  passes (p,): the warm solves of each pass.
+    neighbour in the first pass, fewer after).  passes (p,): the warm solves of each pass;
+    pass_seconds (p,): the seconds each pass took, its solves and its rewrite of the file.
     n_improved: lifts replaced by a lower optimum or a better status.  improvements
     (n_improved,): each replaced lift's relative objective decrease, 1 − new / old (NaN where the
     old one had not converged).  iterations: solver iterations in all.  elapsed_s: seconds.
@@ -483,6 +481,7 @@ class PolishReport:
     iterations: int
     elapsed_s: float
     passes: tuple[int, ...] = ()
+    pass_seconds: tuple[float, ...] = ()
 
 
 POLISH_GAIN = 1e-3
@@ -548,10 +547,12 @@ def polish_database(
         best = list(lifts)
         carried = set(range(len(db)))  # the lifts tried at their neighbours in the next pass
         solves: list[int] = []
+        seconds: list[float] = []
         bar = _progress(0, 0, progress)
         iterations = 0
         try:
             while carried and len(solves) < max_passes:
+                pass_t0 = time.perf_counter()
                 start = list(best)
                 pairs = [
                     (row, nb)
@@ -583,6 +584,7 @@ def polish_database(
                         grid_index=db.grid_index,
                         solver_settings=json.loads(db.attrs["solver_settings"]),
                     )
+                seconds.append(time.perf_counter() - pass_t0)
         finally:
             bar.close()
         improved = [row for row in range(len(db)) if best[row] is not lifts[row]]
@@ -601,6 +603,7 @@ def polish_database(
         iterations=iterations,
         elapsed_s=time.perf_counter() - t0,
         passes=tuple(solves),
+        pass_seconds=tuple(seconds),
     )
 
 

@@ -106,6 +106,7 @@ def test_polish_carries_the_lower_optima_to_the_cold_builds_lifts(tmp_path):
     assert report.n_lifts == 3 and report.passes[0] == 4 == one_pass.n_solves  # 0 ← 1, 1 ← 0 and 2, 2 ← 1
     assert len(report.passes) == 2 and report.n_solves == sum(report.passes)  # at most the diameter, 2
     assert report.passes[1] <= 3  # only from the lifts the first pass brought down
+    assert len(report.pass_seconds) == 2 and 0 < sum(report.pass_seconds) <= report.elapsed_s
     assert report.n_improved >= 2 and np.all(report.improvements > 0)
     assert np.array_equal(after.grid_index, before.grid_index) and after.solver_converged.all()
     old, new = before.statistics["objective"], after.statistics["objective"]
