@@ -64,7 +64,14 @@ def add_build_db(sub) -> None:
         "--polish",
         action="store_true",
         help="then re-solve every lift from each grid neighbour's solution, keeping the lowest, and again "
-        "around each lift that came down, until none does (alm only)",
+        "around each lift that came down, until none does or --polish-passes (alm only)",
+    )
+    build.add_argument(
+        "--polish-passes",
+        type=int,
+        metavar="N",
+        help="polish (implies --polish) in at most N passes; each carries a lower optimum one grid step "
+        "further (default: the grid's diameter, the sum over its axes of points - 1)",
     )
     build.add_argument("--quiet", action="store_true", help="no progress bar")
     build.set_defaults(func=cmd_build_db)
@@ -116,6 +123,9 @@ def cmd_build_db(args) -> int:
     grid = load_grid(args.grid)
     if args.batch < 1:
         raise JaxliftError(f"--batch must be a positive integer, got {args.batch}")
+    if args.polish_passes is not None and args.polish_passes < 1:
+        raise JaxliftError(f"--polish-passes must be a positive integer, got {args.polish_passes}")
+    args.polish = args.polish or args.polish_passes is not None
     if args.polish and args.solver != "alm":
         raise JaxliftError("--polish re-solves with the batched solver's multipliers: it needs --solver alm")
     if args.seeds is not None and args.seeds < 1:
@@ -189,7 +199,9 @@ def cmd_build_db(args) -> int:
 
         from jaxlift.build import polish_database
 
-        polished = polish_database(grid, report.path, batch=args.batch, progress=not args.quiet)
+        polished = polish_database(
+            grid, report.path, batch=args.batch, progress=not args.quiet, passes=args.polish_passes
+        )
         gains = polished.improvements[np.isfinite(polished.improvements)]
         how = f" (objective {100 * np.median(gains):.2f} % lower, median, at most {100 * gains.max():.2f} %)"
         print(

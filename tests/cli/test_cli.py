@@ -39,6 +39,20 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
     assert not (tmp_path / "figs").exists()
 
 
+def test_build_db_polish_passes_are_checked_before_anything_is_built(tmp_path, capsys):
+    """``--polish-passes`` (which implies ``--polish``): not a positive count, or with IPOPT, is
+    a one-line error, exit 2, before the build starts: no database written."""
+    out_db = tmp_path / "lifts.h5"
+    for args, says in (
+        (["--polish-passes", "0"], "--polish-passes must be a positive integer, got 0"),
+        (["--polish-passes", "2", "--solver", "ipopt"], "--polish re-solves with the batched solver's"),
+    ):
+        assert main(["build-db", "--out", str(out_db), *args]) == 2, args
+        err = capsys.readouterr().err
+        assert err.strip().count("\n") == 0 and says in err, err
+    assert not out_db.exists()
+
+
 def test_models_draws_every_model(tmp_path, capsys):
     assert main(["models", "--out", str(tmp_path)]) == 0
     for name in ("human_arm", "human_joint_directions", "sawyer", "box", "scene"):
