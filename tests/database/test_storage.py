@@ -1,8 +1,9 @@
 """The database's storage: segment files joined by HDF5 virtual datasets in a small main file —
 an append writes one segment file and the main file whatever the database's size, a writer
 SIGKILLed at any moment leaves a database that opens, is consistent and takes the next append,
-a reader keeps its snapshot, a copied database reads, a main file without its segments is a
-one-line error, a single-file database of schema 4 reads and converts.  Made-up rows, no solve."""
+a reader keeps its snapshot, a copied database reads (h5py and the HDF5 C library's own calls),
+a main file without its segments is a one-line error, a single-file database of schema 4 reads
+and converts.  Made-up rows, no solve."""
 
 import json
 import os
@@ -47,6 +48,40 @@ def files(path: Path) -> dict[str, int]:
     if directory.is_dir():
         found |= {p.name: p.stat().st_ino for p in directory.iterdir()}
     return found
+
+
+def c_library_read(path: Path, name: str) -> np.ndarray:
+    """Dataset ``name`` of the file ``path``, as float64, read through the HDF5 C library's API
+    (H5Fopen, H5Dopen2, H5Dread: the calls any HDF5 reader makes) — h5py's bundled library,
+    called with ctypes."""
+    import ctypes
+    import ctypes.util
+
+    found = sorted((Path(h5py.__file__).parent.parent / "h5py.libs").glob("libhdf5-*.so*"))
+    lib = ctypes.CDLL(str(found[0]) if found else ctypes.util.find_library("hdf5"))
+    hid = ctypes.c_int64
+    for function, args in (("H5Fopen", [ctypes.c_char_p, ctypes.c_uint, hid]),
+                           ("H5Dopen2", [hid, ctypes.c_char_p, hid]), ("H5Dget_space", [hid])):
+        getattr(lib, function).restype, getattr(lib, function).argtypes = hid, args
+    lib.H5Dread.argtypes = [hid, hid, hid, hid, hid, ctypes.c_void_p]
+    for function in ("H5Sget_simple_extent_ndims", "H5Dclose", "H5Sclose", "H5Fclose"):
+        getattr(lib, function).argtypes = [hid]
+    lib.H5open()
+    default, all_, read_only = 0, 0, 0  # H5P_DEFAULT, H5S_ALL, H5F_ACC_RDONLY
+    f = lib.H5Fopen(str(path).encode(), read_only, default)
+    dataset = lib.H5Dopen2(f, name.encode(), default)
+    space = lib.H5Dget_space(dataset)
+    dims = (ctypes.c_uint64 * 8)()
+    lib.H5Sget_simple_extent_dims.argtypes = [hid, ctypes.c_void_p, ctypes.c_void_p]
+    rank = lib.H5Sget_simple_extent_ndims(space)
+    lib.H5Sget_simple_extent_dims(space, dims, None)
+    out = np.empty(tuple(dims[:rank]), np.float64)
+    native_double = hid.in_dll(lib, "H5T_NATIVE_DOUBLE_g")
+    status = lib.H5Dread(dataset, native_double, all_, all_, default, out.ctypes.data)
+    for close, handle in ((lib.H5Sclose, space), (lib.H5Dclose, dataset), (lib.H5Fclose, f)):
+        close(handle)
+    assert min(f, dataset, space) > 0 and status >= 0, (f, dataset, space, status)
+    return out
 
 
 def check_consistent(path: Path) -> int:
@@ -143,6 +178,10 @@ def test_a_copied_database_reads_and_the_main_file_alone_is_a_one_line_error(tmp
     with h5py.File(copy) as f:
         assert f["trajectories/human_tau"].shape == (32, 5, 13)
         assert np.array_equal(f["task/box_mass"][:], original)
+        tau = f["trajectories/human_tau"][:]
+    # the HDF5 C library's own calls (what MATLAB's H5F / H5D functions and h5read make), not h5py's
+    assert np.array_equal(c_library_read(copy, "task/box_mass"), original)
+    assert np.array_equal(c_library_read(copy, "trajectories/human_tau"), tau)
     assert db.lift(30).task == db.task(30)
     # the main file alone (`cp lifts.h5`)
     alone = tmp_path / "alone" / "lifts.h5"
