@@ -239,7 +239,10 @@ def solve_chunk(
         )
     options = {"solver": solver, "settings": settings, "devices": devices, "multi_start": multi_start}
     x0, duals = starting_points(tasks, config, list(starts))
-    results = solve_tasks(tasks, config, x0=x0, duals=duals, **options)
+    results = solve_tasks(tasks, config, x0=x0, duals=None if solver != "alm" else duals, **options)
+    for start, result in zip(starts, results, strict=True):
+        if start is not None and result.start == "given":  # IPOPT: started from the lift's x alone
+            result.start = "warm"
     promised = [None if start is None else rank(start) for start in starts]
     return solve_again_cold(tasks, config, results, promised, **options)
 

@@ -57,11 +57,11 @@ class LiftResult:
     None for a lift read from a file written before certificates).
     start: where the solve started — ``"guess"`` (:meth:`LiftProblem.initial_guess`), ``"given"``
     (a given x0, cold duals), ``"warm"`` (x0 and duals of a solved neighbour or a prediction:
-    :func:`warm_start`; IPOPT, given them, starts from the x0 alone), or ``"perturbed guess k"``
-    / ``"perturbed given k"`` (the multi-start's k-th perturbed start: :func:`perturbed_guess`);
-    a lift of a warm start that kept less than its start promised and was solved again cold
-    (:func:`solve_again_cold`) has its winning cold start's name and ``" after warm"``
-    (``"guess after warm"``, ...); not stored in databases.
+    :func:`warm_start`), or ``"perturbed guess k"`` / ``"perturbed given k"`` (the
+    multi-start's k-th perturbed start: :func:`perturbed_guess`); a lift of a warm start that
+    kept less than its start promised and was solved again cold (:func:`solve_again_cold`) has
+    its winning cold start's name and ``" after warm"`` (``"guess after warm"``, ...); not stored
+    in databases.
     """
 
     task: LiftTask
@@ -436,8 +436,7 @@ def solve_tasks(
         runs = [solve_ipopt(nlp, p, x_start, *b, **options) for p, x_start, b in starts]
         evs = evaluations(np.stack([r.x for r in runs]))
         results = []
-        cold_label = "guess" if given is None else "given"
-        for task, r, ev, from_lift in zip(tasks, runs, evs, warm, strict=True):
+        for task, r, ev in zip(tasks, runs, evs, strict=True):
             results.append(
                 _result(
                     problem,
@@ -454,7 +453,7 @@ def solve_tasks(
                     state=r,
                 )
             )
-            results[-1].start = "warm" if from_lift else cold_label  # IPOPT starts from x0 alone
+            results[-1].start = "guess" if given is None else "given"
         return results
 
     lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])

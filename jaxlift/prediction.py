@@ -202,12 +202,14 @@ def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, nearest:
     names = list(begin)
     all_tasks = [task for _ in names for task in tasks]
     x0, duals = starting_points(all_tasks, db.config, [lift for name in names for lift in begin[name]])
+    if solve_options.get("solver", "alm") != "alm":
+        duals = None
     results = solve_tasks(all_tasks, db.config, x0=x0, duals=duals, **solve_options)
     out = []
     for i in range(len(tasks)):
         tried = [results[k * len(tasks) + i] for k in range(len(names))]
         for name, result in zip(names, tried, strict=True):
-            if result.start == "warm":
+            if result.start in ("warm", "given"):  # "given": a start without multipliers (IPOPT)
                 result.start = name
         out.append(functools.reduce(better_of, tried))
     # every start came from converged stored lifts: a lift of a lower rank than the nearest one's

@@ -76,10 +76,9 @@ def test_solve_warm_started_from_the_database_keeps_the_promise_of_the_stored_li
 
 
 def test_ipopt_warm_starts_from_the_database_are_named_by_their_start(monkeypatch):
-    """solve_from_database with IPOPT (``solve --solver ipopt --warm-start``): the starts' x0
-    and duals go to the solver as for the batched one (IPOPT's branch of solve_tasks uses the x0
-    alone and labels them "warm"), the lift kept is named by the stored lift it started from,
-    and it counts every start's iterations and time."""
+    """solve_from_database with IPOPT (``solve --solver ipopt --warm-start``): the starts go in
+    without multipliers, the lift kept is named by the stored lift it started from (not
+    "given"), and it counts every start's iterations and time."""
     import jaxlift.lift as lift
     from jaxlift.prediction import solve_from_database
 
@@ -97,10 +96,10 @@ def test_ipopt_warm_starts_from_the_database_are_named_by_their_start(monkeypatc
     def solve_tasks(tasks, config, *, x0=None, duals=None, solver="alm", **options):
         duals_given.append(duals)
         # two starts of one task: the second ("nearest 2") ends lower
-        return [lift_of(2, objective, "warm") for objective in (0.9, 0.8)]
+        return [lift_of(2, objective, "given") for objective in (0.9, 0.8)]
 
     monkeypatch.setattr(lift, "solve_tasks", solve_tasks)
     monkeypatch.setattr(lift, "starting_points", lambda tasks, *_: (np.zeros((len(tasks), 1)), "duals"))
     kept = solve_from_database(Stored(), ["a"], starts=("nearest",), nearest=2, solver="ipopt")[0]
-    assert duals_given == ["duals"]
+    assert duals_given == [None]
     assert (kept.start, kept.objective, kept.iterations, kept.solve_time_s) == ("nearest 2", 0.8, 20, 2.0)

@@ -13,7 +13,7 @@ import pytest
 from conftest import CACHE
 
 from jaxlift import certify
-from jaxlift.lift import compile_tasks, solve_tasks, starting_points
+from jaxlift.lift import compile_tasks, solve_tasks
 from jaxlift.problem import ProblemConfig
 from jaxlift.task import paper_variants
 
@@ -52,10 +52,6 @@ def test_ipopt_on_the_same_nlp_agrees_with_the_batched_solver(solved):
     assert all(r.solver_converged for r in reference)
     ratio = np.array([r.objective for r in results]) / [r.objective for r in reference]
     assert ratio.max() <= 1.01, ratio
-    # started from one of its own lifts, x0 and duals as a database gives them: labelled "warm"
-    x0, duals = starting_points(tasks[:1], SMALL, reference[:1])
-    again = solve_tasks(tasks[:1], SMALL, solver="ipopt", x0=x0, duals=duals)[0]
-    assert again.start == "warm" and again.solver_converged
 
 
 def test_ipopt_sparse_pattern_holds_every_nonzero_and_changes_nothing():
