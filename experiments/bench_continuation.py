@@ -1,6 +1,7 @@
 """Continuation builds against cold ones, polish, and warm starts of held-out tasks, side by side.
 
-    python experiments/bench_continuation.py --out experiments/results/continuation.json
+    python experiments/bench_continuation.py --large-shape 17 13 --cold-sample 16 --polish-passes 4 \\
+        --out experiments/results/continuation_221.json
 
 For each grid (the built-in default grid, 12 lifts, and the large one: ``--large-shape`` masses
 6-14 kg × goal heights 0.62-0.78 m, default 17 × 13 = 221 lifts, both in the default
@@ -165,7 +166,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--out", default="experiments/results/continuation.json")
+    parser.add_argument("--out", default="experiments/results/continuation_221.json")
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--held-out", type=int, default=16)
     parser.add_argument("--seed", type=int, default=1)

@@ -2,7 +2,7 @@
 
     jaxlift build-db --cold --grid GRID --out /tmp/cold.h5          # or bench_continuation.py's
     python experiments/study_continuation_plan.py --large-shape 7 5 --cold /tmp/cold.h5 \\
-        --out experiments/results/continuation_plan.json
+        --out experiments/results/continuation_polish_passes.json
 
 Builds the grid (``--large-shape``: bench_continuation.py's large grid; else ``--grid``) by
 continuation (the default plan: :func:`jaxlift.continuation.plan` with
@@ -43,7 +43,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int)
     parser.add_argument("--passes", type=int, help="polish passes at most (default: the grid's diameter)")
     parser.add_argument("--no-polish", action="store_true")
-    parser.add_argument("--out", default="experiments/results/continuation_plan.json")
+    parser.add_argument("--out", default="experiments/results/continuation_polish_passes.json")
     args = parser.parse_args()
 
     import jax
