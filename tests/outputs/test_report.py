@@ -128,7 +128,8 @@ PAPER_DIR = Path(__file__).resolve().parents[2] / "docs" / "paper"
 
 def test_the_committed_report_is_what_the_code_makes_of_its_lifts(tmp_path):
     """docs/paper/report.md is, byte for byte, the report the current code writes from the lifts
-    stored beside it (`jaxlift paper --out docs/paper` regenerates both; README, "Five minutes from the shell")."""
+    stored beside it (`jaxlift paper --out docs/paper` regenerates both; README, "Five minutes
+    from the shell")."""
     for f in PAPER_DIR.iterdir():
         if f.suffix == ".h5":
             shutil.copy(f, tmp_path / f.name)
