@@ -43,6 +43,27 @@ def test_a_warm_start_that_keeps_less_than_its_parent_is_solved_cold_too(monkeyp
     assert all(lift.LiftResult.warm_started.fget(r) for r in out)  # what the build counts as n_warm
 
 
+def test_an_ipopt_build_counts_its_lifts_from_neighbours_as_warm(monkeypatch):
+    """solve_chunk with IPOPT: its starts from stored lifts go in without multipliers (IPOPT's
+    own lifts have none, so solve_tasks sees a given x0 and names it "given"); the chunk names
+    those lifts "warm" — what the build counts as n_warm — and the seed's, from the guess, not."""
+    import jaxlift.lift as lift
+    from jaxlift.build import solve_chunk
+
+    duals_given = []
+
+    def solve_tasks(tasks, config, *, x0=None, duals=None, **options):
+        duals_given.append(duals)
+        return [lift_of(2, 1.0, "given") for _ in tasks]
+
+    monkeypatch.setattr(lift, "solve_tasks", solve_tasks)
+    monkeypatch.setattr(lift, "starting_points", lambda tasks, *_: (np.zeros((len(tasks), 1)), "duals"))
+    out = solve_chunk(["a", "b"], None, batch=2, starts=[lift_of(2, 1.0, "warm"), None], solver="ipopt")
+    assert duals_given == [None]
+    assert [r.start for r in out] == ["warm", "given"]
+    assert [lift.LiftResult.warm_started.fget(r) for r in out] == [True, False]
+
+
 def test_solve_warm_started_from_the_database_keeps_the_promise_of_the_stored_lifts(monkeypatch):
     """solve_from_database (``solve --warm-start``): a task whose warm starts end of a lower rank
     than the nearest stored lift (uncertified, though at a lower objective) is solved again cold
