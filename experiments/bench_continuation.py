@@ -126,7 +126,7 @@ def sample_of(grid, count: int, seed: int) -> np.ndarray:
 def solve_sample(tasks, config, batch: int, starts=None, **kwargs) -> dict:
     """:func:`build`'s figures for ``tasks`` solved in chunks of ``batch`` (from ``starts``'s
     lifts where given, else cold), nothing stored."""
-    from jaxlift.lift import solve_tasks, starting_points
+    from jaxlift.lift import solve_from_lifts, solve_tasks
 
     results = []
     t0 = time.perf_counter()
@@ -135,8 +135,7 @@ def solve_sample(tasks, config, batch: int, starts=None, **kwargs) -> dict:
         if starts is None:
             results += solve_tasks(chunk, config, **kwargs)
         else:
-            x0, duals = starting_points(chunk, config, starts[first : first + batch])
-            results += solve_tasks(chunk, config, x0=x0, duals=duals, **kwargs)
+            results += solve_from_lifts(chunk, config, starts[first : first + batch], **kwargs)
     elapsed = time.perf_counter() - t0
     return {
         "elapsed_s": elapsed,

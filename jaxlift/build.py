@@ -228,7 +228,7 @@ def solve_chunk(
     Returns ``len(tasks)`` :class:`~jaxlift.lift.LiftResult`.  This is what a Dask worker runs for
     each chunk (:mod:`jaxlift.cluster`), and what the in-process build runs.
     """
-    from jaxlift.lift import rank, solve_again_cold, solve_tasks, starting_points
+    from jaxlift.lift import rank, solve_again_cold, solve_from_lifts, solve_tasks
 
     tasks = list(tasks)
     if not 1 <= len(tasks) <= batch:
@@ -238,11 +238,7 @@ def solve_chunk(
             tasks, config, solver=solver, settings=settings, devices=devices, multi_start=multi_start
         )
     options = {"solver": solver, "settings": settings, "devices": devices, "multi_start": multi_start}
-    x0, duals = starting_points(tasks, config, list(starts))
-    results = solve_tasks(tasks, config, x0=x0, duals=None if solver != "alm" else duals, **options)
-    for start, result in zip(starts, results, strict=True):
-        if start is not None and result.start == "given":  # IPOPT: started from the lift's x alone
-            result.start = "warm"
+    results = solve_from_lifts(tasks, config, list(starts), **options)
     promised = [None if start is None else rank(start) for start in starts]
     return solve_again_cold(tasks, config, results, promised, **options)
 
@@ -529,7 +525,7 @@ def polish_database(
     file is rewritten atomically (:func:`jaxlift.database.write_lifts`) after each pass that
     replaced a lift, under the build's lock: an interrupted polish keeps the passes it finished.
     Returns a :class:`PolishReport`."""
-    from jaxlift.lift import better, solve_tasks, starting_points
+    from jaxlift.lift import better, solve_from_lifts
 
     if passes is not None and (not isinstance(passes, int) or isinstance(passes, bool) or passes < 1):
         raise JaxliftError(f"passes must be a positive integer, got {passes!r}")
@@ -568,10 +564,9 @@ def polish_database(
                 for first in range(0, len(pairs), batch):
                     chunk = pairs[first : first + batch]
                     chunk_tasks = [tasks[int(db.grid_index[row])] for row, _ in chunk]
-                    x0, duals = starting_points(chunk_tasks, db.config, [start[nb] for _, nb in chunk])
-                    results = solve_tasks(
-                        chunk_tasks, db.config, settings=settings, x0=x0, duals=duals, devices=devices
-                    )
+                    froms = [start[nb] for _, nb in chunk]
+                    options = {"settings": settings, "devices": devices}
+                    results = solve_from_lifts(chunk_tasks, db.config, froms, **options)
                     for (row, _), result in zip(chunk, results, strict=True):
                         iterations += int(result.iterations)
                         if better(result, best[row]):

@@ -287,6 +287,24 @@ def starting_points(
     return x0, duals
 
 
+def solve_from_lifts(
+    tasks: list[LiftTask], config: ProblemConfig, lifts: list, **options
+) -> list[LiftResult]:
+    """:func:`solve_tasks` of ``tasks``, each started from its entry of ``lifts``
+    (:func:`starting_points`; None: the initial guess): the batched solver from the lift's
+    variables and multipliers, IPOPT from its variables alone (its duals start cold).  A result
+    that started from a lift is labelled ``"warm"`` whichever the solver and whether the lift had
+    multipliers (:func:`solve_tasks` can only tell a given x0, ``"given"``).  options:
+    :func:`solve_tasks`'s."""
+    x0, duals = starting_points(tasks, config, lifts)
+    ipopt = options.get("solver", "alm") != "alm"
+    results = solve_tasks(tasks, config, x0=x0, duals=None if ipopt else duals, **options)
+    for lift, result in zip(lifts, results, strict=True):
+        if lift is not None and result.start == "given":
+            result.start = "warm"
+    return results
+
+
 def _cold_duals(problem: LiftProblem, n: int, adaptive: bool = True) -> alm.Duals:
     """:func:`jaxlift.solvers.alm.cold_duals` of ``n`` instances of ``problem``."""
     return alm.cold_duals(problem.n_eq, problem.n_ineq + 2 * problem.n_variables, (n,), adaptive=adaptive)

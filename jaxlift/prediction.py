@@ -180,7 +180,7 @@ def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, nearest:
     from (``"prediction"``, ``"nearest"``, ``"nearest 2"``, ... or ``"guess after warm"``,
     ``"perturbed guess 1 after warm"``) and its ``iterations`` and times count every solve's.  solve_options:
     :func:`jaxlift.lift.solve_tasks`'s (``solver``, ``settings``, ``devices``)."""
-    from jaxlift.lift import better_of, rank, solve_again_cold, solve_tasks, starting_points
+    from jaxlift.lift import better_of, rank, solve_again_cold, solve_from_lifts
 
     single = isinstance(tasks, LiftTask)
     tasks = [tasks] if single else list(tasks)
@@ -201,15 +201,13 @@ def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, nearest:
                 begin[f"nearest {j + 1}"] = [db.lift(int(i)) for i in rows[:, j]]
     names = list(begin)
     all_tasks = [task for _ in names for task in tasks]
-    x0, duals = starting_points(all_tasks, db.config, [lift for name in names for lift in begin[name]])
-    if solve_options.get("solver", "alm") != "alm":
-        duals = None
-    results = solve_tasks(all_tasks, db.config, x0=x0, duals=duals, **solve_options)
+    froms = [lift for name in names for lift in begin[name]]
+    results = solve_from_lifts(all_tasks, db.config, froms, **solve_options)
     out = []
     for i in range(len(tasks)):
         tried = [results[k * len(tasks) + i] for k in range(len(names))]
         for name, result in zip(names, tried, strict=True):
-            if result.start in ("warm", "given"):  # "given": a start without multipliers (IPOPT)
+            if result.start == "warm":
                 result.start = name
         out.append(functools.reduce(better_of, tried))
     # every start came from converged stored lifts: a lift of a lower rank than the nearest one's
