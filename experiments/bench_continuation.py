@@ -78,37 +78,33 @@ def build(grid, out, **kwargs) -> dict:
         "solver_converged": int(db.solver_converged.sum()),
         "n": len(db),
         "objectives": objectives(db).tolist(),
+        "parents": None if report.plan is None else report.plan.parent.tolist(),
     }
 
 
 def polish_by_pass(grid, path, **kwargs):
     """:func:`jaxlift.build.polish_database` of ``path``, and the objectives in grid order after
-    each pass that replaced a lift (as the polish writes them: what fewer passes would give)."""
-    import jaxlift.build
+    each pass (what fewer passes would have stored)."""
+    from jaxlift.build import polish_database
+    from jaxlift.database import LiftDB
 
+    in_grid_order = np.argsort(LiftDB(path).grid_index)
     after_pass = []
-    write_lifts = jaxlift.build.write_lifts
-
-    def recording_write(out, lifts, **options):
-        in_grid_order = np.argsort(options["grid_index"])
-        after_pass.append(np.array([lift.objective for lift in lifts])[in_grid_order])
-        return write_lifts(out, lifts, **options)
-
-    jaxlift.build.write_lifts = recording_write
-    try:
-        report = jaxlift.build.polish_database(grid, path, **kwargs)
-    finally:
-        jaxlift.build.write_lifts = write_lifts
+    report = polish_database(
+        grid, path, after_pass=lambda lifts: after_pass.append(
+            np.array([lift.objective for lift in lifts])[in_grid_order]
+        ), **kwargs
+    )
     return report, after_pass
 
 
-def per_pass(report, after_pass, built, cold, build_s: float, at=None) -> list[dict]:
+def per_pass(report, after_pass, cold, build_s: float, at=None) -> list[dict]:
     """Each polish pass's solves, the build's and the polish's seconds up to it, and the
     objectives then over ``cold``'s (at the grid indices ``at`` where given)."""
     rows, at = [], slice(None) if at is None else at
     seconds = build_s + np.cumsum(report.pass_seconds)
     for k, (solves, total_s) in enumerate(zip(report.passes, seconds, strict=True)):
-        objective = np.asarray(after_pass[min(k, len(after_pass) - 1)] if after_pass else built)
+        objective = np.asarray(after_pass[k])
         rows.append(
             {"pass": k + 1, "solves": solves, "build_and_polish_s": float(total_s),
              "over_cold": ratios(objective[at], cold)}
@@ -198,7 +194,7 @@ def main() -> None:
 
     import jax
 
-    from jaxlift.continuation import COLD, plan, seed_budget
+    from jaxlift.continuation import COLD
     from jaxlift.database import LiftDB
     from jaxlift.grid import grid_from_dict, load_grid
     from jaxlift.lift import SINGLE_START, compile_tasks, solve_tasks
@@ -240,11 +236,11 @@ def main() -> None:
             )
         row["alm_continuation"] = build(grid, work / f"{name}_cont.h5", batch=args.batch)
         if with_ipopt and sample is not None:  # IPOPT warm from the parents the batched solver had
-            waves = plan(grid.shape, seed_budget(grid.shape, args.batch, None))
+            parent = row["alm_continuation"]["parents"]
             built = LiftDB(work / f"{name}_cont.h5")
             row_of = {int(g): r for r, g in enumerate(built.grid_index)}
             parents = [
-                None if waves.parent[i] == COLD else built.lift(row_of[int(waves.parent[i])]) for i in sample
+                None if parent[i] == COLD else built.lift(row_of[parent[i]]) for i in sample
             ]
             row["ipopt_continuation"] = solve_sample(
                 sample_tasks, grid.config, args.batch, starts=parents, solver="ipopt"
@@ -258,7 +254,6 @@ def main() -> None:
                 grid, work / f"{name}_ipopt_cold.h5", batch=args.batch, solver="ipopt", continuation=False
             )
         t0 = time.perf_counter()
-        built = np.asarray(row["alm_continuation"]["objectives"])
         polished, after_pass = polish_by_pass(
             grid, work / f"{name}_cont.h5", batch=args.batch, progress=False, passes=args.polish_passes
         )
@@ -275,7 +270,7 @@ def main() -> None:
         }
         cold, single = row["alm_cold"]["objectives"], row["alm_cold_single"]["objectives"]
         row["alm_continuation_polished"]["per_pass"] = per_pass(
-            polished, after_pass, built, cold, row["alm_continuation"]["elapsed_s"], at=sample
+            polished, after_pass, cold, row["alm_continuation"]["elapsed_s"], at=sample
         )
         for key in ("alm_cold_single", "alm_continuation", "alm_continuation_polished", "ipopt_continuation",
                     "ipopt_cold"):

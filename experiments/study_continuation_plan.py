@@ -49,7 +49,6 @@ def main() -> None:
     import jax
 
     from jaxlift.build import build_database
-    from jaxlift.continuation import plan, seed_budget
     from jaxlift.database import LiftDB
     from jaxlift.grid import grid_from_dict, load_grid
     from jaxlift.lift import SINGLE_START, compile_tasks
@@ -60,7 +59,6 @@ def main() -> None:
     cold = objectives(LiftDB(args.cold))
     if len(cold) != len(grid):
         raise SystemExit(f"{args.cold} has {len(cold)} lifts, the grid {len(grid)}")
-    waves = plan(grid.shape, seed_budget(grid.shape, args.batch, args.seeds))
     compile_tasks(grid.tasks()[: args.batch], grid.config)
     work = Path(tempfile.mkdtemp(prefix="continuation_plan_"))
     # a warm-up build of one lift, one start: the certificate's and the evaluation's programs
@@ -73,13 +71,14 @@ def main() -> None:
     t0 = time.perf_counter()
     report = build_database(grid, out, batch=args.batch, seeds=args.seeds, progress=False)
     build_s = time.perf_counter() - t0
+    waves = report.plan
     built = objectives(LiftDB(out))
     polished, after_pass = None, []
     if not args.no_polish:
         polished, after_pass = polish_by_pass(grid, out, batch=args.batch, passes=args.passes, progress=False)
     db = LiftDB(out)
     final = objectives(db)
-    passes = per_pass(polished, after_pass, built, cold, build_s) if polished else []
+    passes = per_pass(polished, after_pass, cold, build_s) if polished else []
     record = {
         "command": "python experiments/study_continuation_plan.py " + " ".join(sys.argv[1:]),
         "date": time.strftime("%Y-%m-%d"),

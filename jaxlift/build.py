@@ -19,12 +19,13 @@ import fcntl
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from jaxlift.continuation import COLD, Plan, seed_budget
-from jaxlift.continuation import plan as continuation_plan
+from jaxlift.continuation import COLD, Plan, build_plan
 from jaxlift.database import (
     APPENDABLE_SCHEMAS,
     CHAIN_FIELDS,
@@ -40,6 +41,9 @@ from jaxlift.grid import TaskGrid
 from jaxlift.problem import make_params
 from jaxlift.runtime import ensure
 from jaxlift.solvers import alm
+
+if TYPE_CHECKING:
+    from jaxlift.lift import LiftResult
 
 
 @dataclasses.dataclass
@@ -65,6 +69,9 @@ class BuildReport:
     a cold solve did better."""
     iterations: int = 0
     """Solver iterations of the lifts solved now, in all (a warm attempt solved again cold included)."""
+    plan: Plan | None = None
+    """The waves a continuation build followed (:func:`jaxlift.continuation.build_plan`); None
+    for a cold one."""
 
     @property
     def lifts_per_second(self) -> float:
@@ -326,7 +333,7 @@ def run_build(
         n_converged = int(LiftDB(out).converged.sum()) if out.exists() else 0
         bar = _progress(len(tasks), n_before, progress)
         bar.set_postfix_str(f"converged {n_converged}/{n_before}")
-        waves = continuation_plan(grid.shape, seed_budget(grid.shape, batch, seeds)) if continuation else None
+        waves = build_plan(grid.shape, batch, seeds) if continuation else None
         chunks = iter(_solved_chunks(out, tasks, todo, solve_chunks, batch, waves))
         try:
             for chunk in chunks:
@@ -382,6 +389,7 @@ def run_build(
         n_warm=n_warm,
         n_fallback=n_fallback,
         iterations=iterations,
+        plan=waves,
     )
 
 
@@ -510,6 +518,7 @@ def polish_database(
     settings: alm.Settings = alm.Settings(),
     progress: bool = True,
     passes: int | None = None,
+    after_pass: Callable[[list[LiftResult]], None] | None = None,
 ) -> PolishReport:
     """Re-solve the lifts of the database ``out`` (built from ``grid`` by the batched solver)
     from their stored, converged grid neighbours' solutions, and keep the lowest converged
@@ -524,7 +533,8 @@ def polish_database(
     uncertified over not converged), or of the same converged status and a lower objective.  The
     file is rewritten atomically (:func:`jaxlift.database.write_lifts`) after each pass that
     replaced a lift, under the build's lock: an interrupted polish keeps the passes it finished.
-    Returns a :class:`PolishReport`."""
+    after_pass: called after each pass with the lifts as it left them (in the database's row
+    order) — what a polish of fewer passes would have stored.  Returns a :class:`PolishReport`."""
     from jaxlift.lift import better, solve_from_lifts
 
     if passes is not None and (not isinstance(passes, int) or isinstance(passes, bool) or passes < 1):
@@ -583,6 +593,8 @@ def polish_database(
                         solver_settings=json.loads(db.attrs["solver_settings"]),
                     )
                 seconds.append(time.perf_counter() - pass_t0)
+                if after_pass is not None:
+                    after_pass(list(best))
         finally:
             bar.close()
         improved = [row for row in range(len(db)) if best[row] is not lifts[row]]

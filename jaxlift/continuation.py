@@ -77,6 +77,12 @@ def seed_budget(shape: tuple[int, ...], batch: int, seeds: int | None = None) ->
     return max(1, min(int(batch), math.prod(shape) // 4))
 
 
+def build_plan(shape: tuple[int, ...], batch: int, seeds: int | None = None) -> Plan:
+    """The :class:`Plan` a continuation build of a grid of ``shape`` in batches of ``batch``
+    follows: :func:`plan` with :func:`seed_budget`'s seeds (``seeds`` where given)."""
+    return plan(shape, seed_budget(shape, batch, seeds))
+
+
 def plan(shape: tuple[int, ...], seeds: int) -> Plan:
     """The :class:`Plan` of a grid of ``shape`` with at most ``seeds`` seeds (the corners among
     them where they fit)."""

@@ -153,9 +153,9 @@ def cmd_build_db(args) -> int:
 
         build_options["multi_start"] = SINGLE_START if args.single_start else MULTI_START
     if not args.cold:
-        from jaxlift.continuation import plan, seed_budget
+        from jaxlift.continuation import build_plan
 
-        waves = plan(grid.shape, seed_budget(grid.shape, args.batch, args.seeds))
+        waves = build_plan(grid.shape, args.batch, args.seeds)
         print(
             f"continuation: {int((waves.wave == 0).sum())} lift(s) from the initial guess, the rest in "
             f"{int(waves.wave.max())} wave(s), each lift from a solved neighbour (--cold: all from it)",

@@ -5,7 +5,7 @@ import re
 import numpy as np
 import pytest
 
-from jaxlift.continuation import COLD, plan, seed_budget, seed_coordinates, seed_stride
+from jaxlift.continuation import COLD, build_plan, plan, seed_budget, seed_coordinates, seed_stride
 
 
 @pytest.mark.parametrize(
@@ -42,6 +42,8 @@ def test_a_build_seeds_at_most_a_quarter_of_its_grid_by_default():
     keeps its two seeds, a 7 × 5 grid gets its corners among six."""
     assert seed_budget((3, 2, 2), 8) == 3 and seed_budget((7, 5), 8) == 8 and seed_budget((2,), 8) == 1
     assert seed_budget((7, 5), 8, seeds=20) == 20
+    assert np.array_equal(build_plan((7, 5), 8).parent, plan((7, 5), 8).parent)
+    assert np.array_equal(build_plan((7, 5), 8, seeds=2).wave, plan((7, 5), 2).wave)
     default, large = plan((3, 2, 2), seed_budget((3, 2, 2), 8)), plan((7, 5), seed_budget((7, 5), 8))
     assert not default.corners and np.flatnonzero(default.wave == 0).tolist() == [0, 8]
     corners = [np.ravel_multi_index(c, (7, 5)) for c in ((0, 0), (0, 4), (6, 0), (6, 4))]
@@ -72,6 +74,7 @@ def test_a_continuation_build_is_as_good_as_a_cold_one_in_fewer_iterations(tmp_p
     warm, cold = dbs[True], dbs[False]
     assert warm.solver_converged.all() and cold.solver_converged.all()  # 6 / 5: not certified
     assert reports[True].n_warm == 2 and reports[False].n_warm == 0 and reports[True].n_fallback == 0
+    assert reports[True].plan.parent.tolist() == [COLD, 0, 1] and reports[False].plan is None
     order = np.argsort(warm.grid_index), np.argsort(cold.grid_index)
     objective = warm.statistics["objective"][order[0]], cold.statistics["objective"][order[1]]
     assert objective[0][0] == objective[1][0]
@@ -100,7 +103,11 @@ def test_polish_carries_the_lower_optima_to_the_cold_builds_lifts(tmp_path):
     build_database(grid, out, batch=3, continuation=False, progress=False, multi_start=SINGLE_START)
     shutil.copy(out, once)
     before = LiftDB(out)
-    report = polish_database(grid, out, batch=3, progress=False)
+    after_pass = []
+    def record(lifts):
+        after_pass.append([lift.objective for lift in lifts])
+
+    report = polish_database(grid, out, batch=3, progress=False, after_pass=record)
     one_pass = polish_database(grid, once, batch=3, progress=False, passes=1)
     after = LiftDB(out)
     assert report.n_lifts == 3 and report.passes[0] == 4 == one_pass.n_solves  # 0 ← 1, 1 ← 0 and 2, 2 ← 1
@@ -113,6 +120,8 @@ def test_polish_carries_the_lower_optima_to_the_cold_builds_lifts(tmp_path):
     assert np.all(new <= old) and np.sum(new < old) == report.n_improved
     np.testing.assert_allclose(np.sort((1 - new / old)[new < old]), np.sort(report.improvements), rtol=1e-9)
     assert np.all(new <= LiftDB(once).statistics["objective"] * (1 + 1e-9))
+    assert len(after_pass) == 2 and after_pass[0] == LiftDB(once).statistics["objective"].tolist()
+    assert after_pass[1] == new.tolist()
     heaviest = int(np.argmax(before.grid_index))
     assert new[heaviest] < 0.99 * LiftDB(once).statistics["objective"][heaviest]
 
