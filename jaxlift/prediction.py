@@ -169,39 +169,61 @@ def _evaluate(predictions: list[PredictedLift]) -> None:
 STARTS = ("prediction", "nearest")
 
 
-def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, nearest: int = 1, **solve_options):
-    """Solve ``tasks`` (one or a list) in ``db``'s configuration, each warm-started from its
-    :func:`predict`\\ ion and/or its ``nearest`` nearest converged stored lifts (``starts``), all
-    the starts of all tasks in one batched call.  Per task the lift kept is the
-    :func:`jaxlift.lift.better` one (certified over uncertified over failed, then the lower
-    objective; the first of equals); where it ranks below the nearest stored lift (not converged,
-    or uncertified from certified lifts) the task is solved again cold, under the multi-start, and
-    the better kept (:func:`jaxlift.lift.solve_again_cold`).  Its ``start`` names where it came
-    from (``"prediction"``, ``"nearest"``, ``"nearest 2"``, ... or ``"guess after warm"``,
-    ``"perturbed guess 1 after warm"``) and its ``iterations`` and times count every solve's.  solve_options:
-    :func:`jaxlift.lift.solve_tasks`'s (``solver``, ``settings``, ``devices``)."""
-    from jaxlift.lift import better_of, rank, solve_again_cold, solve_from_lifts
+@dataclasses.dataclass
+class DatabaseStarts:
+    """Where :func:`solve_from_starts` starts each of ``tasks`` (n) from a database.
 
-    single = isinstance(tasks, LiftTask)
-    tasks = [tasks] if single else list(tasks)
+    rows, distances (n, k): the k nearest converged stored lifts
+    (:meth:`~jaxlift.database.LiftDB.nearest`; standardised units).  stored (n): each task's
+    nearest stored lift, the promise its solve keeps.  lifts: start name (``"prediction"``,
+    ``"nearest"``, ``"nearest 2"``, ...) → each task's starting lift (a :class:`PredictedLift` or
+    a stored :class:`~jaxlift.lift.LiftResult`), in the order they are solved."""
+
+    tasks: list
+    rows: np.ndarray
+    distances: np.ndarray
+    stored: list
+    lifts: dict
+
+
+def database_starts(db, tasks, *, starts: tuple[str, ...] = STARTS, nearest: int = 1) -> DatabaseStarts:
+    """The starts of :func:`solve_from_database` (a :class:`DatabaseStarts`): each task's
+    :func:`predict`\\ ion and/or its ``nearest`` nearest converged stored lifts (``starts``),
+    the database queried once."""
+    tasks = [tasks] if isinstance(tasks, LiftTask) else list(tasks)
     unknown = set(starts) - set(STARTS)
     if not starts or unknown:
         raise JaxliftError(f"starts must be some of {STARTS}, got {tuple(starts)}")
     if isinstance(nearest, bool) or int(nearest) != nearest or nearest < 1:
         raise JaxliftError(f"nearest must be a positive integer, got {nearest!r}")
-    rows = db.nearest(tasks, k=int(nearest) if "nearest" in starts else 1)[0]
-    stored = [db.lift(int(i)) for i in rows[:, 0]]  # each task's nearest stored lift
-    begin = {}  # start name -> each task's starting lift
+    rows, distances = db.nearest(tasks, k=int(nearest) if "nearest" in starts else 1)
+    stored = [db.lift(int(i)) for i in rows[:, 0]]
+    lifts = {}
     for start in dict.fromkeys(starts):
         if start == "prediction":
-            begin["prediction"] = predict(db, tasks)
+            lifts["prediction"] = predict(db, tasks)
         else:
-            begin["nearest"] = stored
+            lifts["nearest"] = stored
             for j in range(1, rows.shape[1]):
-                begin[f"nearest {j + 1}"] = [db.lift(int(i)) for i in rows[:, j]]
-    names = list(begin)
+                lifts[f"nearest {j + 1}"] = [db.lift(int(i)) for i in rows[:, j]]
+    return DatabaseStarts(tasks, rows, distances, stored, lifts)
+
+
+def solve_from_starts(db, starts: DatabaseStarts, **solve_options) -> list:
+    """Solve ``starts.tasks`` in ``db``'s configuration from each of their ``starts``
+    (:func:`database_starts`), all in one batched call.  Per task the lift kept is the
+    :func:`jaxlift.lift.better` one (certified over uncertified over failed, then the lower
+    objective; the first of equals); where it ranks below the nearest stored lift (not converged,
+    or uncertified from certified lifts) the task is solved again cold, under the multi-start, and
+    the better kept (:func:`jaxlift.lift.solve_again_cold`).  Its ``start`` names where it came
+    from (``"prediction"``, ``"nearest"``, ``"nearest 2"``, ... or ``"guess after warm"``,
+    ``"perturbed guess 1 after warm"``) and its ``iterations`` and times count every solve's.
+    solve_options: :func:`jaxlift.lift.solve_tasks`'s (``solver``, ``settings``, ``devices``)."""
+    from jaxlift.lift import better_of, rank, solve_again_cold, solve_from_lifts
+
+    tasks, names = starts.tasks, list(starts.lifts)
     all_tasks = [task for _ in names for task in tasks]
-    froms = [lift for name in names for lift in begin[name]]
+    froms = [lift for name in names for lift in starts.lifts[name]]
     results = solve_from_lifts(all_tasks, db.config, froms, **solve_options)
     out = []
     for i in range(len(tasks)):
@@ -211,5 +233,13 @@ def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, nearest:
                 result.start = name
         out.append(functools.reduce(better_of, tried))
     # every start came from converged stored lifts: a lift of a lower rank than the nearest one's
-    out = solve_again_cold(tasks, db.config, out, [rank(lift) for lift in stored], **solve_options)
-    return out[0] if single else out
+    return solve_again_cold(tasks, db.config, out, [rank(lift) for lift in starts.stored], **solve_options)
+
+
+def solve_from_database(db, tasks, *, starts: tuple[str, ...] = STARTS, nearest: int = 1, **solve_options):
+    """Solve ``tasks`` (one or a list) in ``db``'s configuration, each warm-started from its
+    :func:`predict`\\ ion and/or its ``nearest`` nearest converged stored lifts (``starts``):
+    :func:`solve_from_starts` from :func:`database_starts`.  Returns a lift per task (one lift
+    for one task)."""
+    out = solve_from_starts(db, database_starts(db, tasks, starts=starts, nearest=nearest), **solve_options)
+    return out[0] if isinstance(tasks, LiftTask) else out

@@ -95,11 +95,12 @@ def cmd_solve(args) -> int:
         db = LiftDB(args.warm_start)
     config = solve_config(args, db)
     if db is not None:
-        from jaxlift.prediction import solve_from_database
+        from jaxlift.prediction import database_starts, solve_from_starts
 
-        index, distance = db.nearest(task, k=1)
-        warm = (int(index[0]), float(distance[0]), db.lift(int(index[0])), db.predict(task))
-        result = solve_from_database(db, task, solver=args.solver, **restarts(args))
+        starts = database_starts(db, task)
+        nearest, prediction = starts.stored[0], starts.lifts["prediction"][0]
+        warm = (int(starts.rows[0, 0]), float(starts.distances[0, 0]), nearest, prediction)
+        result = solve_from_starts(db, starts, solver=args.solver, **restarts(args))[0]
     else:
         result = solve_tasks([task], config, solver=args.solver, x0=x0, duals=duals, **restarts(args))[0]
     problem = LiftProblem(config)
