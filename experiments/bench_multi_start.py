@@ -40,24 +40,19 @@ def main() -> None:
         MULTI_START,
         SINGLE_START,
         MultiStart,
-        _batched_solve,
-        _cold_duals,
-        _inputs,
+        solve_in_own_program,
         solve_tasks,
     )
-    from jaxlift.problem import LiftProblem, ProblemConfig
+    from jaxlift.problem import ProblemConfig
     from jaxlift.solvers.alm import Settings
     from jaxlift.task import paper_variants
 
     config = ProblemConfig()
-    problem = LiftProblem(config)
     tasks = paper_variants()
+
     def monotone_program(ts):
         """One start in the monotone rule's own program (solve_tasks runs it in the quality one)."""
-        _, _, _, batch, x0, bounds = _inputs(ts, config)
-        lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
-        run, _ = _batched_solve(config, Settings(), problem, x0, batch, lo, hi, None)
-        states = run(x0, batch, lo, hi, _cold_duals(problem, len(ts)))
+        states = solve_in_own_program(ts, config, Settings())
         pairs = zip(np.asarray(states.iterations), np.asarray(states.objective), strict=True)
         return [SimpleNamespace(iterations=i, objective=o) for i, o in pairs]
 

@@ -369,6 +369,20 @@ def compile_tasks(
     return _batched_solve(config, program, problem, x0, batch, lo, hi, devices)[1]
 
 
+def solve_in_own_program(
+    tasks: list[LiftTask], config: ProblemConfig = ProblemConfig(), settings: alm.Settings = alm.Settings()
+):
+    """The batched solver's final states (:class:`~jaxlift.solvers.alm.State`, leading axis:
+    tasks) of one cold solve of ``tasks`` from the initial guess in ``settings``' own compiled
+    program: no multi-start and no shared program (:func:`solve_tasks` runs the monotone rule in
+    the quality rule's program) — for a check or a benchmark that both give the same iterates."""
+    ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
+    problem, _, _, batch, x0, bounds = _inputs(tasks, config)
+    lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
+    run, _ = _batched_solve(config, settings, problem, x0, batch, lo, hi, None)
+    return run(x0, batch, lo, hi, _cold_duals(problem, len(tasks)))
+
+
 class MultiStart(NamedTuple):
     """How many starts the batched solver solves each cold task from, the better lift kept
     (:func:`better`).  barrier_rules: the rules (:data:`jaxlift.solvers.alm.BARRIER_RULES`) it is

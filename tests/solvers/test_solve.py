@@ -250,7 +250,7 @@ def test_the_default_multi_start_keeps_the_best_of_its_four_starts(solved):
     the quality rule's program (the monotone starts not adaptive); the lift kept is the best of
     the four solved apart (certified over uncertified over failed, then the lower objective), its
     iterations all four's, its ``start`` the winner's."""
-    from jaxlift.lift import MULTI_START, SINGLE_START, _batched_solve, _inputs, perturbed_guess, rank
+    from jaxlift.lift import MULTI_START, SINGLE_START, _inputs, perturbed_guess, rank, solve_in_own_program
     from jaxlift.solvers.alm import Settings, cold_duals
 
     tasks, best_of = solved
@@ -276,9 +276,6 @@ def test_the_default_multi_start_keeps_the_best_of_its_four_starts(solved):
     iterations = [[starts[key][i].iterations for key in starts] for i in range(3)]
     assert any(len(set(row)) > 1 for row in iterations)
     # the monotone rule's own program, which one start no longer compiles (it runs in the quality one)
-    _, _, _, batch, _, _ = _inputs(tasks[:1], SMALL)
-    first = (x0[:1], batch, lo[:1], hi[:1])
-    run, _ = _batched_solve(SMALL, Settings(), problem, *first, None)
-    single = run(*first, cold_duals(problem.n_eq, problem.n_ineq + 2 * problem.n_variables, (1,)))
+    single = solve_in_own_program(tasks[:1], SMALL, Settings())
     assert int(single.iterations[0]) == starts["monotone", 0][0].iterations
     assert float(single.objective[0]) == pytest.approx(starts["monotone", 0][0].objective, rel=1e-8)
