@@ -275,7 +275,11 @@ def test_the_default_multi_start_keeps_the_best_of_its_four_starts(solved):
         assert b.start == ("guess" if winner[1] == 0 else "perturbed guess 1")
     iterations = [[starts[key][i].iterations for key in starts] for i in range(3)]
     assert any(len(set(row)) > 1 for row in iterations)
-    # the monotone rule's own program, which one start no longer compiles (it runs in the quality one)
+    # the monotone rule's own program, which one start no longer compiles (it runs in the quality
+    # one): the same iterates up to rounding, so the same optimum; the rounding can move the
+    # endgame's stop by a few iterations (on one VM 88 against 85, the objectives 7e-12 apart)
     single = solve_in_own_program(tasks[:1], SMALL, Settings())
-    assert int(single.iterations[0]) == starts["monotone", 0][0].iterations
-    assert float(single.objective[0]) == pytest.approx(starts["monotone", 0][0].objective, rel=1e-8)
+    monotone = starts["monotone", 0][0]
+    assert abs(int(single.iterations[0]) - monotone.iterations) <= 0.1 * monotone.iterations
+    assert float(single.objective[0]) == pytest.approx(monotone.objective, rel=1e-8)
+    np.testing.assert_allclose(np.asarray(single.x[0]), monotone.x, atol=1e-5)
