@@ -40,8 +40,10 @@ class LiftResult:
     status: ``"converged"`` (and certified), ``"uncertified"`` (converged, but the continuous
     motion fails its :class:`~jaxlift.certify.Certificate` between the time points) or the
     failure (``iteration_limit``, ``infeasible``, ``non_finite``, IPOPT's own).  objective: the
-    scaled objective the solver minimised; objective_physical: ``∫ Σ τ² dt`` over the human's
-    physical joints, N²·m²·s.  max_violation: scaled.  time (s).
+    scaled objective the solver minimised; objective_physical: the objective unscaled — under
+    ``paper`` ``∫ Σ τ² dt`` over the human's physical joints, N²·m²·s; under ``strength`` /
+    ``human_robot`` each τ over its limit, s (:func:`jaxlift.objectives.physical_formula`).
+    max_violation: scaled.  time (s).
     human_q/qd/qdd (n_time, 13), robot_* (n_time, 10), box_* (n_time, 6): rad, m and their rates.
     human_tau (n_time, 13), robot_tau (n_time, 10): N·m (N for prismatic DOFs).  box_residual
     (n_time, 6): the box's Newton-Euler residual.  human_wrench, robot_wrench (n_time, 6): force

@@ -71,3 +71,15 @@ def objective_of(config: ProblemConfig) -> str | None:
 
 DEFAULT_OBJECTIVE = "paper"
 """The objective of :class:`~jaxlift.problem.ProblemConfig`'s defaults."""
+
+
+def physical_formula(config: ProblemConfig) -> tuple[str, str]:
+    """``(formula, unit)`` of ``config``'s objective before scaling (a lift's
+    ``objective_physical``): ∫ Σ τ² dt over the human's actuated joints in N²·m²·s, each τ over
+    its torque limit (dimensionless; the integral in s) where ``normalize_torques``, plus the
+    robot's arm joints times ``robot_weight`` where that is not 0."""
+    tau = "(τ/τ_limit)" if config.normalize_torques else "τ"
+    unit = "s" if config.normalize_torques else "N²·m²·s"
+    if config.robot_weight == 0:
+        return f"∫Σ{tau}² dt", unit
+    return f"∫(Σ{tau}²_human + {config.robot_weight:g}·Σ{tau}²_robot) dt", unit

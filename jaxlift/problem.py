@@ -233,7 +233,7 @@ class Evaluation(NamedTuple):
 
     objective: jax.Array  # () scaled: sum(residuals²)
     residuals: jax.Array  # (n_time·k,) objective = sum of their squares
-    objective_physical: jax.Array  # () N²·m²·s (or normalised units)
+    objective_physical: jax.Array  # () unscaled: N²·m²·s, or s when normalised (objectives.physical_formula)
     eq: jax.Array  # (m_eq,)
     ineq: jax.Array  # (m_in,)  feasible when <= 0
     profiles: Profiles

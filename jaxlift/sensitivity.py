@@ -29,7 +29,8 @@ eigenvalues should equal the rank of the active constraints: the second-order co
 
 Units: x is the solver's scaled variable vector (:class:`~jaxlift.problem.LiftProblem`); dx/dθ is
 per unit of each parameter (per kg, per m, per s).  Quantities (:func:`lift_quantities`) are in
-physical units (objective_physical N²·m²·s, torques N·m, forces N); their derivatives are in
+physical units (objective_physical N²·m²·s under ``paper``, s under the normalised objectives;
+torques N·m, forces N); their derivatives are in
 those units per parameter unit.
 
 **Where the KKT point comes from.**  The derivative is only as good as the multipliers.  IPOPT
@@ -66,6 +67,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxlift.errors import JaxliftError
+from jaxlift.objectives import physical_formula
 from jaxlift.problem import LiftProblem, ProblemConfig, make_params
 from jaxlift.runtime import ensure
 from jaxlift.solvers import alm
@@ -201,8 +203,11 @@ def params_of(theta, task: LiftTask, parameters: Sequence[str] | None = None):
 # --------------------------------------------------------------------------------------------
 
 
-def quantity_names(params) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """Names and units of :func:`lift_quantities`' values (human_sex does not change them)."""
+def quantity_names(params, config: ProblemConfig) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Names and units of :func:`lift_quantities`' values for ``config``'s objective (human_sex
+    does not change them; objective_physical's unit is
+    :func:`jaxlift.objectives.physical_formula`'s)."""
+
     human = params.human.joint_names[params.human.actuated]
     robot = params.robot.joint_names[params.robot.actuated]
     names = (
@@ -213,16 +218,17 @@ def quantity_names(params) -> tuple[tuple[str, ...], tuple[str, ...]]:
         "peak_grasp_force.human",
         "peak_grasp_force.robot",
     )
-    units = ("1", "N²·m²·s", *("N·m",) * (len(human) + len(robot)), "N", "N")
+    units = ("1", physical_formula(config)[1], *("N·m",) * (len(human) + len(robot)), "N", "N")
     return names, units
 
 
 def lift_quantities(problem: LiftProblem, x, params):
     """Quantities of the lift ``x`` (n,) of ``params`` as one vector, in the order of
-    :func:`quantity_names`: the scaled objective, ∫ Σ τ² dt over the human's physical joints
-    (N²·m²·s), the peak |τ| over the time points of each of the human's 10 physical joints and of
-    the robot's 7 arm joints (N·m), and the peak grasp force magnitude of the hand and of the
-    flange on the box (N).  JAX-traceable in ``x`` and ``params``."""
+    :func:`quantity_names`: the scaled objective, the objective unscaled (under ``paper`` ∫ Σ τ²
+    dt over the human's physical joints, N²·m²·s: :func:`jaxlift.objectives.physical_formula`),
+    the peak |τ| over the time points of each of the human's 10 physical joints and of the
+    robot's 7 arm joints (N·m), and the peak grasp force magnitude of the hand and of the flange
+    on the box (N).  JAX-traceable in ``x`` and ``params``."""
     ev = problem.evaluate(x, params)
     return jnp.concatenate(
         [
@@ -710,7 +716,7 @@ def sensitivities(
         values = jnp.stack([jnp.asarray(task_values(results[i].task)) for i in members])
         fn = _sensitivity_function(config, sex, names, active_ratio, rcond)
         dx, jac, q, diag = jax.tree_util.tree_map(np.asarray, fn(point, values))
-        qnames, qunits = quantity_names(make_params(results[members[0]].task))
+        qnames, qunits = quantity_names(make_params(results[members[0]].task), config)
         for j, i in enumerate(members):
             out[i] = Sensitivities(
                 task=results[i].task,

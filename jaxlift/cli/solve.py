@@ -7,7 +7,7 @@ import numpy as np
 from jaxlift.cli.common import add_restarts_flag, add_task_flags, check_solver, restarts, task_from_args
 from jaxlift.errors import JaxliftError
 from jaxlift.grid import describe_config
-from jaxlift.objectives import DEFAULT_OBJECTIVE, OBJECTIVES
+from jaxlift.objectives import DEFAULT_OBJECTIVE, OBJECTIVES, physical_formula
 
 
 def add_solve(sub) -> None:
@@ -166,8 +166,9 @@ def cmd_solve(args) -> int:
             f"solver {args.solver}: {result.status} after {result.iterations} iterations, "
             f"{result.solve_time_s:.2f} s (+ {result.compile_time_s:.1f} s compile)"
         )
+        formula, unit = physical_formula(config)
         print(
-            f"objective {result.objective:.6g} (scaled), ∫Στ² dt = {result.objective_physical:.1f} N²·m²·s; "
+            f"objective {result.objective:.6g} (scaled), {formula} = {result.objective_physical:.6g} {unit}; "
             f"max violation {result.max_violation:.1e}"
         )
         print(

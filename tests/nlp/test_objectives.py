@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from jaxlift.errors import JaxliftError
-from jaxlift.objectives import DEFAULT_OBJECTIVE, OBJECTIVES, objective, objective_of
+from jaxlift.objectives import DEFAULT_OBJECTIVE, OBJECTIVES, objective, objective_of, physical_formula
 from jaxlift.problem import LiftProblem, ProblemConfig, make_params
 from jaxlift.task import paper_task
 
@@ -24,6 +24,23 @@ def test_names_and_fields():
     choices = "paper, strength, human_robot"
     with pytest.raises(JaxliftError, match=f"unknown objective 'effort': choose one of {choices}"):
         objective("effort")
+
+
+def test_each_objective_names_its_unscaled_formula_and_unit():
+    """What `jaxlift solve` prints beside objective_physical: N²·m²·s for torques, s for torques
+    over their limits, the robot's term only where it is weighted."""
+    assert physical_formula(OBJECTIVES["paper"].applied_to(SMALL)) == ("∫Στ² dt", "N²·m²·s")
+    assert physical_formula(OBJECTIVES["strength"].applied_to(SMALL)) == ("∫Σ(τ/τ_limit)² dt", "s")
+    formula, unit = physical_formula(OBJECTIVES["human_robot"].applied_to(SMALL))
+    assert formula == "∫(Σ(τ/τ_limit)²_human + 1·Σ(τ/τ_limit)²_robot) dt" and unit == "s"
+    weighted = dataclasses.replace(SMALL, robot_weight=0.5)
+    assert physical_formula(weighted) == ("∫(Στ²_human + 0.5·Στ²_robot) dt", "N²·m²·s")
+    from jaxlift.sensitivity import quantity_names  # the sensitivities' unit of objective_physical too
+
+    params = make_params(paper_task())
+    for name, unit in (("paper", "N²·m²·s"), ("human_robot", "s")):
+        names, units = quantity_names(params, OBJECTIVES[name].applied_to(SMALL))
+        assert units[names.index("objective_physical")] == unit
 
 
 @pytest.mark.parametrize("name", list(OBJECTIVES))
