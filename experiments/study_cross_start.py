@@ -15,12 +15,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from provenance import provenance
 
 
 def main() -> None:
@@ -66,9 +65,7 @@ def main() -> None:
     record("ipopt_from_database", solve_tasks([task], db.config, solver="ipopt", x0=x0)[0],
            time.perf_counter() - t0)
     out = {
-        "command": "python experiments/study_cross_start.py " + " ".join(sys.argv[1:]),
-        "date": time.strftime("%Y-%m-%d"),
-        "machine": platform.machine(),
+        **provenance(),
         "config": repr(db.config),
         "runs": runs,
     }

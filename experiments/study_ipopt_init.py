@@ -15,12 +15,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from provenance import provenance
 
 ROWS = (
     {},
@@ -63,9 +62,7 @@ def main() -> None:
               f"/ defaults {ratio.min():.3f} / {np.median(ratio):.3f} / {ratio.max():.3f}", flush=True)
     best = np.min([row["objectives"] for row in rows], axis=0)
     out = {
-        "command": "python experiments/study_ipopt_init.py " + " ".join(sys.argv[1:]),
-        "date": time.strftime("%Y-%m-%d"),
-        "machine": platform.machine(),
+        **provenance(),
         "config": repr(config),
         "rows": rows,
         "best_of_rows": best.tolist(),

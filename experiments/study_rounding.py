@@ -18,12 +18,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from provenance import provenance
 
 
 def main() -> None:
@@ -61,9 +60,7 @@ def main() -> None:
         for k in range(1, args.draws + 1)
     ]
     record = {
-        "command": "python experiments/study_rounding.py " + " ".join(sys.argv[1:]),
-        "date": time.strftime("%Y-%m-%d"),
-        "machine": platform.machine(),
+        **provenance(),
         "config": str(config),
         "tasks": picked,
         "starts": [name for name, _, _ in starts],

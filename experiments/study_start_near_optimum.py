@@ -14,12 +14,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
+from provenance import provenance
 
 
 def main() -> None:
@@ -44,9 +42,7 @@ def main() -> None:
     _, _, _, _, guess, _ = _inputs(tasks, config)
     optimum = np.stack([r.x for r in ipopt])
     record = {
-        "command": "python experiments/study_start_near_optimum.py " + " ".join(sys.argv[1:]),
-        "date": time.strftime("%Y-%m-%d"),
-        "machine": platform.machine(),
+        **provenance(),
         "config": str(config),
         "tasks": args.pick,
         "ipopt": {"objectives": [r.objective for r in ipopt], "statuses": [r.status for r in ipopt]},
