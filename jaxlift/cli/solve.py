@@ -88,7 +88,7 @@ def cmd_solve(args) -> int:
         )
     check_solver(args.solver)
     task = task_from_args(args)
-    x0, duals, warm, db = None, None, None, None
+    warm, db = None, None
     if args.warm_start:
         from jaxlift.database import LiftDB
 
@@ -98,11 +98,20 @@ def cmd_solve(args) -> int:
         from jaxlift.prediction import database_starts, solve_from_starts
 
         starts = database_starts(db, task)
-        nearest, prediction = starts.stored[0], starts.lifts["prediction"][0]
-        warm = (int(starts.rows[0, 0]), float(starts.distances[0, 0]), nearest, prediction)
+        prediction = starts.lifts["prediction"][0]
+        warm = {
+            "database": str(args.warm_start),
+            "lift": int(starts.rows[0, 0]),
+            "distance": float(starts.distances[0, 0]),
+            "stored_iterations": starts.stored[0].iterations,
+            "predicted_from": prediction.neighbours.tolist(),
+            "prediction_misfit": prediction.misfit,
+            "prediction_inside": prediction.inside,
+        }
         result = solve_from_starts(db, starts, solver=args.solver, **restarts(args))[0]
+        warm["kept"] = result.start
     else:
-        result = solve_tasks([task], config, solver=args.solver, x0=x0, duals=duals, **restarts(args))[0]
+        result = solve_tasks([task], config, solver=args.solver, **restarts(args))[0]
     problem = LiftProblem(config)
     counts = problem.counts()
     human = models.human_arm(task.human_height, task.human_mass, task.human_sex)
@@ -131,16 +140,7 @@ def cmd_solve(args) -> int:
         summary["certificate"] = result.certificate._asdict()
         summary["certificate_failures"] = certify.failures(result.certificate)
     if warm:
-        summary["warm_start"] = {
-            "database": str(args.warm_start),
-            "lift": warm[0],
-            "distance": warm[1],
-            "stored_iterations": warm[2].iterations,
-            "predicted_from": warm[3].neighbours.tolist(),
-            "prediction_misfit": warm[3].misfit,
-            "prediction_inside": warm[3].inside,
-            "kept": result.start,
-        }
+        summary["warm_start"] = warm
     if args.json:
         print(json.dumps(summary))
     else:
@@ -150,10 +150,10 @@ def cmd_solve(args) -> int:
         print(f"lift of a {task.box_mass:g} kg box in {task.duration:g} s, {path}")
         if warm:
             print(
-                f"warm starts: the nearest lift {warm[0]} of {args.warm_start} (distance {warm[1]:.3g}; "
-                f"stored after {warm[2].iterations} iterations) and a prediction from "
-                f"lifts {warm[3].neighbours.tolist()} (misfit {warm[3].misfit:.2g}"
-                f"{'' if warm[3].inside else ', outside their span'}); "
+                f"warm starts: the nearest lift {warm['lift']} of {args.warm_start} (distance "
+                f"{warm['distance']:.3g}; stored after {warm['stored_iterations']} iterations) and a "
+                f"prediction from lifts {warm['predicted_from']} (misfit {warm['prediction_misfit']:.2g}"
+                f"{'' if warm['prediction_inside'] else ', outside their span'}); "
                 + (
                     f"both ended worse off than the stored lift, so it was solved again cold ({result.start})"
                     if result.start.endswith(" after warm")
