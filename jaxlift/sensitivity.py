@@ -207,7 +207,6 @@ def quantity_names(params, config: ProblemConfig) -> tuple[tuple[str, ...], tupl
     """Names and units of :func:`lift_quantities`' values for ``config``'s objective (human_sex
     does not change them; objective_physical's unit is
     :func:`jaxlift.objectives.physical_formula`'s)."""
-
     human = params.human.joint_names[params.human.actuated]
     robot = params.robot.joint_names[params.robot.actuated]
     names = (
