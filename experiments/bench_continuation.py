@@ -90,12 +90,11 @@ def polish_by_pass(grid, path, **kwargs):
 
     in_grid_order = np.argsort(LiftDB(path).grid_index)
     after_pass = []
-    report = polish_database(
-        grid, path, after_pass=lambda lifts: after_pass.append(
-            np.array([lift.objective for lift in lifts])[in_grid_order]
-        ), **kwargs
-    )
-    return report, after_pass
+
+    def record(lifts):
+        after_pass.append(np.array([lift.objective for lift in lifts])[in_grid_order])
+
+    return polish_database(grid, path, after_pass=record, **kwargs), after_pass
 
 
 def per_pass(report, after_pass, cold, build_s: float, at=None) -> list[dict]:

@@ -5,8 +5,8 @@
         --out experiments/results/continuation_polish_passes.json
 
 Builds the grid (``--large-shape``: bench_continuation.py's large grid; else ``--grid``) by
-continuation (the default plan: :func:`jaxlift.continuation.plan` with
-:func:`~jaxlift.continuation.seed_budget`; ``--seeds`` to override), then polishes it
+continuation (the default plan: :func:`jaxlift.continuation.build_plan`; ``--seeds`` to
+override), then polishes it
 (:func:`jaxlift.build.polish_database`, every pass), and prints per grid point the objective over
 the cold database's (``--cold``, built beforehand from the same grid: its build time is not
 measured here), after the build and after the polish (``--no-polish``: none): min / median /
