@@ -10,8 +10,8 @@ string (and ``--restarts``) side by side in one run; per variant the objective r
 ``--tasks bench64``: the 64 lifts of ``grids/bench64.toml`` (``--first N`` of them); both at the
 default configuration unless ``--config FILE.toml`` names another.  A variant string is keyword
 arguments of ``jaxlift.solvers.alm.Settings`` ("" the defaults), optionally with ``restarts=N``,
-``barrier_rules=('loqo',)`` and ``perturbations=N`` (``jaxlift.lift.solve_tasks``' multi-start:
-``parse_variant``);
+``barrier_rules=('loqo',)``, ``perturbations=N`` and ``postures=N`` (``jaxlift.lift.solve_tasks``'
+multi-start: ``parse_variant``);
 ``--ipopt-variants`` are IPOPT option strings (``"mu_strategy='monotone'"``), each run as a variant
 against the reference IPOPT (jaxlift's options: the adaptive barrier).
 """
@@ -32,8 +32,8 @@ import numpy as np
 
 def parse_variant(text: str) -> tuple[dict, dict]:
     """``(settings, solve_tasks options)`` of a variant string (keyword arguments, as in a call):
-    ``restarts`` goes to solve_tasks; ``barrier_rules`` and ``perturbations`` make its
-    ``multi_start`` (``jaxlift.lift.MultiStart``, each 0 / () where the other is given alone, so
+    ``restarts`` goes to solve_tasks; ``barrier_rules``, ``perturbations`` and ``postures`` make its
+    ``multi_start`` (``jaxlift.lift.MultiStart``, each 0 / () where not given, so
     ``barrier_rules=('loqo',)`` is a two-start multi-start and ``barrier_rules=()`` one start; ""
     the default multi-start); the rest goes to Settings."""
     from jaxlift.lift import MultiStart
@@ -41,8 +41,10 @@ def parse_variant(text: str) -> tuple[dict, dict]:
     call = ast.parse(f"variant({text})", mode="eval").body
     kwargs = {keyword.arg: ast.literal_eval(keyword.value) for keyword in call.keywords}
     options = {name: kwargs.pop(name) for name in ("restarts",) if name in kwargs}
-    if "barrier_rules" in kwargs or "perturbations" in kwargs:
-        options["multi_start"] = MultiStart(kwargs.pop("barrier_rules", ()), kwargs.pop("perturbations", 0))
+    if {"barrier_rules", "perturbations", "postures"} & set(kwargs):
+        options["multi_start"] = MultiStart(
+            kwargs.pop("barrier_rules", ()), kwargs.pop("perturbations", 0), kwargs.pop("postures", 0)
+        )
     return kwargs, options
 
 

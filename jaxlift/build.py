@@ -230,8 +230,9 @@ def solve_chunk(
     its start was) is solved again cold under ``multi_start`` and the better lift kept
     (:func:`~jaxlift.lift.solve_again_cold`; ``LiftResult.start`` ``"... after warm"`` where the
     cold one won, its iterations both solves').  IPOPT starts from the lift's x.
-    multi_start: the cold solves' starts (:class:`jaxlift.lift.MultiStart`; default
-    :data:`jaxlift.lift.MULTI_START`; :data:`~jaxlift.lift.SINGLE_START` one start).
+    multi_start: the cold solves' starts (:class:`jaxlift.lift.MultiStart`; default None:
+    :func:`jaxlift.lift.default_multi_start` of ``config``; :data:`~jaxlift.lift.SINGLE_START`
+    one start).
     Returns ``len(tasks)`` :class:`~jaxlift.lift.LiftResult`.  This is what a Dask worker runs for
     each chunk (:mod:`jaxlift.cluster`), and what the in-process build runs.
     """

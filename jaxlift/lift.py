@@ -367,7 +367,7 @@ def compile_tasks(
     ensure()  # jaxlift's JAX set-up on first need (jaxlift.runtime)
     problem, _, _, batch, x0, bounds = _inputs(tasks, config)
     lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
-    program, _ = _program_settings(settings, _multi_start(multi_start, "alm", settings)[0])
+    program, _ = _program_settings(settings, _multi_start(multi_start, "alm", settings, config)[0])
     return _batched_solve(config, program, problem, x0, batch, lo, hi, devices)[1]
 
 
@@ -390,18 +390,33 @@ class MultiStart(NamedTuple):
     (:func:`better`).  barrier_rules: the rules (:data:`jaxlift.solvers.alm.BARRIER_RULES`) it is
     solved under beside ``Settings.barrier_rule``'s, from the same start.  perturbations: the
     perturbed copies of its start (:func:`perturbed_guess`) also solved, each under every rule.
+    postures: the copies of its start with the robot's arm turned to another posture
+    (:func:`turned_robot`) also solved, each under every rule.
     The defaults, :data:`MULTI_START`: IPOPT's adaptive rule (``"quality"``) beside the monotone
     one, and one perturbed start — 4 solves per task (docs/design.md, "Which optimum", says what
     each one buys)."""
 
     barrier_rules: tuple[str, ...] = ("quality",)
     perturbations: int = 1
+    postures: int = 0
 
 
 MULTI_START = MultiStart()
-"""The batched solver's default multi-start."""
-SINGLE_START = MultiStart(barrier_rules=(), perturbations=0)
+"""The batched solver's default multi-start where the objective leaves the robot's torques out
+(``ProblemConfig.robot_weight`` 0: the ``paper`` and ``strength`` objectives)."""
+ROBOT_MULTI_START = MultiStart(barrier_rules=(), perturbations=0, postures=3)
+"""The batched solver's default multi-start where the objective holds the robot's torques
+(``robot_weight`` > 0: ``human_robot``): the monotone rule from the given start and from three
+robot postures (:func:`turned_robot`) — there the optimum follows the robot's posture
+(docs/design.md, "Which optimum")."""
+SINGLE_START = MultiStart(barrier_rules=(), perturbations=0, postures=0)
 """One solve per task (``--single-start``): ``Settings.barrier_rule``'s, from the given start."""
+
+
+def default_multi_start(config: ProblemConfig) -> MultiStart:
+    """The batched solver's multi-start for ``config`` when none is named: :data:`ROBOT_MULTI_START`
+    where its objective holds the robot's torques, else :data:`MULTI_START`."""
+    return ROBOT_MULTI_START if config.robot_weight > 0 else MULTI_START
 
 
 def solve_tasks(
@@ -429,18 +444,19 @@ def solve_tasks(
     more solve and brings the objective nearer IPOPT's (the reset barrier lets the iterate leave
     the first solution's active set); ``iterations`` and ``solve_time_s`` count every round.
     multi_start: the starts each cold-started task is solved from (:class:`MultiStart`; default,
-        None: :data:`MULTI_START` for the batched solver, one start for IPOPT): the given start
-        under ``settings``' barrier rule and under each of ``multi_start.barrier_rules``, and
-        ``multi_start.perturbations`` perturbed copies of it (:func:`perturbed_guess`) under each
-        rule, the :func:`better` lift of all kept (certified over uncertified over failed, then
-        the lower objective); ``iterations``, ``solve_time_s`` and ``compile_time_s`` count every
-        solve, ``start`` says which start won.  Which local optimum a solve ends in follows its
-        barrier rule and its start (docs/design.md, "Which optimum").  With the monotone rule and
-        ``("quality",)`` or no further rule every start runs in one compiled program (the
-        quality rule's; its monotone starts not adaptive: ``Duals.adaptive``), all of them in one
-        batch over the devices; other rules compile a program each.  Warm-started tasks
-        (``duals.barrier > 0``) are solved once: they begin in the Newton phase, where the rules
-        agree.
+        None: :func:`default_multi_start` of ``config`` for the batched solver, one start for
+        IPOPT): the given start under ``settings``' barrier rule and under each of
+        ``multi_start.barrier_rules``, ``multi_start.perturbations`` perturbed copies of it
+        (:func:`perturbed_guess`) and ``multi_start.postures`` copies with the robot turned
+        (:func:`turned_robot`) under each rule, the :func:`better` lift of all kept (certified
+        over uncertified over failed, then the lower objective); ``iterations``,
+        ``solve_time_s`` and ``compile_time_s`` count every solve, ``start`` says which start
+        won.  Which local optimum a solve ends in follows its barrier rule and its start
+        (docs/design.md, "Which optimum").  With the monotone rule and ``("quality",)`` or no
+        further rule every start runs in one compiled program (the quality rule's; its monotone
+        starts not adaptive: ``Duals.adaptive``), all of them in one batch over the devices;
+        other rules compile a program each.  Warm-started tasks (``duals.barrier > 0``) are
+        solved once: they begin in the Newton phase, where the rules agree.
     ipopt_options: keyword arguments of :func:`jaxlift.solvers.ipopt.solve_ipopt` (``tol``,
     ``constr_viol_tol``, ``options``, ...) for ``solver="ipopt"``.
     The compile time is reported on the first result of a fresh shape (0 when cached).
@@ -450,7 +466,7 @@ def solve_tasks(
         raise JaxliftError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if int(restarts) != restarts or restarts < 0:
         raise JaxliftError(f"restarts must be a non-negative integer, got {restarts!r}")
-    rules, perturbations = _multi_start(multi_start, solver, settings)
+    rules, perturbations, postures = _multi_start(multi_start, solver, settings, config)
     warm = np.zeros(len(tasks), bool) if duals is None else np.asarray(duals.barrier) > 0
     given = x0
     problem, evaluate, params, batch, x0, bounds = _inputs(tasks, config, x0)
@@ -500,8 +516,14 @@ def solve_tasks(
         duals = duals._replace(adaptive=np.zeros(len(tasks), bool))
     cold = np.flatnonzero(~warm)
     # the multi-start's further starts of the cold tasks: (barrier rule, guess) but the first solve's
-    guesses = [x0[cold]]
-    guesses += [perturbed_guess(x0[cold], lo[cold], hi[cold], k) for k in range(1, perturbations + 1)]
+    guesses, names = [x0[cold]], ["{}"]
+    for k in range(1, perturbations + 1):
+        guesses.append(perturbed_guess(x0[cold], lo[cold], hi[cold], k))
+        names.append(f"perturbed {{}} {k}")
+    for k in range(1, postures + 1):
+        robot, joints = problem.slices["robot"], problem.variables["robot"][0]
+        guesses.append(turned_robot(x0[cold], lo[cold], hi[cold], robot, joints, k))
+        names.append(f"robot-turned {{}} {k}")
     further = [
         (rule, k)
         for k in range(len(guesses))
@@ -583,8 +605,7 @@ def solve_tasks(
                 others.append((pair, rows_of(every, rows), seconds, compile_s if j == 0 else 0.0))
     for (_, k), again, seconds, compile_s in others:
         for row, new in zip(cold, lifts_of(again, cold, seconds, compile_s), strict=True):
-            if k:
-                new.start = f"perturbed {new.start} {k}"
+            new.start = names[k].format(new.start)
             results[row] = better_of(results[row], new)
     return results
 
@@ -618,21 +639,46 @@ def perturbed_guess(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, k: int, size
     return np.clip(x0 + size * direction * np.minimum(hi - lo, 1.0), lo, hi)
 
 
-def _multi_start(multi_start: MultiStart | None, solver: str, settings: alm.Settings) -> tuple[tuple, int]:
-    """``(further barrier rules, perturbations)`` of :func:`solve_tasks`' ``multi_start`` (None:
-    :data:`MULTI_START` for the batched solver, :data:`SINGLE_START` for IPOPT), checked;
-    ``settings``' own rule left out of the rules (its solve is the first start)."""
+def turned_robot(
+    x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, robot: slice, joints: int, k: int, size: float = 0.1
+) -> np.ndarray:
+    """The multi-start's ``k``-th robot-posture start of each row of ``x0`` (tasks, n): each of the
+    robot's arm joints turned by one fixed pseudo-random angle over the whole lift (a standard
+    normal number per joint drawn with seed ``1000 + k``, the same for every task, × ``size`` ×
+    the joint's range at most 2π; rad), clipped to ``lo``, ``hi`` (tasks, n); ``robot``: where
+    the robot's control points lie in ``x``, ``joints`` of them joint-major
+    (:attr:`LiftProblem.slices`, :attr:`LiftProblem.variables`).  The flange leaves
+    its grasp point; the human, the box and the wrench stay.  Under an objective with the robot's
+    torques the optimum the solver finds follows the robot's posture, which the grasp (a point)
+    leaves free in four directions (docs/design.md, "Which optimum")."""
+    x = np.array(x0, np.float64)
+    span = np.minimum(hi[..., robot] - lo[..., robot], 2 * np.pi)
+    turn = np.random.default_rng(1000 + k).standard_normal(joints)
+    x[..., robot] += size * np.repeat(turn, span.shape[-1] // joints) * span
+    return np.clip(x, lo, hi)
+
+
+def _multi_start(
+    multi_start: MultiStart | None, solver: str, settings: alm.Settings, config: ProblemConfig
+) -> tuple[tuple, int, int]:
+    """``(further barrier rules, perturbations, postures)`` of :func:`solve_tasks`' ``multi_start``
+    (None: :func:`default_multi_start` of ``config`` for the batched solver, :data:`SINGLE_START`
+    for IPOPT), checked; ``settings``' own rule left out of the rules (its solve is the first
+    start)."""
     if multi_start is None:
-        multi_start = MULTI_START if solver == "alm" else SINGLE_START
-    rules, perturbations = tuple(multi_start.barrier_rules), multi_start.perturbations
+        multi_start = default_multi_start(config) if solver == "alm" else SINGLE_START
+    rules = tuple(multi_start.barrier_rules)
     unknown = [rule for rule in rules if rule not in alm.BARRIER_RULES]
     if unknown:
         raise JaxliftError(f"barrier rules must be among {alm.BARRIER_RULES}, got {unknown[0]!r}")
-    if isinstance(perturbations, bool) or int(perturbations) != perturbations or perturbations < 0:
-        raise JaxliftError(f"perturbations must be a non-negative integer, got {perturbations!r}")
-    if (rules or perturbations) and solver != "alm":
+    for name in ("perturbations", "postures"):
+        count = getattr(multi_start, name)
+        if isinstance(count, bool) or int(count) != count or count < 0:
+            raise JaxliftError(f"{name} must be a non-negative integer, got {count!r}")
+    if (rules or multi_start.perturbations or multi_start.postures) and solver != "alm":
         raise JaxliftError("a multi-start is for the batched solver (alm): IPOPT runs once")
-    return tuple(rule for rule in rules if rule != settings.barrier_rule), int(perturbations)
+    further_rules = tuple(rule for rule in rules if rule != settings.barrier_rule)
+    return further_rules, int(multi_start.perturbations), int(multi_start.postures)
 
 
 def _program_settings(settings: alm.Settings, rules: tuple[str, ...]) -> tuple[alm.Settings, bool]:

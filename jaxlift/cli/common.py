@@ -84,8 +84,9 @@ def add_restarts_flag(parser) -> None:
         action="store_true",
         help="solve each task once, from the initial guess under the monotone barrier rule, instead "
         "of the default multi-start (that rule and IPOPT's adaptive one, each from the guess and from a "
-        "perturbed guess, the better lift kept; batched solver): a fifth to a quarter of the "
-        "iterations, some objectives a few %% higher",
+        "perturbed guess; under an objective with the robot's torques, human_robot, the monotone rule "
+        "from the guess and from three robot postures; the best lift kept; batched solver): a fifth to "
+        "a quarter of the iterations, some objectives a few %% higher",
     )
 
 
@@ -98,9 +99,10 @@ def restarts(args) -> dict:
         raise JaxliftError("--restarts is for --solver alm (IPOPT runs once)")
     if args.solver != "alm":
         return {}
-    from jaxlift.lift import MULTI_START, SINGLE_START
+    from jaxlift.lift import SINGLE_START
 
-    return {"restarts": args.restarts, "multi_start": SINGLE_START if args.single_start else MULTI_START}
+    # None: the configuration's default multi-start (jaxlift.lift.default_multi_start)
+    return {"restarts": args.restarts, "multi_start": SINGLE_START if args.single_start else None}
 
 
 def check_solver(solver: str) -> None:

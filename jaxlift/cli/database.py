@@ -149,9 +149,9 @@ def cmd_build_db(args) -> int:
     )
     build_options = {"continuation": not args.cold, "seeds": args.seeds}
     if args.solver == "alm":
-        from jaxlift.lift import MULTI_START, SINGLE_START
+        from jaxlift.lift import SINGLE_START
 
-        build_options["multi_start"] = SINGLE_START if args.single_start else MULTI_START
+        build_options["multi_start"] = SINGLE_START if args.single_start else None  # the config's default
     if not args.cold:
         from jaxlift.continuation import build_plan
 

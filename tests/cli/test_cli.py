@@ -79,16 +79,24 @@ def test_solver_ipopt_without_cyipopt_is_one_line_and_exit_2(tmp_path, monkeypat
 
 
 def test_the_multi_start_is_the_batched_solvers_default_and_single_start_one_flag_away():
-    """``--single-start`` maps to :data:`SINGLE_START`, no flag to :data:`MULTI_START` (the batched
-    solver; IPOPT runs once); from Python an unknown rule, a bad count of perturbations or a
-    multi-start with IPOPT is a JaxliftError before anything is compiled or solved."""
+    """``--single-start`` maps to :data:`SINGLE_START`, no flag to the configuration's default
+    (None: :func:`default_multi_start` — :data:`ROBOT_MULTI_START` where the objective holds the
+    robot's torques, else :data:`MULTI_START`; the batched solver; IPOPT runs once); from Python
+    an unknown rule, a bad count of perturbations or postures, or a multi-start with IPOPT is a
+    JaxliftError before anything is compiled or solved."""
     from jaxlift.cli.common import restarts
-    from jaxlift.lift import MULTI_START, SINGLE_START, MultiStart
+    from jaxlift.lift import MULTI_START, ROBOT_MULTI_START, SINGLE_START, MultiStart, default_multi_start
+    from jaxlift.objectives import objective
+    from jaxlift.problem import ProblemConfig
 
     def options(solver="alm", single_start=False):
         return restarts(argparse.Namespace(restarts=0, solver=solver, single_start=single_start))
 
-    assert options() == {"restarts": 0, "multi_start": MULTI_START} and MULTI_START != SINGLE_START
+    assert options() == {"restarts": 0, "multi_start": None} and MULTI_START != SINGLE_START
+    assert default_multi_start(ProblemConfig()) == MULTI_START
+    assert default_multi_start(objective("strength").applied_to(ProblemConfig())) == MULTI_START
+    assert default_multi_start(objective("human_robot").applied_to(ProblemConfig())) == ROBOT_MULTI_START
+    assert ROBOT_MULTI_START.postures > 0 and MULTI_START.postures == 0
     assert options(single_start=True) == {"restarts": 0, "multi_start": SINGLE_START}
     assert options("ipopt") == {} and options("ipopt", True) == {}
     task = paper_task()
@@ -98,6 +106,8 @@ def test_the_multi_start_is_the_batched_solvers_default_and_single_start_one_fla
         (MultiStart((), 1.5), "alm", "perturbations must be a non-negative integer, got 1.5"),
         (MultiStart(("loqo",), 0), "ipopt", "a multi-start is for the batched solver"),
         (MultiStart((), 1), "ipopt", "a multi-start is for the batched solver"),
+        (MultiStart((), 0, -2), "alm", "postures must be a non-negative integer, got -2"),
+        (MultiStart((), 0, 1), "ipopt", "a multi-start is for the batched solver"),
     ):
         with pytest.raises(JaxliftError, match=re.escape(says)):
             solve_tasks([task], solver=solver, multi_start=multi_start)
