@@ -283,3 +283,30 @@ def test_the_default_multi_start_keeps_the_best_of_its_four_starts(solved):
     assert abs(int(single.iterations[0]) - monotone.iterations) <= 0.1 * monotone.iterations
     assert float(single.objective[0]) == pytest.approx(monotone.objective, rel=1e-8)
     np.testing.assert_allclose(np.asarray(single.x[0]), monotone.x, atol=1e-5)
+
+
+def test_a_robot_posture_start_is_solved_beside_the_guess_and_the_better_kept():
+    """``MultiStart(postures=1)`` under the ``human_robot`` objective: the guess and the robot
+    turned to its first posture (:func:`turned_robot`), both under the monotone rule in one batch;
+    the lift kept is the better of the two solved apart, its iterations both, its ``start`` the
+    winner's ("robot-turned guess 1" where the posture won)."""
+    from jaxlift.lift import SINGLE_START, MultiStart, _inputs, rank, turned_robot
+    from jaxlift.objectives import objective
+
+    config = objective("human_robot").applied_to(SMALL)
+    tasks = paper_variants()[:2]
+    problem, _, _, _, x0, bounds = _inputs(tasks, config)
+    lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
+    turned = turned_robot(x0, lo, hi, problem.slices["robot"], problem.variables["robot"][0], 1)
+    apart = [solve_tasks(tasks, config, x0=x, multi_start=SINGLE_START) for x in (x0, turned)]
+    both = solve_tasks(tasks, config, multi_start=MultiStart((), 0, 1))
+    for i, b in enumerate(both):
+        guess, posture = apart[0][i], apart[1][i]
+        assert b.iterations == guess.iterations + posture.iterations
+        posture_better = rank(posture) > rank(guess) or (
+            rank(posture) == rank(guess) > 0 and posture.objective < guess.objective
+        )
+        winner = posture if posture_better else guess
+        assert b.objective == pytest.approx(winner.objective, rel=1e-12)
+        assert b.start == ("robot-turned guess 1" if winner is posture else "guess")
+    assert any(a.iterations != p.iterations for a, p in zip(*apart, strict=True))  # two starts, not one twice
