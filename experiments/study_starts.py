@@ -10,7 +10,9 @@ above 1.01, and the iterations the set costs.
 A start kind is ``RULE:START``: RULE a barrier rule (``monotone``, ``quality``; ``Settings.
 barrier_rule``), START ``guess`` (the initial guess), ``perturbed K`` (``lift.perturbed_guess``,
 its K-th direction) or ``turned K`` (``lift.turned_robot``: the robot's arm turned to its K-th
-posture).  ``--sets`` names the multi-starts to report, each a ``+``-joined list of kinds.
+posture).  ``--sets`` names the multi-starts to report, each a ``+``-joined list of kinds;
+``--reference FILE`` takes IPOPT's row from an earlier run, ``--again FILE ...`` reports sets over
+the kinds of earlier runs joined.
 """
 
 from __future__ import annotations
@@ -106,12 +108,21 @@ def main() -> None:
     parser.add_argument("--kinds", nargs="*", default=KINDS)
     parser.add_argument("--sets", nargs="*", default=SETS)
     parser.add_argument("--out", type=Path, default=None)
-    parser.add_argument("--again", type=Path, default=None, help="report the sets of an earlier --out")
+    parser.add_argument(
+        "--again", type=Path, nargs="*", default=None,
+        help="report the sets of earlier --out files of the same tasks (their kinds joined)",
+    )
+    parser.add_argument(
+        "--reference", type=Path, default=None,
+        help="take IPOPT's row from an earlier --out of the same tasks (not solved again)",
+    )
     args = parser.parse_args()
 
     if args.again:
-        record = json.loads(args.again.read_text())
-        report(record["kinds"], record["ipopt"], args.sets)
+        records = [json.loads(path.read_text()) for path in args.again]
+        kinds = {name: kind for record in records for name, kind in record["kinds"].items()}
+        assert all(r["ipopt"]["objectives"] == records[0]["ipopt"]["objectives"] for r in records), args.again
+        report(kinds, records[0]["ipopt"], args.sets)
         return
 
     import jaxlift.runtime
@@ -132,14 +143,19 @@ def main() -> None:
     lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
 
     record = {**provenance(), "config": str(config), "tasks": args.tasks, "kinds": {}}
-    t0 = time.perf_counter()
-    ipopt = solve_tasks(tasks, config, solver="ipopt")
-    record["ipopt"] = {
-        "objectives": [float(r.objective) for r in ipopt],
-        "converged": [r.solver_converged for r in ipopt],
-        "iterations": [int(r.iterations) for r in ipopt],
-        "solve_s": time.perf_counter() - t0,
-    }
+    if args.reference:
+        record["ipopt"] = json.loads(args.reference.read_text())["ipopt"]
+        record["reference"] = str(args.reference)
+        assert len(record["ipopt"]["objectives"]) == len(tasks), args.reference
+    else:
+        t0 = time.perf_counter()
+        ipopt = solve_tasks(tasks, config, solver="ipopt")
+        record["ipopt"] = {
+            "objectives": [float(r.objective) for r in ipopt],
+            "converged": [r.solver_converged for r in ipopt],
+            "iterations": [int(r.iterations) for r in ipopt],
+            "solve_s": time.perf_counter() - t0,
+        }
     print(f"ipopt: {sum(record['ipopt']['converged'])} of {len(tasks)} converged, "
           f"median {statistics.median(record['ipopt']['iterations'])} it", flush=True)
     for kind in args.kinds:
