@@ -404,11 +404,11 @@ class MultiStart(NamedTuple):
 MULTI_START = MultiStart()
 """The batched solver's default multi-start where the objective leaves the robot's torques out
 (``ProblemConfig.robot_weight`` 0: the ``paper`` and ``strength`` objectives)."""
-ROBOT_MULTI_START = MultiStart(barrier_rules=(), perturbations=0, postures=3)
+ROBOT_MULTI_START = MultiStart(barrier_rules=(), perturbations=0, postures=8)
 """The batched solver's default multi-start where the objective holds the robot's torques
-(``robot_weight`` > 0: ``human_robot``): the monotone rule from the given start and from three
-robot postures (:func:`turned_robot`) — there the optimum follows the robot's posture
-(docs/design.md, "Which optimum")."""
+(``robot_weight`` > 0: ``human_robot``): the monotone rule from the given start and from eight
+robot postures (:func:`turned_robot`), 9 solves per task — there the optimum follows the robot's
+posture (docs/design.md, "Which optimum", the cost and gain of each count)."""
 SINGLE_START = MultiStart(barrier_rules=(), perturbations=0, postures=0)
 """One solve per task (``--single-start``): ``Settings.barrier_rule``'s, from the given start."""
 

@@ -85,8 +85,8 @@ def add_restarts_flag(parser) -> None:
         help="solve each task once, from the initial guess under the monotone barrier rule, instead "
         "of the default multi-start (that rule and IPOPT's adaptive one, each from the guess and from a "
         "perturbed guess; under an objective with the robot's torques, human_robot, the monotone rule "
-        "from the guess and from three robot postures; the best lift kept; batched solver): a fifth to "
-        "a quarter of the iterations, some objectives a few %% higher",
+        "from the guess and from eight robot postures; the best lift kept; batched solver): a fifth to "
+        "a ninth of the iterations, some objectives a few %% higher",
     )
 
 
