@@ -394,7 +394,8 @@ class MultiStart(NamedTuple):
     (:func:`turned_robot`) also solved, each under every rule.
     The defaults, :data:`MULTI_START`: IPOPT's adaptive rule (``"quality"``) beside the monotone
     one, and one perturbed start — 4 solves per task (docs/design.md, "Which optimum", says what
-    each one buys)."""
+    each one buys); under an objective with the robot's torques :func:`default_multi_start` takes
+    :data:`ROBOT_MULTI_START` instead."""
 
     barrier_rules: tuple[str, ...] = ("quality",)
     perturbations: int = 1
@@ -408,7 +409,8 @@ ROBOT_MULTI_START = MultiStart(barrier_rules=(), perturbations=0, postures=8)
 """The batched solver's default multi-start where the objective holds the robot's torques
 (``robot_weight`` > 0: ``human_robot``): the monotone rule from the given start and from eight
 robot postures (:func:`turned_robot`), 9 solves per task — there the optimum follows the robot's
-posture (docs/design.md, "Which optimum", the cost and gain of each count)."""
+posture (docs/design.md, "Under `human_robot` the optimum follows the robot's posture": the
+cost and gain of each count)."""
 SINGLE_START = MultiStart(barrier_rules=(), perturbations=0, postures=0)
 """One solve per task (``--single-start``): ``Settings.barrier_rule``'s, from the given start."""
 
@@ -520,8 +522,8 @@ def solve_tasks(
     for k in range(1, perturbations + 1):
         guesses.append(perturbed_guess(x0[cold], lo[cold], hi[cold], k))
         names.append(f"perturbed {{}} {k}")
+    robot, joints = problem.slices["robot"], problem.variables["robot"][0]
     for k in range(1, postures + 1):
-        robot, joints = problem.slices["robot"], problem.variables["robot"][0]
         guesses.append(turned_robot(x0[cold], lo[cold], hi[cold], robot, joints, k))
         names.append(f"robot-turned {{}} {k}")
     further = [
@@ -650,7 +652,8 @@ def turned_robot(
     (:attr:`LiftProblem.slices`, :attr:`LiftProblem.variables`).  The flange leaves
     its grasp point; the human, the box and the wrench stay.  Under an objective with the robot's
     torques the optimum the solver finds follows the robot's posture, which the grasp (a point)
-    leaves free in four directions (docs/design.md, "Which optimum")."""
+    leaves free in four directions (docs/design.md, "Under `human_robot` the optimum follows the
+    robot's posture")."""
     x = np.array(x0, np.float64)
     span = np.minimum(hi[..., robot] - lo[..., robot], 2 * np.pi)
     turn = np.random.default_rng(1000 + k).standard_normal(joints)
