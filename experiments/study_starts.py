@@ -55,7 +55,7 @@ def starts(kind: str, x0, lo, hi, problem) -> tuple[str, np.ndarray]:
     if name == "perturbed":
         return rule, perturbed_guess(x0, lo, hi, int(k))
     assert name == "turned", kind
-    return rule, turned_robot(x0, lo, hi, problem.slices["robot"], problem.variables["robot"][0], int(k))
+    return rule, turned_robot(problem, x0, lo, hi, int(k))
 
 
 def best_of(records: list[dict]) -> dict:

@@ -522,9 +522,8 @@ def solve_tasks(
     for k in range(1, perturbations + 1):
         guesses.append(perturbed_guess(x0[cold], lo[cold], hi[cold], k))
         names.append(f"perturbed {{}} {k}")
-    robot, joints = problem.slices["robot"], problem.variables["robot"][0]
     for k in range(1, postures + 1):
-        guesses.append(turned_robot(x0[cold], lo[cold], hi[cold], robot, joints, k))
+        guesses.append(turned_robot(problem, x0[cold], lo[cold], hi[cold], k))
         names.append(f"robot-turned {{}} {k}")
     further = [
         (rule, k)
@@ -642,22 +641,21 @@ def perturbed_guess(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, k: int, size
 
 
 def turned_robot(
-    x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, robot: slice, joints: int, k: int, size: float = 0.1
+    problem: LiftProblem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, k: int, size: float = 0.1
 ) -> np.ndarray:
-    """The multi-start's ``k``-th robot-posture start of each row of ``x0`` (tasks, n): each of the
-    robot's arm joints turned by one fixed pseudo-random angle over the whole lift (a standard
-    normal number per joint drawn with seed ``1000 + k``, the same for every task, × ``size`` ×
-    the joint's range at most 2π; rad), clipped to ``lo``, ``hi`` (tasks, n); ``robot``: where
-    the robot's control points lie in ``x``, ``joints`` of them joint-major
-    (:attr:`LiftProblem.slices`, :attr:`LiftProblem.variables`).  The flange leaves
-    its grasp point; the human, the box and the wrench stay.  Under an objective with the robot's
-    torques the optimum the solver finds follows the robot's posture, which the grasp (a point)
-    leaves free in four directions (docs/design.md, "Under `human_robot` the optimum follows the
-    robot's posture")."""
+    """The multi-start's ``k``-th robot-posture start of each row of ``x0`` (tasks, n; variables
+    of ``problem``): each of the robot's arm joints turned by one fixed pseudo-random angle over
+    the whole lift (a standard normal number per joint drawn with seed ``1000 + k``, the same for
+    every task, × ``size`` × the joint's range at most 2π; rad), clipped to ``lo``, ``hi``
+    (tasks, n).  The flange leaves its grasp point; the human, the box and the wrench stay.
+    Under an objective with the robot's torques the optimum the solver finds follows the robot's
+    posture, which the grasp (a point) leaves free in four directions (docs/design.md, "Under
+    `human_robot` the optimum follows the robot's posture")."""
+    robot, (joints, points) = problem.slices["robot"], problem.variables["robot"]
     x = np.array(x0, np.float64)
     span = np.minimum(hi[..., robot] - lo[..., robot], 2 * np.pi)
     turn = np.random.default_rng(1000 + k).standard_normal(joints)
-    x[..., robot] += size * np.repeat(turn, span.shape[-1] // joints) * span
+    x[..., robot] += size * np.repeat(turn, points) * span
     return np.clip(x, lo, hi)
 
 

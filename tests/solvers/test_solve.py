@@ -297,7 +297,7 @@ def test_a_robot_posture_start_is_solved_beside_the_guess_and_the_better_kept():
     tasks = paper_variants()[:2]
     problem, _, _, _, x0, bounds = _inputs(tasks, config)
     lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
-    turned = turned_robot(x0, lo, hi, problem.slices["robot"], problem.variables["robot"][0], 1)
+    turned = turned_robot(problem, x0, lo, hi, 1)
     apart = [solve_tasks(tasks, config, x0=x, multi_start=SINGLE_START) for x in (x0, turned)]
     both = solve_tasks(tasks, config, multi_start=MultiStart((), 0, 1))
     for i, b in enumerate(both):

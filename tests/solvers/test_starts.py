@@ -19,7 +19,7 @@ def test_a_turned_robot_moves_each_arm_joint_by_one_angle_and_nothing_else():
     lo, hi = np.stack([b[0] for b in bounds]), np.stack([b[1] for b in bounds])
     robot = problem.slices["robot"]
     joints, points = problem.variables["robot"]
-    x1 = turned_robot(x0, lo, hi, robot, joints, 1)
+    x1 = turned_robot(problem, x0, lo, hi, 1)
     assert np.all(x1 >= lo) and np.all(x1 <= hi)
     others = np.ones(x0.shape[1], bool)
     others[robot] = False
@@ -31,9 +31,9 @@ def test_a_turned_robot_moves_each_arm_joint_by_one_angle_and_nothing_else():
     np.testing.assert_allclose(turn[:, :, 0], turn[:1, :, 0].repeat(len(tasks), axis=0), atol=1e-12)
     span = np.minimum(hi - lo, 2 * np.pi)[0, robot].reshape(joints, points)[:, 0]
     assert 0.02 < np.abs(turn[0, :, 0] / span).max() < 0.5  # 0.1 × a standard normal per joint
-    x2 = turned_robot(x0, lo, hi, robot, joints, 2)
+    x2 = turned_robot(problem, x0, lo, hi, 2)
     assert np.abs(x2 - x1).max() > 0.05
-    np.testing.assert_array_equal(turned_robot(x0, lo, hi, robot, joints, 1), x1)
+    np.testing.assert_array_equal(turned_robot(problem, x0, lo, hi, 1), x1)
     # the two kinds of start differ: the perturbed guess moves every variable
     moved = perturbed_guess(x0, lo, hi, 1) != x0
     assert moved[:, others].any() and moved[:, robot].any()
