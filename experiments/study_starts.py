@@ -59,10 +59,11 @@ def starts(kind: str, x0, lo, hi, problem) -> tuple[str, np.ndarray]:
 
 
 def best_of(records: list[dict]) -> dict:
-    """The record of a multi-start's kept lift (``lift.better``'s order) among one task's starts."""
-    def key(r):
-        return (-r["rank"], r["objective"] if r["rank"] else np.inf)
-    return min(records, key=key)
+    """The record of a multi-start's kept lift among one task's starts (``lift.preference``, the
+    order ``lift.better`` keeps; the first of equals, as the multi-start keeps the held lift)."""
+    from jaxlift.lift import preference
+
+    return max(records, key=lambda r: preference(r["rank"], r["objective"]))
 
 
 def report(kinds: dict, ipopt: dict, sets: list[str]) -> list[dict]:

@@ -699,11 +699,17 @@ def rank(lift: LiftResult) -> int:
     return 2 if lift.converged else 1 if lift.solver_converged else 0
 
 
+def preference(rank_of: int, objective: float) -> tuple:
+    """The order in which lifts of one task are preferred, as a key (the larger, the better): of
+    higher :func:`rank`, then — between converged lifts — of lower objective; lifts that did not
+    converge tie (what :func:`better` compares, from a lift's rank and objective alone)."""
+    return (rank_of, -objective if rank_of > 0 else 0.0)
+
+
 def better(candidate: LiftResult, held: LiftResult) -> bool:
     """Whether ``candidate`` is a better lift of the same task than ``held``: of higher
-    :func:`rank`, or of the same (converged) rank and a lower objective."""
-    higher = rank(candidate) > rank(held)
-    return higher or (rank(candidate) == rank(held) > 0 and candidate.objective < held.objective)
+    :func:`rank`, or of the same (converged) rank and a lower objective (:func:`preference`)."""
+    return preference(rank(candidate), candidate.objective) > preference(rank(held), held.objective)
 
 
 def better_of(held: LiftResult, new: LiftResult) -> LiftResult:
