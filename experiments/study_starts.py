@@ -10,7 +10,8 @@ above 1.01, and the iterations the set costs.
 A start kind is ``RULE:START``: RULE a barrier rule (``monotone``, ``quality``; ``Settings.
 barrier_rule``), START ``guess`` (the initial guess), ``perturbed K`` (``lift.perturbed_guess``,
 its K-th direction) or ``turned K`` (``lift.turned_robot``: the robot's arm turned to its K-th
-posture).  ``--sets`` names the multi-starts to report, each a ``+``-joined list of kinds;
+posture; ``turned K size S``: with ``turned_robot``'s ``size`` S instead of its default).
+``--sets`` names the multi-starts to report, each a ``+``-joined list of kinds;
 ``--reference FILE`` takes IPOPT's row from an earlier run, ``--again FILE ...`` reports sets over
 the kinds of earlier runs joined.
 """
@@ -51,11 +52,11 @@ def starts(kind: str, x0, lo, hi, problem) -> tuple[str, np.ndarray]:
     rule, start = kind.split(":")
     if start == "guess":
         return rule, x0
-    name, k = start.split()
+    name, k, *size = start.split()
     if name == "perturbed":
         return rule, perturbed_guess(x0, lo, hi, int(k))
-    assert name == "turned", kind
-    return rule, turned_robot(problem, x0, lo, hi, int(k))
+    assert name == "turned" and (not size or size[0] == "size"), kind
+    return rule, turned_robot(problem, x0, lo, hi, int(k), *(float(v) for v in size[1:]))
 
 
 def best_of(records: list[dict]) -> dict:
