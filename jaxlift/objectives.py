@@ -69,8 +69,11 @@ def objective_of(config: ProblemConfig) -> str | None:
     return None
 
 
-DEFAULT_OBJECTIVE = "paper"
-"""The objective of :class:`~jaxlift.problem.ProblemConfig`'s defaults."""
+DEFAULT_OBJECTIVE = "human_robot"
+"""The objective of :class:`~jaxlift.problem.ProblemConfig`'s defaults: on the paper's task the
+only one of the three whose lift is plausible (the human carries the box and neither agent sits
+at a torque limit: ``jaxlift paper``'s report, docs/design.md, "Objectives by name"); the paper's
+own is ``paper`` (``--objective paper``)."""
 
 
 def physical_formula(config: ProblemConfig) -> tuple[str, str]:

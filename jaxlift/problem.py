@@ -110,8 +110,11 @@ class ProblemConfig:
 
     The defaults are chosen so that a solved lift holds between its time points too (its
     :class:`~jaxlift.certify.Certificate`): 9 control points, 13 time points, speed limits and
-    a 10 % torque margin.  The paper's own NLP is ``ProblemConfig(n_ctrl=8, n_time=11,
-    speed_limits=False, torque_margin=0.0)``.
+    a 10 % torque margin; the objective ``human_robot`` (``jaxlift.objectives``: the human's and the
+    robot's torques over their limits), the one under which the paper's task gives a lift a
+    biomechanist believes (``docs/paper/report.md``).  The paper's own NLP is
+    ``ProblemConfig(n_ctrl=8, n_time=11, speed_limits=False, torque_margin=0.0,
+    normalize_torques=False, robot_weight=0.0)``.
 
     n_ctrl: B-spline control points per DOF (default 9; the paper's 8 with 11 time points left
         the hand up to 4 mm from its grasp point between time points on the paper's task).
@@ -135,9 +138,10 @@ class ProblemConfig:
         with the paper's objective the robot sits at its limits there: the torque passed them by
         4-7 % between points, at 11, 13 and 15 points alike).  Default 0.1: ``|τ| ≤ 0.9 ·
         limit`` at the time points.  0 holds the limits themselves (the paper's constraint ii).
-    normalize_torques: divide each τ by its torque limit in the objective (default False: the
-        paper's raw N·m).
-    robot_weight: weight of the robot's summed squared torques in the objective (default 0).
+    normalize_torques: divide each τ by its torque limit in the objective (default True, the
+        ``human_robot`` objective's; False: the paper's raw N·m).
+    robot_weight: weight of the robot's summed squared torques in the objective (default 1, the
+        ``human_robot`` objective's; 0: the human's alone, as the paper).
     human_couple_limit, robot_couple_limit: bound on each component of a grasp couple, N·m.
     box_tilt: bound on the box's roll, pitch and yaw, rad (default 10°).
     toe_clearance: how far the box's near face stays in front of the feet, m.
@@ -148,8 +152,8 @@ class ProblemConfig:
     agents_static_acceleration: bool = False
     speed_limits: bool = True
     torque_margin: float = 0.1
-    normalize_torques: bool = False
-    robot_weight: float = 0.0
+    normalize_torques: bool = True
+    robot_weight: float = 1.0
     human_couple_limit: float = 5.0
     robot_couple_limit: float = 10.0
     box_tilt: float = float(np.deg2rad(10.0))

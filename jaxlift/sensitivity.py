@@ -48,11 +48,13 @@ robot constraints are weakly active, and x*(θ) is neither unique nor differenti
 backward differences of re-solves disagree by 10-80 %).  The optimal *value*'s derivative
 still exists and is computed by the envelope theorem, ``d f*/dθ = ∂L/∂θ`` (the ``objective``
 rows); ``diagnostics["consistency"]`` compares it with the chain rule through dx (small only
-where dx is meaningful).  A small robot torque weight (``ProblemConfig(robot_weight=0.01)``:
-about 1 % of the objective) makes the NLP well-posed; there the derivatives agree with re-solves
-to 4e-4 (``tests/test_sensitivity.py``).  ``n_ambiguous`` counts constraints with z and s within a
-factor 100 of each other (weakly active: the active set may change within a small step).  The
-NLP has many local solutions; a re-solve from another start may land on another one.
+where dx is meaningful).  The robot's torques in the objective make the NLP well-posed: the
+default ``human_robot`` weighs them 1; with the paper's, a small weight
+(``ProblemConfig(normalize_torques=False, robot_weight=0.01)``: about 1 % of the objective) does,
+and there the derivatives agree with re-solves to 4e-4 (``tests/solvers/test_sensitivity.py``).
+``n_ambiguous`` counts constraints with z and s within a factor 100 of each other (weakly active:
+the active set may change within a small step).  The NLP has many local solutions; a re-solve
+from another start may land on another one.
 """
 
 from __future__ import annotations

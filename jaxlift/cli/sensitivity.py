@@ -10,11 +10,6 @@ import numpy as np
 from jaxlift.cli.common import add_task_flags, task_from_args
 from jaxlift.errors import JaxliftError
 
-SENSITIVITY_ROBOT_WEIGHT = 0.01
-"""``jaxlift sensitivity``'s default robot torque weight: with 0 (the paper's objective) the
-robot's redundant joints are undetermined and x*(θ) is not differentiable
-(:mod:`jaxlift.sensitivity`)."""
-
 
 def add_sensitivity(sub) -> None:
     """Add ``jaxlift sensitivity`` and its flags to the subcommands ``sub``."""
@@ -54,8 +49,8 @@ def add_sensitivity(sub) -> None:
         "--robot-weight",
         type=float,
         metavar="W",
-        help=f"weight of the robot's torques in the objective (default {SENSITIVITY_ROBOT_WEIGHT}: "
-        "makes the optimal lift unique)",
+        help="weight of the robot's torques in the objective (default: the configuration's, 1 in "
+        "the default; with 0 the optimal lift is not unique and only the objective rows hold)",
     )
     sens.add_argument(
         "--config",
@@ -116,19 +111,14 @@ def cmd_sensitivity(args) -> int:
             )
         source = f"lift {index} of {args.db}, re-solved from its x by {args.solver}"
     else:
-        from jaxlift.files import read_structured
         from jaxlift.grid import load_problem_config
 
         defaults = load_problem_config(args.config) if args.config else ProblemConfig()
-        # the sensitivity default (0.01: a unique optimal lift) unless the file names a weight
-        table = read_structured(args.config, "config file", "TOML")["problem"] if args.config else {}
-        named = "robot_weight" in table
-        weight = defaults.robot_weight if named else SENSITIVITY_ROBOT_WEIGHT
         config = dataclasses.replace(
             defaults,
             n_ctrl=defaults.n_ctrl if args.n_ctrl is None else args.n_ctrl,
             n_time=defaults.n_time if args.n_time is None else args.n_time,
-            robot_weight=weight if args.robot_weight is None else args.robot_weight,
+            robot_weight=defaults.robot_weight if args.robot_weight is None else args.robot_weight,
         )
         task = task_from_args(args)
         if args.solver == "ipopt":

@@ -93,9 +93,9 @@ def test_the_multi_start_is_the_batched_solvers_default_and_single_start_one_fla
         return restarts(argparse.Namespace(restarts=0, solver=solver, single_start=single_start))
 
     assert options() == {"restarts": 0, "multi_start": None} and MULTI_START != SINGLE_START
-    assert default_multi_start(ProblemConfig()) == MULTI_START
+    assert default_multi_start(ProblemConfig()) == ROBOT_MULTI_START  # the default objective: human_robot
     assert default_multi_start(objective("strength").applied_to(ProblemConfig())) == MULTI_START
-    assert default_multi_start(objective("human_robot").applied_to(ProblemConfig())) == ROBOT_MULTI_START
+    assert default_multi_start(objective("paper").applied_to(ProblemConfig())) == MULTI_START
     assert ROBOT_MULTI_START.postures > 0 and MULTI_START.postures == 0
     assert options(single_start=True) == {"restarts": 0, "multi_start": SINGLE_START}
     assert options("ipopt") == {} and options("ipopt", True) == {}

@@ -53,8 +53,8 @@ def test_config_file_may_be_a_grid_file(tmp_path):
 
 def test_describe_config_names_what_is_not_the_default():
     assert describe_config(ProblemConfig()) == "n_ctrl=9, n_time=13"
-    config = ProblemConfig(n_ctrl=6, n_time=5, normalize_torques=True, robot_weight=0.5)
-    assert describe_config(config) == "n_ctrl=6, n_time=5, normalize_torques=true, robot_weight=0.5"
+    config = ProblemConfig(n_ctrl=6, n_time=5, normalize_torques=False, robot_weight=0.5)
+    assert describe_config(config) == "n_ctrl=6, n_time=5, normalize_torques=false, robot_weight=0.5"
 
 
 BAD = [
@@ -117,7 +117,7 @@ def test_config_must_agree_with_the_warm_start_database(tmp_path, capsys):
 
     assert solve_config(args(same), db) == SMALL
     assert solve_config(args(None), db) == SMALL
-    assert solve_config(args(same, objective="paper"), db) == SMALL  # the database's objective
+    assert solve_config(args(same, objective="human_robot"), db) == SMALL  # the database's objective
     mismatch = f"^--config {same} with --objective strength .* is not the configuration"
     with pytest.raises(JaxliftError, match=mismatch):
         solve_config(args(same, objective="strength"), db)

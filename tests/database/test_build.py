@@ -318,7 +318,10 @@ def test_solve_warm_started_from_the_database(built):
 def test_a_warm_start_from_several_neighbours_keeps_the_best_of_them(built):
     """``solve_from_database(..., nearest=3)``: a task started from each of its three nearest
     stored lifts in one batch, the best kept — the same lift as solving from each apart and
-    taking the lowest, its iterations all three's, its ``start`` the winner's name."""
+    taking the best (converged first, then the lowest objective), its iterations all three's, its
+    ``start`` the winner's name.  (Under the default ``human_robot`` objective the start from the
+    third, the 6 kg lift to the other goal height, stops at the iteration limit — in the Newton
+    phase at μ = 1e-8, violation 4e-4 — within 2e-5 of the others' objectives: measured.)"""
     from jaxlift.errors import JaxliftError
     from jaxlift.lift import rank, solve_tasks, starting_points
     from jaxlift.prediction import solve_from_database
@@ -331,7 +334,7 @@ def test_a_warm_start_from_several_neighbours_keeps_the_best_of_them(built):
     assert len(set(rows.tolist())) == 3
     x0, duals = starting_points([task] * 3, db.config, [db.lift(int(r)) for r in rows])
     apart = solve_tasks([task] * 3, db.config, x0=x0, duals=duals)
-    assert all(r.solver_converged for r in apart)
+    assert sum(r.solver_converged for r in apart) >= 2
     best = max(range(3), key=lambda i: (rank(apart[i]), -apart[i].objective))
     assert kept.objective == pytest.approx(apart[best].objective, rel=1e-12)
     assert kept.start == ("nearest", "nearest 2", "nearest 3")[best]

@@ -7,6 +7,11 @@ import pytest
 
 from jaxlift.continuation import COLD, build_plan, plan, seed_budget, seed_coordinates, seed_stride
 
+# the build tests' three masses: the small configuration under the paper's objective, where their
+# figures were measured (under the default human_robot one cold start of 10 kg stops at the
+# iteration limit, where the continuation converges)
+PAPER_SMALL = {"n_ctrl": 6, "n_time": 5, "normalize_torques": False, "robot_weight": 0.0}
+
 
 @pytest.mark.parametrize(
     "shape, seeds",
@@ -63,7 +68,7 @@ def test_a_continuation_build_is_as_good_as_a_cold_one_in_fewer_iterations(tmp_p
     from jaxlift.grid import grid_from_dict
     from jaxlift.lift import SINGLE_START
 
-    grid = grid_from_dict({"problem": {"n_ctrl": 6, "n_time": 5}, "axes": {"box_mass": [9.5, 10.0, 10.5]}})
+    grid = grid_from_dict({"problem": PAPER_SMALL, "axes": {"box_mass": [9.5, 10.0, 10.5]}})
     reports, dbs = {}, {}
     for continuation in (True, False):
         out = tmp_path / f"{continuation}.h5"
@@ -98,7 +103,7 @@ def test_polish_carries_the_lower_optima_to_the_cold_builds_lifts(tmp_path):
     from jaxlift.grid import grid_from_dict
     from jaxlift.lift import SINGLE_START
 
-    grid = grid_from_dict({"problem": {"n_ctrl": 6, "n_time": 5}, "axes": {"box_mass": [9.5, 10.0, 10.5]}})
+    grid = grid_from_dict({"problem": PAPER_SMALL, "axes": {"box_mass": [9.5, 10.0, 10.5]}})
     out, once = tmp_path / "cold.h5", tmp_path / "once.h5"
     build_database(grid, out, batch=3, continuation=False, progress=False, multi_start=SINGLE_START)
     shutil.copy(out, once)
@@ -135,7 +140,10 @@ def test_build_db_polish_reports_its_passes(tmp_path, capsys):
     from jaxlift.database import LiftDB
 
     grid = tmp_path / "three.toml"
-    grid.write_text("[problem]\nn_ctrl = 6\nn_time = 5\n\n[axes]\nbox_mass = [9.5, 10.0, 10.5]\n")
+    grid.write_text(
+        "[problem]\nn_ctrl = 6\nn_time = 5\nnormalize_torques = false\nrobot_weight = 0.0\n\n"
+        "[axes]\nbox_mass = [9.5, 10.0, 10.5]\n"
+    )
     out = tmp_path / "db.h5"
     status = main(
         ["build-db", "--grid", str(grid), "--out", str(out), "--batch", "3", "--cold", "--single-start",

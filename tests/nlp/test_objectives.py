@@ -33,7 +33,7 @@ def test_each_objective_names_its_unscaled_formula_and_unit():
     assert physical_formula(OBJECTIVES["strength"].applied_to(SMALL)) == ("∫Σ(τ/τ_limit)² dt", "s")
     formula, unit = physical_formula(OBJECTIVES["human_robot"].applied_to(SMALL))
     assert formula == "∫(Σ(τ/τ_limit)²_human + 1·Σ(τ/τ_limit)²_robot) dt" and unit == "s"
-    weighted = dataclasses.replace(SMALL, robot_weight=0.5)
+    weighted = dataclasses.replace(OBJECTIVES["paper"].applied_to(SMALL), robot_weight=0.5)
     assert physical_formula(weighted) == ("∫(Στ²_human + 0.5·Στ²_robot) dt", "N²·m²·s")
     from jaxlift.sensitivity import quantity_names  # the sensitivities' unit of objective_physical too
 

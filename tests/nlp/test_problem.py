@@ -7,7 +7,7 @@ import pytest
 from jaxlift.problem import LiftProblem, ProblemConfig, make_params
 from jaxlift.task import paper_task
 
-CONFIG = ProblemConfig(n_ctrl=8, n_time=6)
+CONFIG = ProblemConfig(n_ctrl=8, n_time=6, normalize_torques=False, robot_weight=0.0)  # the paper's objective
 
 
 @pytest.fixture(scope="module")

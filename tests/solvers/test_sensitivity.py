@@ -28,10 +28,13 @@ from jaxlift.task import paper_task
 
 pytestmark = pytest.mark.slow  # solves lifts or compiles the solver: not in the quick run
 
-SMALL = ProblemConfig(n_ctrl=6, n_time=5, robot_weight=0.01, speed_limits=False, torque_margin=0.0)
+SMALL = ProblemConfig(
+    n_ctrl=6, n_time=5, normalize_torques=False, robot_weight=0.01, speed_limits=False, torque_margin=0.0
+)
 SMALL_TOML = """[problem]
 n_ctrl = 6
 n_time = 5
+normalize_torques = false
 robot_weight = 0.01
 speed_limits = false
 torque_margin = 0.0

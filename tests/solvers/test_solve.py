@@ -19,7 +19,10 @@ from jaxlift.task import paper_variants
 
 pytestmark = pytest.mark.slow  # solves lifts or compiles the solver: not in the quick run
 
-SMALL = ProblemConfig(n_ctrl=6, n_time=5)
+SMALL = ProblemConfig(n_ctrl=6, n_time=5, normalize_torques=False, robot_weight=0.0)
+"""The small configuration under the paper's objective, where these tests' figures were measured
+(its default multi-start :data:`~jaxlift.lift.MULTI_START`; under the default ``human_robot`` the
+posture starts of :data:`~jaxlift.lift.ROBOT_MULTI_START`: the posture test below)."""
 
 
 @pytest.fixture(scope="module")
@@ -165,7 +168,8 @@ SHARDED_SCRIPT = textwrap.dedent(
     enable_compilation_cache(Path(sys.argv[1]), min_compile_time_s=0.2)  # as conftest
     assert start_cpu_backend()  # as conftest
     assert len(jax.devices()) == 2
-    tasks, config = paper_variants(), ProblemConfig(n_ctrl=6, n_time=5)
+    tasks = paper_variants()
+    config = ProblemConfig(n_ctrl=6, n_time=5, normalize_torques=False, robot_weight=0.0)  # SMALL
     compile_tasks(tasks[:1], config, devices=jax.devices())  # compiled for one task: one device
     assert len({device for *_, device in batch._EXECUTABLES}) == 1
     two = solve_tasks(tasks, config, devices=jax.devices())  # the same run, now on both
