@@ -7,7 +7,7 @@
   of its strength.
 * ``human_robot`` — ``strength`` plus the robot's torques as fractions of its torque limits, with
   the weight :data:`HUMAN_ROBOT_WEIGHT` (the journal follow-up of the paper minimises both
-  agents' efforts): the robot no longer lifts for free.
+  agents' efforts): the robot no longer lifts for free.  The default (:data:`DEFAULT_OBJECTIVE`).
 """
 
 from __future__ import annotations
