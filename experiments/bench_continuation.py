@@ -19,7 +19,8 @@ ratio).  Then ``--held-out`` tasks drawn uniformly inside the large
 grid's span are solved cold (the default multi-start and one start), from the nearest stored
 lift, from the prediction, from both (the lower kept: what ``jaxlift solve --warm-start``
 does) and from the prediction and the 4 nearest lifts, against the polished continuation
-database (``--held-out-db PATH``: against that database of the large grid, nothing built):
+database (``--held-out-db PATH``: against that database of the large grid, nothing built; with
+``--no-large`` of the default grid):
 iterations and objective / each cold.
 """
 
@@ -144,16 +145,24 @@ def solve_sample(tasks, config, batch: int, starts=None, **kwargs) -> dict:
 
 
 def held_out(grid, count: int, seed: int):
+    """``count`` tasks drawn uniformly inside the grid's span, every axis in turn per task."""
+    from jaxlift.grid import _split_axis
+
     rng = np.random.default_rng(seed)
-    (_, masses), (_, heights) = grid.axes
-    base = grid.tasks()[0]
-    return [
-        base.replace(
-            box_mass=float(rng.uniform(min(masses), max(masses))),
-            box_goal=(*base.box_goal[:2], float(rng.uniform(min(heights), max(heights)))),
-        )
-        for _ in range(count)
-    ]
+    tasks = []
+    for _ in range(count):
+        changes = {}
+        for name, values in grid.axes:
+            value = float(rng.uniform(min(values), max(values)))
+            field, component = _split_axis(name)
+            if component is None:
+                changes[field] = value
+            else:
+                vector = list(changes.get(field, getattr(grid.base, field)))
+                vector[component] = value
+                changes[field] = tuple(vector)
+        tasks.append(grid.base.replace(**changes))
+    return tasks
 
 
 def main() -> None:
@@ -169,7 +178,7 @@ def main() -> None:
         "--held-out-db",
         metavar="PATH",
         help="no builds: the held-out tasks against this database of the large grid (e.g. "
-        "study_continuation_plan.py's polished build)",
+        "study_continuation_plan.py's polished build; of the default grid with --no-large)",
     )
     parser.add_argument("--large-shape", type=int, nargs=2, default=(17, 13), metavar=("MASSES", "HEIGHTS"))
     parser.add_argument(
@@ -213,7 +222,7 @@ def main() -> None:
         grids["large"] = grid_from_dict(large_grid(*args.large_shape), "large grid")
     compile_tasks(grids["default"].tasks()[: args.batch], grids["default"].config)
     work = Path(tempfile.mkdtemp(prefix="bench_continuation_"))
-    if args.held_out_db:
+    if args.held_out_db and not args.no_large:
         grids = {"large": grid_from_dict(large_grid(*args.large_shape), "large grid")}
     for name, grid in grids.items() if not args.held_out_db else ():
         row = {"n_lifts": len(grid)}
