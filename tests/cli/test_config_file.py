@@ -133,23 +133,26 @@ def test_config_must_agree_with_the_warm_start_database(tmp_path, capsys):
 
 
 def test_solve_with_a_config_file_reports_it(tmp_path):
-    """One small solve (n_ctrl 6, n_time 5: the small solver tests' programs, in the tests'
-    compile cache) in JSON, then the text summary of the same solve (compiled by then).  So coarse
-    a configuration leaves the grasp between time points: the solver converges and the lift is
-    stored as uncertified (exit 1), its certificate in the summary."""
+    """One small solve (n_ctrl 6, n_time 5 under the paper's objective, one start: the
+    continuation tests' program, in the tests' compile cache) in JSON, then the text summary of
+    the same solve (compiled by then).  So coarse a configuration leaves the grasp between time
+    points: the solver converges and the lift is stored as uncertified (exit 1), its certificate
+    in the summary."""
     path, out = tmp_path / "small.toml", tmp_path / "lift.h5"
-    path.write_text("[problem]\nn_ctrl = 6\nn_time = 5\n")
+    path.write_text("[problem]\nn_ctrl = 6\nn_time = 5\nnormalize_torques = false\nrobot_weight = 0.0\n")
+    small = dataclasses.replace(SMALL, normalize_torques=False, robot_weight=0.0)
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):
-        assert cli.main(["solve", "--config", str(path), "--json", "--out", str(out)]) == 1
+        assert cli.main(["solve", "--config", str(path), "--single-start", "--json", "--out", str(out)]) == 1
     summary = json.loads(stdout.getvalue())
-    assert summary["config"] == dataclasses.asdict(SMALL) and summary["config_file"] == str(path)
+    assert summary["config"] == dataclasses.asdict(small) and summary["config_file"] == str(path)
     assert summary["status"] == "uncertified" and summary["certificate_failures"]
     assert summary["certificate"]["samples"] == 81
-    assert LiftDB(out).config == SMALL and summary["n_variables"] == len(LiftDB(out).lift(0).x)
+    assert LiftDB(out).config == small and summary["n_variables"] == len(LiftDB(out).lift(0).x)
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):
-        assert cli.main(["solve", "--config", str(path)]) == 1
-    assert f"configuration (from {path}): n_ctrl=6, n_time=5\n" in stdout.getvalue()
+        assert cli.main(["solve", "--config", str(path), "--single-start"]) == 1
+    shown = "n_ctrl=6, n_time=5, normalize_torques=false, robot_weight=0"
+    assert f"configuration (from {path}): {shown}\n" in stdout.getvalue()
     # the CLI's set-up (jaxlift.runtime.ensure) found the process set up and kept the tests' cache
     assert jax.config.jax_compilation_cache_dir == str(CACHE)
