@@ -146,23 +146,11 @@ def solve_sample(tasks, config, batch: int, starts=None, **kwargs) -> dict:
 
 def held_out(grid, count: int, seed: int):
     """``count`` tasks drawn uniformly inside the grid's span, every axis in turn per task."""
-    from jaxlift.grid import _split_axis
-
     rng = np.random.default_rng(seed)
-    tasks = []
-    for _ in range(count):
-        changes = {}
-        for name, values in grid.axes:
-            value = float(rng.uniform(min(values), max(values)))
-            field, component = _split_axis(name)
-            if component is None:
-                changes[field] = value
-            else:
-                vector = list(changes.get(field, getattr(grid.base, field)))
-                vector[component] = value
-                changes[field] = tuple(vector)
-        tasks.append(grid.base.replace(**changes))
-    return tasks
+    return [
+        grid.task_at([float(rng.uniform(min(values), max(values))) for _, values in grid.axes])
+        for _ in range(count)
+    ]
 
 
 def main() -> None:

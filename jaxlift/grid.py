@@ -89,20 +89,30 @@ class TaskGrid:
         """Every task of the grid in ``grid_index`` order (the last axis varying fastest)."""
         out = []
         for combo in itertools.product(*(values for _, values in self.axes)):
-            changes: dict[str, Any] = {}
-            for (name, _), value in zip(self.axes, combo, strict=True):
-                field, component = _split_axis(name)
-                if component is None:
-                    changes[field] = value
-                else:
-                    vector = list(changes.get(field, getattr(self.base, field)))
-                    vector[component] = value
-                    changes[field] = tuple(vector)
+            changes = self._changes(combo)
             try:
                 out.append(self.base.replace(**changes))
             except JaxliftError as err:
                 raise JaxliftError(f"grid point {len(out)} ({_describe(changes)}): {err}") from None
         return out
+
+    def task_at(self, values) -> LiftTask:
+        """The task with each axis at its entry of ``values`` (one per axis, in the axes' order;
+        any value, a grid point's or one between them, e.g. a held-out task)."""
+        return self.base.replace(**self._changes(values))
+
+    def _changes(self, values) -> dict[str, Any]:
+        """The fields of ``base`` that ``values`` (one per axis) replace."""
+        changes: dict[str, Any] = {}
+        for (name, _), value in zip(self.axes, values, strict=True):
+            field, component = _split_axis(name)
+            if component is None:
+                changes[field] = value
+            else:
+                vector = list(changes.get(field, getattr(self.base, field)))
+                vector[component] = value
+                changes[field] = tuple(vector)
+        return changes
 
     @property
     def fingerprint(self) -> str:

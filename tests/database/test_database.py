@@ -42,6 +42,11 @@ def test_grid_is_the_product_of_its_axes_in_order():
     assert grid_from_dict(GRID).fingerprint == grid.fingerprint
     other = {**GRID, "problem": {"n_ctrl": 6, "n_time": 7}}
     assert grid_from_dict(other).fingerprint != grid.fingerprint
+    # one task at any values of the axes: a grid point's, or one between them
+    assert grid.task_at([15.0, 0.8, 1.4]) == tasks[17]
+    between = grid.task_at([12.5, 0.65, 1.2])
+    assert between.box_mass == 12.5 and between.box_goal == pytest.approx((0.425, -0.23, 0.65))
+    assert between.duration == 1.2 and between.box_start == paper_task().box_start
 
 
 def test_default_grid_loads():
