@@ -21,6 +21,7 @@ from jaxlift.cli.solve import solve_config
 from jaxlift.database import LiftDB, write_lifts
 from jaxlift.errors import JaxliftError
 from jaxlift.grid import describe_config, grid_from_dict, load_problem_config, problem_config_from_table
+from jaxlift.objectives import objective
 from jaxlift.problem import ProblemConfig
 from jaxlift.task import paper_task
 
@@ -140,7 +141,7 @@ def test_solve_with_a_config_file_reports_it(tmp_path):
     in the summary."""
     path, out = tmp_path / "small.toml", tmp_path / "lift.h5"
     path.write_text("[problem]\nn_ctrl = 6\nn_time = 5\nnormalize_torques = false\nrobot_weight = 0.0\n")
-    small = dataclasses.replace(SMALL, normalize_torques=False, robot_weight=0.0)
+    small = objective("paper").applied_to(SMALL)
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):
         assert cli.main(["solve", "--config", str(path), "--single-start", "--json", "--out", str(out)]) == 1

@@ -4,10 +4,11 @@ import jax
 import numpy as np
 import pytest
 
+from jaxlift.objectives import objective
 from jaxlift.problem import LiftProblem, ProblemConfig, make_params
 from jaxlift.task import paper_task
 
-CONFIG = ProblemConfig(n_ctrl=8, n_time=6, normalize_torques=False, robot_weight=0.0)  # the paper's objective
+CONFIG = objective("paper").applied_to(ProblemConfig(n_ctrl=8, n_time=6))
 
 
 @pytest.fixture(scope="module")

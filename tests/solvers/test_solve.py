@@ -14,12 +14,13 @@ from conftest import CACHE
 
 from jaxlift import certify
 from jaxlift.lift import compile_tasks, solve_tasks
+from jaxlift.objectives import objective
 from jaxlift.problem import ProblemConfig
 from jaxlift.task import paper_variants
 
 pytestmark = pytest.mark.slow  # solves lifts or compiles the solver: not in the quick run
 
-SMALL = ProblemConfig(n_ctrl=6, n_time=5, normalize_torques=False, robot_weight=0.0)
+SMALL = objective("paper").applied_to(ProblemConfig(n_ctrl=6, n_time=5))
 """The small configuration under the paper's objective, where these tests' figures were measured
 (its default multi-start :data:`~jaxlift.lift.MULTI_START`; under the default ``human_robot`` the
 posture starts of :data:`~jaxlift.lift.ROBOT_MULTI_START`: the posture test below)."""
@@ -295,7 +296,6 @@ def test_a_robot_posture_start_is_solved_beside_the_guess_and_the_better_kept():
     the lift kept is the better of the two solved apart, its iterations both, its ``start`` the
     winner's ("robot-turned guess 1" where the posture won)."""
     from jaxlift.lift import SINGLE_START, MultiStart, _inputs, rank, turned_robot
-    from jaxlift.objectives import objective
 
     config = objective("human_robot").applied_to(SMALL)
     tasks = paper_variants()[:2]
