@@ -5,8 +5,8 @@
 
 For each grid (the built-in default grid, 12 lifts, and the large one: ``--large-shape`` masses
 6-14 kg × goal heights 0.62-0.78 m, default 17 × 13 = 221 lifts, both in the default
-configuration) it builds the database five ways, one after another in this process, the solver
-compiled beforehand: the batched solver cold under its default multi-start (``--cold``), cold
+configuration; ``--no-large``, ``--no-default``: one of them) it builds the database five ways,
+one after another in this process, the solver compiled beforehand: the batched solver cold under its default multi-start (``--cold``), cold
 from one start per lift (``--cold --single-start``), in waves from solved neighbours (the
 default), that database polished (``--polish``), and IPOPT cold and warm-started in the same
 waves (``--solver ipopt``; on the large grid only with ``--ipopt-large``, nowhere with
@@ -163,6 +163,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--no-large", action="store_true", help="the default grid only")
     parser.add_argument(
+        "--no-default", action="store_true", help="the large grid only (no builds of the default grid)"
+    )
+    parser.add_argument(
         "--held-out-db",
         metavar="PATH",
         help="no builds: the held-out tasks against this database of the large grid (e.g. "
@@ -210,6 +213,9 @@ def main() -> None:
         grids["large"] = grid_from_dict(large_grid(*args.large_shape), "large grid")
     compile_tasks(grids["default"].tasks()[: args.batch], grids["default"].config)
     work = Path(tempfile.mkdtemp(prefix="bench_continuation_"))
+    record["databases"] = str(work)
+    if args.no_default and "large" in grids:
+        del grids["default"]
     if args.held_out_db and not args.no_large:
         grids = {"large": grid_from_dict(large_grid(*args.large_shape), "large grid")}
     for name, grid in grids.items() if not args.held_out_db else ():
