@@ -6,22 +6,21 @@
 For each grid (the built-in default grid, 12 lifts, and the large one: ``--large-shape`` masses
 6-14 kg × goal heights 0.62-0.78 m, default 17 × 13 = 221 lifts, both in the default
 configuration; ``--no-large``, ``--no-default``: one of them) it builds the database five ways,
-one after another in this process, the solver compiled beforehand: the batched solver cold under its default multi-start (``--cold``), cold
-from one start per lift (``--cold --single-start``), in waves from solved neighbours (the
-default), that database polished (``--polish``), and IPOPT cold and warm-started in the same
-waves (``--solver ipopt``; on the large grid only with ``--ipopt-large``, nowhere with
-``--no-ipopt``).  ``--cold-sample K``: on the large grid the cold builds (the batched solver's
-and IPOPT's) and IPOPT's warm-started one solve only K grid points drawn at random (IPOPT warm
-from each point's parent in the batched solver's continuation build, as that build started it),
-and the ratios are taken there.  ``--polish-passes``: the polish's passes at most.  Per build:
-lifts/s, iterations per lift, objectives against each cold build's (min / median / max of the
-ratio).  Then ``--held-out`` tasks drawn uniformly inside the large
+one after another in this process, the solver compiled beforehand: the batched solver cold under
+its default multi-start (``--cold``), cold from one start per lift (``--cold --single-start``),
+in waves from solved neighbours (the default), that database polished (``--polish``), and IPOPT
+cold and warm-started in the same waves (``--solver ipopt``; on the large grid only with
+``--ipopt-large``, nowhere with ``--no-ipopt``). ``--cold-sample K``: on the large grid the cold
+builds (the batched solver's and IPOPT's) and IPOPT's warm-started one solve only K grid points
+drawn at random (IPOPT warm from each point's parent in the batched solver's continuation build,
+as that build started it), and the ratios are taken there. ``--polish-passes``: the polish's
+passes at most. Per build: lifts/s, iterations per lift, objectives against each cold build's
+(min / median / max of the ratio). Then ``--held-out`` tasks drawn uniformly inside the large
 grid's span are solved cold (the default multi-start and one start), from the nearest stored
-lift, from the prediction, from both (the lower kept: what ``jaxlift solve --warm-start``
-does) and from the prediction and the 4 nearest lifts, against the polished continuation
-database (``--held-out-db PATH``: against that database of the large grid, nothing built; with
-``--no-large`` of the default grid):
-iterations and objective / each cold.
+lift, from the prediction, from both (the lower kept: what ``jaxlift solve --warm-start`` does)
+and from the prediction and the 4 nearest lifts, against the polished continuation database
+(``--held-out-db PATH``: against that database of the large grid, nothing built; with
+``--no-large`` of the default grid): iterations and objective / each cold.
 """
 
 from __future__ import annotations
