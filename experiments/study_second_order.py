@@ -27,17 +27,14 @@ from provenance import provenance
 def reduced_hessian(problem, point, params, ratio: float) -> dict:
     """Eigenvalues of Zᵀ H Z at ``point`` (Z an orthonormal basis of the null space of the active
     constraints' Jacobian; constraints active where z > ``ratio`` · s)."""
-    import jax.numpy as jnp
+    from jaxlift.sensitivity import active_set
 
-    x, nu, z, s = (np.asarray(a) for a in point)
-    n, m_in = x.shape[0], problem.n_ineq
-    lo, hi = problem.bounds(params)
-    has_lo, has_hi = np.asarray(lo) > -1e19, np.asarray(hi) < 1e19
-    _, _, _, _, Jc, Jg = (np.asarray(a) for a in problem.linearize(jnp.asarray(x), params))
-    H = np.asarray(problem.lagrangian_hessian(jnp.asarray(x), 1.0, nu, z[:m_in], params))
-    active = z > ratio * s
-    bound = (active[m_in : m_in + n] & has_lo) | (active[m_in + n :] & has_hi)
-    A = np.concatenate([Jc, Jg[active[:m_in]], np.eye(n)[bound]])
+    x, nu, z, _ = point
+    n = x.shape[0]
+    _, _, _, _, Jc, Jg = (np.asarray(a) for a in problem.linearize(x, params))
+    H = np.asarray(problem.lagrangian_hessian(x, 1.0, nu, z[: problem.n_ineq], params))
+    free, active = (np.asarray(mask) > 0.5 for mask in active_set(problem, point, params, ratio))
+    A = np.concatenate([Jc, Jg[active], np.eye(n)[~free]])
     _, sv, vt = np.linalg.svd(A)
     rank = int((sv > 1e-9 * sv[0]).sum())
     Z = vt[rank:].T

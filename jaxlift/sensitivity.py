@@ -302,16 +302,25 @@ class _System(NamedTuple):
     ambiguous: jax.Array  # () constraints with z / s within [0.01, 100]
 
 
+def active_set(problem: LiftProblem, point: KKTPoint, params, active_ratio: float):
+    """``(free (n,), active (m_in,))`` at ``point``, as floats: 1.0 where no bound of the variable
+    is active, and where the inequality is active (``z > active_ratio · s``, the module
+    docstring)."""
+    x, _, z, s = point
+    n, m_in = x.shape[0], problem.n_ineq
+    _, has_lo, has_hi = _bounds(problem, params)[1:]
+    is_active = z > active_ratio * s
+    bound = (is_active[m_in : m_in + n] & has_lo) | (is_active[m_in + n :] & has_hi)
+    return 1.0 - bound.astype(x.dtype), is_active[:m_in].astype(x.dtype)
+
+
 def _factor(problem: LiftProblem, point: KKTPoint, params, active_ratio: float, rcond: float) -> _System:
     x, nu, z, s = point
-    n, m_in, m_eq = x.shape[0], problem.n_ineq, problem.n_eq
+    m_in, m_eq = problem.n_ineq, problem.n_eq
     _, has_lo, has_hi = _bounds(problem, params)[1:]
     _, _, _, _, Jc, Jg = problem.linearize(x, params)
     H = problem.lagrangian_hessian(x, 1.0, nu, z[:m_in], params)
-    is_active = z > active_ratio * s
-    active = is_active[:m_in].astype(x.dtype)
-    bound = (is_active[m_in : m_in + n] & has_lo) | (is_active[m_in + n :] & has_hi)
-    free = 1.0 - bound.astype(x.dtype)
+    free, active = active_set(problem, point, params, active_ratio)
     ratio = z / s
     real = jnp.concatenate([jnp.ones(m_in, bool), has_lo, has_hi])
     ambiguous = jnp.sum(real & (ratio > 1e-2) & (ratio < 1e2))
