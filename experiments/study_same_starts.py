@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 from provenance import provenance
-from study_starts import best_of, starts
+from study_starts import best_of, runs, starts
 
 KINDS = ["monotone:guess"] + [f"monotone:turned {k}" for k in range(1, 9)]
 
@@ -40,9 +40,8 @@ def main() -> None:
     from jaxlift.lift import SINGLE_START, _inputs, rank, solve_tasks
     from jaxlift.problem import ProblemConfig
 
-    records = [json.loads(path.read_text()) for path in args.ours]
-    ours = {name: kind for record in records for name, kind in record["kinds"].items()}
-    ipopt_guess = records[0]["ipopt"]["objectives"]
+    ours, ipopt = runs(args.ours)
+    ipopt_guess = ipopt["objectives"]
     config = load_problem_config(args.config) if args.config else ProblemConfig()
     tasks = [load_grid(Path(__file__).parent / "grids" / "bench64.toml").tasks()[i] for i in args.tasks]
     problem, _, _, _, x0, bounds = _inputs(tasks, config)

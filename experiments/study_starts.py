@@ -59,6 +59,15 @@ def starts(kind: str, x0, lo, hi, problem) -> tuple[str, np.ndarray]:
     return rule, turned_robot(problem, x0, lo, hi, int(k), *(float(v) for v in size[1:]))
 
 
+def runs(paths: list[Path]) -> tuple[dict, dict]:
+    """``(kinds, ipopt)`` of earlier ``--out`` files of the same tasks: their kinds joined, and
+    the IPOPT row they share."""
+    records = [json.loads(path.read_text()) for path in paths]
+    kinds = {name: kind for record in records for name, kind in record["kinds"].items()}
+    assert all(r["ipopt"]["objectives"] == records[0]["ipopt"]["objectives"] for r in records), paths
+    return kinds, records[0]["ipopt"]
+
+
 def best_of(records: list[dict]) -> dict:
     """The record of a multi-start's kept lift among one task's starts (``lift.preference``, the
     order ``lift.better`` keeps; the first of equals, as the multi-start keeps the held lift)."""
@@ -121,10 +130,7 @@ def main() -> None:
     args = parser.parse_args()
 
     if args.again:
-        records = [json.loads(path.read_text()) for path in args.again]
-        kinds = {name: kind for record in records for name, kind in record["kinds"].items()}
-        assert all(r["ipopt"]["objectives"] == records[0]["ipopt"]["objectives"] for r in records), args.again
-        report(kinds, records[0]["ipopt"], args.sets)
+        report(*runs(args.again), args.sets)
         return
 
     import jaxlift.runtime
